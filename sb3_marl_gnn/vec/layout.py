@@ -1,0 +1,73 @@
+"""The row layout shared by every vectorised env of the library (DESIGN.md contract 4).
+
+An SB3 ``VecEnv`` row is one drone. Rows are *copy-major*: row ``copy * n_agents + agent``, with agents
+in ``possible_agents`` order (all blue drones, then all red drones). :class:`TeamLayout` records which
+rows form which team of which copy, so algorithms can gather team graphs with one fancy-index.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+TEAMS: tuple[str, str] = ("blue", "red")
+
+
+@dataclass(frozen=True)
+class TeamLayout:
+    """Which VecEnv rows belong to which team of which env copy.
+
+    Attributes:
+        n_copies: number of independent game copies in the VecEnv.
+        team_sizes: drones per team, e.g. ``{"blue": 3, "red": 2}`` (insertion order = agent order).
+        rows: per team, an ``int64`` array of shape ``(n_copies, team_size)``; ``rows[team][c, i]`` is
+            the VecEnv row of drone ``i`` of ``team`` in copy ``c``.
+
+    Shapes:
+        - ``rows[team]``: ``(n_copies, team_sizes[team])``
+        - ``gather(x, team)`` with ``x`` of shape ``(n_rows, *feature)``: ``(n_copies, team_size, *feature)``
+    """
+
+    n_copies: int
+    team_sizes: dict[str, int]
+    rows: dict[str, np.ndarray] = field(repr=False)
+
+    @classmethod
+    def copy_major(cls, n_copies: int, team_sizes: dict[str, int]) -> TeamLayout:
+        """The layout of DESIGN.md contract 4: row ``copy * n_agents + agent``."""
+        if n_copies < 1:
+            raise ValueError(f"n_copies must be >= 1, got {n_copies}")
+        n_agents = sum(team_sizes.values())
+        base = np.arange(n_copies, dtype=np.int64)[:, None] * n_agents
+        rows, offset = {}, 0
+        for team, size in team_sizes.items():
+            if size < 1:
+                raise ValueError(f"team {team!r} must have at least one drone, got {size}")
+            rows[team] = base + offset + np.arange(size, dtype=np.int64)[None, :]
+            offset += size
+        return cls(n_copies=n_copies, team_sizes=dict(team_sizes), rows=rows)
+
+    @property
+    def n_agents(self) -> int:
+        """Drones per copy (all teams)."""
+        return sum(self.team_sizes.values())
+
+    @property
+    def n_rows(self) -> int:
+        """Total VecEnv rows (``n_copies * n_agents``)."""
+        return self.n_copies * self.n_agents
+
+    @property
+    def teams(self) -> tuple[str, ...]:
+        return tuple(self.team_sizes)
+
+    def gather(self, x: np.ndarray, team: str) -> np.ndarray:
+        """Rows of ``x`` belonging to ``team``, shaped ``(n_copies, team_size, *x.shape[1:])``."""
+        if team not in self.rows:
+            raise ValueError(f"unknown team {team!r}; this layout has teams {list(self.rows)}")
+        return x[self.rows[team]]
+
+    def to_dict(self) -> dict:
+        """Plain-data form (JSON-safe), e.g. for saving with a model."""
+        return {"n_copies": self.n_copies, "team_sizes": dict(self.team_sizes)}

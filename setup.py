@@ -1,0 +1,43 @@
+"""Installation script for sb3_marl_gnn."""
+
+from setuptools import find_packages, setup
+
+with open("README.md", encoding="utf-8") as f:
+    long_description = f.read()
+
+setup(
+    name="sb3_marl_gnn",
+    version="0.1.0",
+    description=(
+        "Multi-agent RL with graph-neural-network critics for Stable-Baselines3: "
+        "MADDPG, MADDPGv2 and MAPPO on a vectorised PettingZoo area-defence game."
+    ),
+    long_description=long_description,
+    long_description_content_type="text/markdown",
+    packages=find_packages(exclude=["tests", "tests.*", "benchmarks"]),
+    python_requires=">=3.10",
+    install_requires=[
+        "stable-baselines3>=2.9",
+        "sb3-contrib",
+        "pettingzoo>=1.27",
+        "supersuit>=3.11",
+        "gymnasium>=1.0",
+        "torch",
+        "torch-geometric>=2.8",
+        "numpy",
+        "pyyaml",
+        "pygame",
+    ],
+    extras_require={
+        "test": [
+            "pytest",
+            "pytest-timeout",
+            "ruff",
+            "mpe2",
+            "tqdm",
+            "rich",
+            "tensorboard",
+        ],
+    },
+    license="MIT",
+)
