@@ -1,0 +1,552 @@
+"""Replay memory of joint team transitions for centralised critics (MADDPG / MADDPGv2).
+
+A VecEnv row is one drone (DESIGN.md contract 4); a *team transition* is one step of one env copy:
+every drone's observation, action and next observation, plus each team's shared reward and done.
+:class:`TeamReplayBuffer` stores each step once per copy, with the copy's rows reordered team by team
+through a :class:`~sb3_marl_gnn.vec.layout.TeamLayout`, so no row is stored twice and a team's drones
+are one contiguous slice. Sampling draws (step, copy) indices once and cuts every team from the same
+transitions, so the critics of both teams see the same joint situations.
+
+Files are written with :meth:`TeamReplayBuffer.save` as a plain ``.npz`` (no pickle) holding the arrays
+and a JSON metadata string; :meth:`TeamReplayBuffer.load` reads them with ``allow_pickle=False``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import warnings
+import zipfile
+import zlib
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import BaseBuffer
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_marl_gnn.common.save_util import atomic_write, space_from_data, space_to_data
+from sb3_marl_gnn.vec.layout import TeamLayout
+
+try:  # optional, as in SB3: only used to warn when the buffer will not fit in memory
+    import psutil
+except ImportError:  # pragma: no cover
+    psutil = None
+
+__all__ = ["TeamReplayBuffer", "TeamSamples"]
+
+ObsArray = np.ndarray | dict[str, np.ndarray]
+TensorObs = th.Tensor | dict[str, th.Tensor]
+
+_FORMAT = "sb3_marl_gnn.TeamReplayBuffer"
+_FORMAT_VERSION = 1
+_META_KEY = "__metadata__"
+_SUPPORTED_OBS = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
+
+
+class TeamSamples(NamedTuple):
+    """One team's part of a sampled batch (field order as SB3's ``ReplayBufferSamples``).
+
+    Shapes (``B`` batch size, ``n`` the team's drones, drones in layout order):
+        - observations: ``(B, n, *obs_shape)``, or a dict of such per observation key
+        - actions: ``(B, n, act_dim)``
+        - next_observations: as observations
+        - dones: ``(B, 1)`` float, 1 where the episode terminated (a time-limit truncation counts 0
+          when ``handle_timeout_termination``)
+        - rewards: ``(B, 1)`` float, the team's shared reward
+    """
+
+    observations: TensorObs
+    actions: th.Tensor
+    next_observations: TensorObs
+    dones: th.Tensor
+    rewards: th.Tensor
+
+
+def _check_layout(layout: TeamLayout) -> np.ndarray:
+    """Validate the layout; return the ``(n_copies, n_agents)`` rows of each copy, team by team."""
+    if not isinstance(layout, TeamLayout):
+        raise ValueError(f"team_layout must be a TeamLayout, got {type(layout).__name__}")
+    per_team = []
+    for team, size in layout.team_sizes.items():
+        rows = np.asarray(layout.rows.get(team))
+        if rows.shape != (layout.n_copies, size) or rows.dtype.kind not in "iu":
+            raise ValueError(
+                f"team_layout.rows[{team!r}] must be an int array of shape {(layout.n_copies, size)}, "
+                f"got {rows.dtype} {rows.shape}"
+            )
+        per_team.append(rows.astype(np.int64))
+    copy_rows = np.concatenate(per_team, axis=1)
+    # Each VecEnv row must belong to exactly one drone of one copy: this is what guarantees that the
+    # buffer stores every row once and none twice.
+    if not np.array_equal(np.sort(copy_rows.reshape(-1)), np.arange(layout.n_rows)):
+        raise ValueError(
+            f"team_layout.rows must cover the rows 0..{layout.n_rows - 1} exactly once each; "
+            f"got {copy_rows.tolist()}"
+        )
+    return copy_rows
+
+
+class TeamReplayBuffer(BaseBuffer):
+    """Replay buffer of joint team transitions, one per env copy and step.
+
+    :param buffer_size: maximum number of team transitions (copy-steps) in total, as SB3's
+        ``ReplayBuffer`` counts ``n_envs`` transitions: each copy keeps ``max(buffer_size // n_copies, 1)``
+        steps, the oldest overwritten first.
+    :param observation_space: the VecEnv's per-row observation space: a ``Box`` (or another
+        fixed-shape space) or a ``Dict`` of them (goal mode: ``observation`` / ``achieved_goal`` /
+        ``desired_goal``).
+    :param action_space: the per-row action space, e.g. ``Box(-1, 1, (3,))``.
+    :param team_layout: which VecEnv rows form which team of which copy.
+    :param device: torch device of the sampled tensors.
+    :param handle_timeout_termination: store ``infos[row]["TimeLimit.truncated"]`` and report a
+        truncated episode end as not done, so the critic bootstraps through time limits (as SB3).
+
+    Storage (``S = buffer_size // n_copies``, ``C`` copies, ``N`` drones per copy, ``T`` teams):
+        - observations, next_observations: ``(S, C, N, *obs_shape)`` (per key for Dict spaces), the
+          ``N`` drones team by team in layout order
+        - actions: ``(S, C, N, act_dim)``
+        - rewards, dones, timeouts: ``(S, C, T)``
+    """
+
+    observations: ObsArray
+    next_observations: ObsArray
+    actions: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+    timeouts: np.ndarray
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        team_layout: TeamLayout,
+        device: th.device | str = "auto",
+        handle_timeout_termination: bool = True,
+    ) -> None:
+        self._copy_rows = _check_layout(team_layout)
+        if isinstance(buffer_size, bool) or not isinstance(buffer_size, (int, np.integer)) or buffer_size < 1:
+            raise ValueError(f"buffer_size must be a positive int, got {buffer_size!r}")
+        self._obs_keys = self._check_obs_space(observation_space)
+        if not isinstance(action_space, _SUPPORTED_OBS):
+            raise ValueError(f"unsupported action space {action_space}; expected a Box")
+        # n_envs = copies: one team transition per copy per step, as SB3 has one transition per env.
+        n_copies = team_layout.n_copies
+        super().__init__(int(buffer_size), observation_space, action_space, device, n_envs=n_copies)
+        self.buffer_size = max(int(buffer_size) // team_layout.n_copies, 1)
+        self.team_layout = team_layout
+        self.handle_timeout_termination = handle_timeout_termination
+        self.n_rows = team_layout.n_rows
+        self.n_agents = team_layout.n_agents
+        self.teams: tuple[str, ...] = team_layout.teams
+        self._team_slices: dict[str, slice] = {}
+        offset = 0
+        for team, size in team_layout.team_sizes.items():
+            self._team_slices[team] = slice(offset, offset + size)
+            offset += size
+        # SB3 casts float64 actions to float32; do the same so tensors match the policy's dtype.
+        self._action_dtype = np.float32 if action_space.dtype == np.float64 else action_space.dtype
+        self._allocate()
+
+    # ------------------------------------------------------------------ construction helpers
+
+    @staticmethod
+    def _check_obs_space(space: spaces.Space) -> list[str] | None:
+        """Observation keys for a Dict space, ``None`` for a single array space."""
+        if isinstance(space, spaces.Dict):
+            for key, sub in space.spaces.items():
+                if not isinstance(sub, _SUPPORTED_OBS):
+                    raise ValueError(f"observation_space[{key!r}] is a {type(sub).__name__}; expected a Box")
+            return list(space.spaces)
+        if not isinstance(space, _SUPPORTED_OBS):
+            raise ValueError(f"unsupported observation space {space}; expected a Box or a Dict of Boxes")
+        return None
+
+    def _obs_storage_shape(self, key: str | None) -> tuple[int, ...]:
+        shape = self.obs_shape if key is None else self.obs_shape[key]  # type: ignore[index]
+        return (self.buffer_size, self.n_envs, self.n_agents, *shape)
+
+    def _obs_dtype(self, key: str | None) -> np.dtype:
+        space = self.observation_space if key is None else self.observation_space[key]  # type: ignore[index]
+        return np.dtype(space.dtype)
+
+    def _allocate(self) -> None:
+        if self._obs_keys is None:
+            self.observations = np.zeros(self._obs_storage_shape(None), dtype=self._obs_dtype(None))
+            self.next_observations = np.zeros_like(self.observations)
+        else:
+            self.observations = {
+                k: np.zeros(self._obs_storage_shape(k), dtype=self._obs_dtype(k)) for k in self._obs_keys
+            }
+            self.next_observations = {k: np.zeros_like(v) for k, v in self.observations.items()}
+        steps = (self.buffer_size, self.n_envs)
+        self.actions = np.zeros((*steps, self.n_agents, self.action_dim), dtype=self._action_dtype)
+        self.rewards = np.zeros((*steps, len(self.teams)), dtype=np.float32)
+        self.dones = np.zeros((*steps, len(self.teams)), dtype=np.float32)
+        self.timeouts = np.zeros((*steps, len(self.teams)), dtype=np.float32)
+        if psutil is not None:
+            total = sum(a.nbytes for a in self._arrays().values())
+            available = psutil.virtual_memory().available
+            if total > available:
+                warnings.warn(
+                    f"TeamReplayBuffer needs {total / 1e9:.2f} GB, "
+                    f"but only {available / 1e9:.2f} GB is available",
+                    stacklevel=3,
+                )
+
+    def _arrays(self) -> dict[str, np.ndarray]:
+        """Every storage array by a flat name (the names used in saved files)."""
+        arrays: dict[str, np.ndarray] = {}
+        for name in ("observations", "next_observations"):
+            stored = getattr(self, name)
+            if self._obs_keys is None:
+                arrays[name] = stored
+            else:
+                for i, key in enumerate(self._obs_keys):
+                    arrays[f"{name}.{i}"] = stored[key]  # index, not key: keys may hold any character
+        for name in ("actions", "rewards", "dones", "timeouts"):
+            arrays[name] = getattr(self, name)
+        return arrays
+
+    @property
+    def n_transitions(self) -> int:
+        """Team transitions stored, over all copies (``size() * n_copies``)."""
+        return self.size() * self.n_envs
+
+    # ------------------------------------------------------------------ add
+
+    def _rows_by_copy(self, x: np.ndarray) -> np.ndarray:
+        """``(n_rows, ...)`` -> ``(n_copies, n_agents, ...)``, drones team by team."""
+        return x[self._copy_rows]
+
+    def _check_obs(self, obs: Any, name: str, key: str | None = None) -> np.ndarray:
+        space = self.observation_space if key is None else self.observation_space[key]  # type: ignore[index]
+        shape = self.obs_shape if key is None else self.obs_shape[key]  # type: ignore[index]
+        label = name if key is None else f"{name}[{key!r}]"
+        arr = np.asarray(obs)
+        if isinstance(space, spaces.Discrete) and arr.shape == (self.n_rows,):
+            arr = arr.reshape(self.n_rows, 1)  # VecEnvs give Discrete observations as (n_rows,)
+        expected = (self.n_rows, *shape)
+        if arr.shape != expected:
+            raise ValueError(f"{label}: expected shape {expected} (n_rows, *obs_shape), got {arr.shape}")
+        return arr
+
+    def _obs_by_copy(self, obs: Any, name: str) -> ObsArray:
+        if self._obs_keys is None:
+            return self._rows_by_copy(self._check_obs(obs, name))
+        if not isinstance(obs, dict) or set(obs) != set(self._obs_keys):
+            got = sorted(obs) if isinstance(obs, dict) else type(obs).__name__
+            raise ValueError(f"{name}: expected a dict with keys {sorted(self._obs_keys)}, got {got}")
+        return {k: self._rows_by_copy(self._check_obs(obs[k], name, k)) for k in self._obs_keys}
+
+    def add(
+        self,
+        obs: ObsArray,
+        next_obs: ObsArray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        """Store one VecEnv step: ``n_copies`` team transitions.
+
+        Same arguments as SB3's ``ReplayBuffer.add``, on VecEnv rows:
+
+        :param obs: ``(n_rows, *obs_shape)``, or a dict of such.
+        :param next_obs: as ``obs``. For done rows, ``infos[row]["terminal_observation"]`` (when
+            present) is stored instead, so passing the VecEnv's post-reset observation is also correct
+            (SB3's off-policy loop already makes this substitution; doing it again is harmless).
+        :param action: ``(n_rows, act_dim)`` (or ``(n_rows, *action_shape)``).
+        :param reward: ``(n_rows,)``; every drone of a team must carry the same shared team reward.
+        :param done: ``(n_rows,)``; the drones of a team must end their episode together.
+        :param infos: ``n_rows`` info dicts; ``"TimeLimit.truncated"`` marks time-limit ends.
+        :raises ValueError: on wrong shapes (naming expected and received), a reward that differs
+            inside a team, or a done flag that differs inside a team.
+        """
+        n = self.n_rows
+        action = np.asarray(action)
+        if action.shape not in ((n, self.action_dim), (n, *self.action_space.shape)):
+            raise ValueError(
+                f"action: expected shape {(n, self.action_dim)} (n_rows, act_dim), got {action.shape}"
+            )
+        reward = np.asarray(reward, dtype=np.float32)
+        done = np.asarray(done)
+        for name, value in (("reward", reward), ("done", done)):
+            if value.shape != (n,):
+                raise ValueError(f"{name}: expected shape {(n,)} (n_rows,), got {value.shape}")
+        if len(infos) != n:
+            raise ValueError(f"infos: expected {n} dicts (one per row), got {len(infos)}")
+        done = done.astype(bool)
+        next_obs = self._with_terminal_obs(next_obs, done, infos)
+
+        obs_c = self._obs_by_copy(obs, "obs")
+        next_c = self._obs_by_copy(next_obs, "next_obs")
+        # Work on team-ordered copies: (n_copies, n_agents) for the per-row scalars.
+        reward_c = self._rows_by_copy(reward)
+        done_c = self._rows_by_copy(done)
+        truncated = np.array([bool(info.get("TimeLimit.truncated", False)) for info in infos])
+        truncated_c = self._rows_by_copy(truncated)
+
+        team_reward = np.empty((self.n_envs, len(self.teams)), dtype=np.float32)
+        team_done = np.empty((self.n_envs, len(self.teams)), dtype=np.float32)
+        team_timeout = np.empty((self.n_envs, len(self.teams)), dtype=np.float32)
+        for t, (team, sl) in enumerate(self._team_slices.items()):
+            r, d = reward_c[:, sl], done_c[:, sl]
+            # The buffer keeps one reward / done per team; a mismatch means the layout or the env
+            # breaks the shared-reward contract, which would otherwise be averaged away silently.
+            bad = ~np.isclose(r, r[:, :1], rtol=1e-5, atol=1e-6).all(axis=1)
+            if bad.any():
+                c = int(np.flatnonzero(bad)[0])
+                raise ValueError(
+                    f"reward: team {team!r} of copy {c} has different rewards per drone "
+                    f"{r[c].tolist()} (rows {self.team_layout.rows[team][c].tolist()}); "
+                    "the team reward must be shared"
+                )
+            bad = (d != d[:, :1]).any(axis=1)
+            if bad.any():
+                c = int(np.flatnonzero(bad)[0])
+                raise ValueError(
+                    f"done: team {team!r} of copy {c} has done flags {d[c].tolist()}; all drones of a team "
+                    "must end their episode together"
+                )
+            team_reward[:, t] = r[:, 0]
+            team_done[:, t] = d[:, 0]
+            team_timeout[:, t] = truncated_c[:, sl].any(axis=1)
+
+        if self._obs_keys is None:
+            self.observations[self.pos] = obs_c
+            self.next_observations[self.pos] = next_c
+        else:
+            for k in self._obs_keys:
+                self.observations[k][self.pos] = obs_c[k]
+                self.next_observations[k][self.pos] = next_c[k]
+        self.actions[self.pos] = self._rows_by_copy(action.reshape(n, self.action_dim))
+        self.rewards[self.pos] = team_reward
+        self.dones[self.pos] = team_done
+        if self.handle_timeout_termination:
+            self.timeouts[self.pos] = team_timeout
+
+        self.pos += 1
+        if self.pos == self.buffer_size:
+            self.full = True
+            self.pos = 0
+
+    def _with_terminal_obs(
+        self, next_obs: ObsArray, done: np.ndarray, infos: list[dict[str, Any]]
+    ) -> ObsArray:
+        """``next_obs`` with each done row replaced by its ``terminal_observation`` (copied, not in place)."""
+        done_rows = [i for i in np.flatnonzero(done) if infos[i].get("terminal_observation") is not None]
+        if not done_rows:
+            return next_obs
+        if self._obs_keys is None:
+            out = np.array(next_obs, copy=True)
+            for i in done_rows:
+                out[i] = infos[i]["terminal_observation"]
+            return out
+        if not isinstance(next_obs, dict):
+            return next_obs  # let _obs_by_copy report the type error
+        out_d = {k: np.array(v, copy=True) for k, v in next_obs.items()}
+        for i in done_rows:
+            terminal = infos[i]["terminal_observation"]
+            for k in out_d:
+                out_d[k][i] = terminal[k]
+        return out_d
+
+    # ------------------------------------------------------------------ sample
+
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> dict[str, TeamSamples]:  # type: ignore[override]
+        """Sample ``batch_size`` team transitions, uniformly over stored (step, copy) pairs.
+
+        Every team is cut from the same transitions: ``result["blue"]`` and ``result["red"]`` at
+        batch position ``b`` come from the same copy at the same step. Uses numpy's global random
+        state, as SB3's buffers do.
+
+        :param batch_size: ``B``.
+        :param env: optional ``VecNormalize`` to normalise observations and rewards.
+        :return: ``{team: TeamSamples}`` in layout team order.
+        :raises ValueError: if the buffer is empty.
+        """
+        upper_bound = self.buffer_size if self.full else self.pos
+        if upper_bound == 0:
+            raise ValueError("cannot sample from an empty TeamReplayBuffer; add transitions first")
+        batch_inds = np.random.randint(0, upper_bound, size=batch_size)
+        return self._get_samples(batch_inds, env=env)
+
+    def _get_samples(  # type: ignore[override]
+        self, batch_inds: np.ndarray, env: VecNormalize | None = None
+    ) -> dict[str, TeamSamples]:
+        # Draw the copy once for all teams: this is what keeps the teams aligned.
+        copy_inds = np.random.randint(0, high=self.n_envs, size=(len(batch_inds),))
+        return self._samples_at(batch_inds, copy_inds, env)
+
+    def _samples_at(
+        self, batch_inds: np.ndarray, copy_inds: np.ndarray, env: VecNormalize | None = None
+    ) -> dict[str, TeamSamples]:
+        """Team samples at explicit ``(step, copy)`` indices, each of shape ``(B,)``."""
+
+        def cut(stored: ObsArray, sl: slice) -> ObsArray:
+            if isinstance(stored, dict):
+                return {k: v[batch_inds, copy_inds, sl] for k, v in stored.items()}
+            return stored[batch_inds, copy_inds, sl]
+
+        def obs_to_torch(obs: ObsArray) -> TensorObs:
+            obs = self._normalize_obs(obs, env)
+            if isinstance(obs, dict):
+                return {k: self.to_torch(v) for k, v in obs.items()}
+            return self.to_torch(obs)
+
+        dones = self.dones[batch_inds, copy_inds] * (1.0 - self.timeouts[batch_inds, copy_inds])
+        rewards = self.rewards[batch_inds, copy_inds]
+        out = {}
+        for t, (team, sl) in enumerate(self._team_slices.items()):
+            out[team] = TeamSamples(
+                observations=obs_to_torch(cut(self.observations, sl)),
+                actions=self.to_torch(self.actions[batch_inds, copy_inds, sl]),
+                next_observations=obs_to_torch(cut(self.next_observations, sl)),
+                dones=self.to_torch(dones[:, t : t + 1].astype(np.float32)),
+                rewards=self.to_torch(self._normalize_reward(rewards[:, t : t + 1], env).astype(np.float32)),
+            )
+        return out
+
+    # ------------------------------------------------------------------ save / load
+
+    def _metadata(self) -> dict[str, Any]:
+        arrays = self._arrays()
+        return {
+            "format": _FORMAT,
+            "version": _FORMAT_VERSION,
+            "buffer_size": self.buffer_size,
+            "pos": self.pos,
+            "full": self.full,
+            "handle_timeout_termination": self.handle_timeout_termination,
+            "team_layout": {
+                "n_copies": self.team_layout.n_copies,
+                "team_sizes": dict(self.team_layout.team_sizes),
+                "rows": {team: rows.tolist() for team, rows in self.team_layout.rows.items()},
+            },
+            "observation_space": space_to_data(self.observation_space),
+            "action_space": space_to_data(self.action_space),
+            "obs_keys": self._obs_keys,
+            "arrays": {n: {"dtype": str(a.dtype), "shape": list(a.shape[1:])} for n, a in arrays.items()},
+        }
+
+    def save(self, path: str | os.PathLike) -> pathlib.Path:
+        """Write the buffer to ``path`` (``.npz`` appended if missing) without pickle.
+
+        The file is a numpy ``.npz`` holding the filled steps of every storage array plus a JSON
+        metadata string (member ``__metadata__``: layout, spaces, position). The write is atomic
+        (temporary file + ``os.replace``): a crash mid-save leaves a previous file intact.
+
+        :return: the path written.
+        """
+        path = pathlib.Path(path)
+        if path.suffix != ".npz":
+            path = path.with_name(path.name + ".npz")
+        n = self.size()  # only the filled steps: an unfilled buffer saves small
+        payload = {name: a[:n] for name, a in self._arrays().items()}
+        payload[_META_KEY] = np.array(json.dumps(self._metadata()))  # a unicode array: loads without pickle
+        atomic_write(path, lambda f: np.savez(f, **payload))
+        return path
+
+    @classmethod
+    def load(
+        cls,
+        path: str | os.PathLike,
+        device: th.device | str = "auto",
+        team_layout: TeamLayout | None = None,
+    ) -> TeamReplayBuffer:
+        """Read a buffer written by :meth:`save` (``np.load(allow_pickle=False)``: no code runs).
+
+        :param path: the ``.npz`` file.
+        :param device: torch device of the sampled tensors.
+        :param team_layout: if given, the saved layout must equal it (e.g. the current VecEnv's).
+        :raises ValueError: if the file is not a TeamReplayBuffer file, is truncated, or its arrays do
+            not match its metadata (or ``team_layout``).
+        """
+        path = pathlib.Path(path)
+        try:
+            npz = np.load(path, allow_pickle=False)
+        except FileNotFoundError:
+            raise
+        except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
+            raise ValueError(f"{path}: not a TeamReplayBuffer .npz file ({e})") from e
+        if not isinstance(npz, np.lib.npyio.NpzFile):
+            raise ValueError(f"{path}: holds a single .npy array, not a TeamReplayBuffer .npz file")
+        try:
+            with npz:
+                return cls._from_npz(npz, path, device, team_layout)
+        except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+            raise ValueError(f"{path}: TeamReplayBuffer file is corrupt or truncated ({e})") from e
+
+    @classmethod
+    def _from_npz(
+        cls, npz: Any, path: pathlib.Path, device: th.device | str, team_layout: TeamLayout | None
+    ) -> TeamReplayBuffer:
+        if _META_KEY not in npz.files:
+            raise ValueError(f"{path}: no {_META_KEY!r} entry, so not a TeamReplayBuffer file")
+        try:
+            meta = json.loads(str(npz[_META_KEY][()]))
+        except (json.JSONDecodeError, ValueError, IndexError) as e:
+            raise ValueError(f"{path}: metadata is not valid JSON ({e})") from e
+        if not isinstance(meta, dict) or meta.get("format") != _FORMAT:
+            raise ValueError(f"{path}: metadata does not describe a {_FORMAT} file")
+        if meta.get("version") != _FORMAT_VERSION:
+            raise ValueError(
+                f"{path}: format version {meta.get('version')!r}, this library reads {_FORMAT_VERSION}"
+            )
+        try:
+            lay = meta["team_layout"]
+            rows = {str(t): np.asarray(r, dtype=np.int64) for t, r in lay["rows"].items()}
+            sizes = {str(t): int(s) for t, s in lay["team_sizes"].items()}
+            saved_layout = TeamLayout(n_copies=int(lay["n_copies"]), team_sizes=sizes, rows=rows)
+            buffer = cls(
+                int(meta["buffer_size"]) * saved_layout.n_copies,
+                space_from_data(meta["observation_space"], "observation_space"),
+                space_from_data(meta["action_space"], "action_space"),
+                saved_layout,
+                device=device,
+                handle_timeout_termination=bool(meta["handle_timeout_termination"]),
+            )
+            pos, full = int(meta["pos"]), bool(meta["full"])
+        except (KeyError, TypeError, AttributeError) as e:
+            raise ValueError(f"{path}: metadata is incomplete or malformed ({type(e).__name__}: {e})") from e
+        except ValueError as e:
+            raise ValueError(f"{path}: metadata is inconsistent: {e}") from e
+        if team_layout is not None and not _same_layout(team_layout, saved_layout):
+            raise ValueError(
+                f"{path}: saved for layout {saved_layout.to_dict()}, "
+                f"which differs from the given {team_layout.to_dict()}"
+            )
+        if buffer.buffer_size != int(meta["buffer_size"]) or not 0 <= pos < buffer.buffer_size:
+            raise ValueError(
+                f"{path}: metadata position {pos} does not fit buffer_size {meta['buffer_size']}"
+            )
+        n = buffer.buffer_size if full else pos
+        arrays = buffer._arrays()
+        expected_names = set(arrays) | {_META_KEY}
+        if set(npz.files) != expected_names:
+            raise ValueError(
+                f"{path}: arrays {sorted(npz.files)} do not match the metadata's {sorted(expected_names)}"
+            )
+        for name, target in arrays.items():
+            stored = npz[name]
+            expected = (n, *target.shape[1:])
+            if stored.shape != expected or stored.dtype != target.dtype:
+                raise ValueError(
+                    f"{path}: array {name!r} is {stored.dtype} {stored.shape}, "
+                    f"expected {target.dtype} {expected}"
+                )
+            target[:n] = stored
+        buffer.pos, buffer.full = pos, full
+        return buffer
+
+
+def _same_layout(a: TeamLayout, b: TeamLayout) -> bool:
+    return (
+        a.n_copies == b.n_copies
+        and list(a.team_sizes.items()) == list(b.team_sizes.items())
+        and all(np.array_equal(a.rows[t], b.rows[t]) for t in a.team_sizes)
+    )
