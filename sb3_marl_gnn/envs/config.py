@@ -1,0 +1,168 @@
+"""Every parameter of the area-defence game, in one dataclass (SPEC.md §1)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, fields
+from typing import Any
+
+
+@dataclass(frozen=True)
+class DefenceConfig:
+    """Parameters of the area-defence game. Every field can be overridden by keyword.
+
+    Distances are in world units; the arena is the disc of radius ``screen_radius`` around the origin.
+    Drone parameters exist once per team (``blue_*`` and ``red_*``).
+
+    Attributes:
+        n_blue: number of blue (defending) drones, >= 1.
+        n_red: number of red (attacking) drones, >= 1.
+        n_landmarks: immovable round obstacles spawned in the intercept annulus.
+        max_cycles: episode time limit in steps; reaching it is a ``blue_win`` (a terminal outcome,
+            not a truncation: the elapsed time is part of every observation).
+        goal_conditioned: observations become ``Dict(observation, achieved_goal, desired_goal)``
+            and episodes end when a team meets its (possibly hindsight) goal (SPEC §3).
+        restricted_radius: the restricted zone is ``|p| <= restricted_radius``.
+        intercept_radius: the intercept zone is ``restricted_radius < |p| <= intercept_radius``.
+        screen_radius: a drone with ``|p| > screen_radius`` has exited the screen.
+        landmark_size: landmark radius.
+        blue_size, red_size: drone radius; two drones overlap when closer than the sum of sizes.
+        blue_drone_radius, red_drone_radius: range of the drone's own vision (its *drone zone*).
+        blue_density, red_density: kept for parity with MPE entities; MPE dynamics do not use it.
+        blue_mass, red_mass: mass used in ``dv = F / m * dt``.
+        blue_max_accel, red_max_accel: force sensitivity: ``F = action * action_range * max_accel``.
+        blue_max_speed, red_max_speed: speed is clipped to this after each step.
+        blue_action_range, red_action_range: magnitude range of the force action. The action space
+            stays ``Box(-1, 1)``; the clipped action is scaled by this.
+        dt, damping: MPE integration step and velocity damping.
+        contact_force, contact_margin: MPE soft-contact stiffness and margin.
+        radar_pos_noise, radar_vel_noise: std of the Gaussian noise on position / velocity of drones
+            seen outside the observer's drone zone.
+        comm_noise: std of the Gaussian noise on a teammate's comm value heard from outside the
+            observer's drone zone.
+        big_reward: reward magnitude of a win / loss / exit (10 in the study).
+        tag_reward: reward to blue (and minus it to red) per red drone disabled in a step.
+        hindsight_reward: reward for meeting a goal other than the team's true goal (goal mode).
+        far_distance: value of red's ``achieved_goal`` when no red drone is active (finite, so
+            ``VecCheckNan`` stays quiet).
+    """
+
+    n_blue: int = 3
+    n_red: int = 3
+    n_landmarks: int = 0
+    max_cycles: int = 30
+    goal_conditioned: bool = False
+
+    restricted_radius: float = 0.2
+    intercept_radius: float = 0.7
+    screen_radius: float = 1.0
+    landmark_size: float = 0.05
+
+    blue_size: float = 0.075
+    blue_drone_radius: float = 0.25
+    blue_density: float = 25.0
+    blue_mass: float = 1.0
+    blue_max_accel: float = 4.0
+    blue_max_speed: float = 1.0
+    blue_action_range: float = 1.0
+
+    red_size: float = 0.075
+    red_drone_radius: float = 0.25
+    red_density: float = 25.0
+    red_mass: float = 1.0
+    red_max_accel: float = 4.0
+    red_max_speed: float = 1.0
+    red_action_range: float = 1.0
+
+    dt: float = 0.1
+    damping: float = 0.25
+    contact_force: float = 1e2
+    contact_margin: float = 1e-3
+
+    radar_pos_noise: float = 0.1
+    radar_vel_noise: float = 0.5
+    comm_noise: float = 0.5
+
+    big_reward: float = 10.0
+    tag_reward: float = 1.0
+    hindsight_reward: float = 1.0
+    far_distance: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ("n_blue", "n_red", "n_landmarks", "max_cycles"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise TypeError(f"{name} must be an int, got {value!r} ({type(value).__name__})")
+        if self.n_blue < 1 or self.n_red < 1:
+            raise ValueError(f"each team needs at least one drone, got n_blue={self.n_blue}, n_red={self.n_red}")
+        if self.n_landmarks < 0:
+            raise ValueError(f"n_landmarks must be >= 0, got {self.n_landmarks}")
+        if self.max_cycles < 1:
+            raise ValueError(f"max_cycles must be >= 1, got {self.max_cycles}")
+        for f in fields(self):
+            if f.type == "float":
+                value = getattr(self, f.name)
+                if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                    raise ValueError(f"{f.name} must be a finite number, got {value!r}")
+        positive = [
+            "restricted_radius", "intercept_radius", "screen_radius", "landmark_size", "dt",
+            "contact_margin", "far_distance",
+        ] + [f"{team}_{p}" for team in ("blue", "red") for p in
+             ("size", "drone_radius", "density", "mass", "max_speed", "max_accel", "action_range")]
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        non_negative = ["contact_force", "radar_pos_noise", "radar_vel_noise", "comm_noise", "big_reward",
+                        "tag_reward", "hindsight_reward"]
+        for name in non_negative:
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 <= self.damping < 1:
+            raise ValueError(f"damping must be in [0, 1), got {self.damping}")
+        if not self.restricted_radius < self.intercept_radius < self.screen_radius:
+            raise ValueError(
+                "zone radii must satisfy restricted_radius < intercept_radius < screen_radius, got "
+                f"{self.restricted_radius}, {self.intercept_radius}, {self.screen_radius}"
+            )
+        if self.far_distance <= self.screen_radius:
+            raise ValueError(f"far_distance must exceed screen_radius ({self.screen_radius}), got {self.far_distance}")
+
+    @classmethod
+    def field_names(cls) -> list[str]:
+        return [f.name for f in fields(cls)]
+
+    @classmethod
+    def from_kwargs(cls, **kwargs: Any) -> DefenceConfig:
+        """Build a config, rejecting unknown names with the list of valid ones."""
+        valid = cls.field_names()
+        unknown = sorted(set(kwargs) - set(valid))
+        if unknown:
+            raise ValueError(f"unknown defence parameter(s) {unknown}; valid parameters are: {', '.join(valid)}")
+        return cls(**kwargs)
+
+    def replace(self, **kwargs: Any) -> DefenceConfig:
+        """A copy with some fields changed (validated like ``from_kwargs``)."""
+        return DefenceConfig.from_kwargs(**{**dataclasses.asdict(self), **kwargs})
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @property
+    def n_agents(self) -> int:
+        return self.n_blue + self.n_red
+
+    @property
+    def possible_agents(self) -> list[str]:
+        return [f"blue_{i}" for i in range(self.n_blue)] + [f"red_{i}" for i in range(self.n_red)]
+
+    @property
+    def blue_goals(self) -> tuple[int, ...]:
+        """Blue's goal list: steps to hold out, ``{T-6, T-4, T-2, T}`` (kept >= 1), easiest first."""
+        return tuple(sorted({max(1, self.max_cycles - d) for d in (6, 4, 2, 0)}))
+
+    @property
+    def red_goals(self) -> tuple[float, ...]:
+        """Red's goal list: radii to reach, easiest (largest) first; the last is the restricted radius."""
+        r = self.restricted_radius
+        return tuple(round(r + d, 10) for d in (0.1, 0.075, 0.05, 0.025, 0.0))

@@ -1,0 +1,553 @@
+"""The area-defence game (SPEC.md §1), batched over many independent copies.
+
+One implementation of the rules serves every front end: the PettingZoo ``ParallelEnv`` is this core
+with ``n_envs = 1`` and the SB3 ``VecEnv`` is the same core with many copies. Every array is shaped
+``(n_envs, n_agents, ...)``; a step has no Python loop over agents or copies.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .config import DefenceConfig
+from .physics import as_complex, contact_forces, integrate
+from .rng import BatchedRandom
+
+OUTCOMES: tuple[str, ...] = ("none", "red_win", "blue_exit", "red_exit", "blue_win")
+"""Outcome codes: index in this tuple. ``none`` = the episode goes on."""
+NONE, RED_WIN, BLUE_EXIT, RED_EXIT, BLUE_WIN = range(5)
+
+OTHER_FEATURES = 6  # per other drone: rel. position (2), rel. velocity (2), status, comm value
+OWN_FEATURES = 6  # own position (2), velocity (2), status, comm state
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Index ranges of the flat observation vector (identical for both teams).
+
+    ``M = max(n_blue, n_red)``: every drone has ``M - 1`` teammate slots and ``M`` opponent slots, so
+    both teams share one observation length; slots beyond the team's size are zeros.
+    """
+
+    n_landmarks: int
+    n_slots: int  # M
+
+    @property
+    def time(self) -> slice:
+        return slice(0, 1)
+
+    @property
+    def landmarks(self) -> slice:
+        return slice(1, 1 + 2 * self.n_landmarks)
+
+    @property
+    def own(self) -> slice:
+        start = self.landmarks.stop
+        return slice(start, start + OWN_FEATURES)
+
+    @property
+    def teammates(self) -> slice:
+        start = self.own.stop
+        return slice(start, start + OTHER_FEATURES * (self.n_slots - 1))
+
+    @property
+    def opponents(self) -> slice:
+        start = self.teammates.stop
+        return slice(start, start + OTHER_FEATURES * self.n_slots)
+
+    @property
+    def size(self) -> int:
+        return self.opponents.stop
+
+    def table(self) -> list[tuple[str, int, int]]:
+        """``(field, start, stop)`` rows, for documentation and tests."""
+        rows = [("time", 0, 1)]
+        if self.n_landmarks:
+            rows.append(("landmark positions (x, y) each", self.landmarks.start, self.landmarks.stop))
+        rows.append(("own pos (2), vel (2), status, comm state", self.own.start, self.own.stop))
+        if self.n_slots > 1:
+            rows.append((f"{self.n_slots - 1} teammate slots x (rel pos 2, rel vel 2, status, comm)",
+                         self.teammates.start, self.teammates.stop))
+        rows.append((f"{self.n_slots} opponent slots x (rel pos 2, rel vel 2, status, 0)",
+                     self.opponents.start, self.opponents.stop))
+        return rows
+
+
+class DefenceCore:
+    """State and rules of ``n_envs`` independent copies of the game.
+
+    Args:
+        config: the game's parameters.
+        n_envs: number of copies.
+
+    Shapes (E = n_envs, A = n_agents, L = n_landmarks, D = observation size):
+        - ``pos``, ``vel``: ``(E, A, 2)``; ``active``: ``(E, A)`` bool; ``landmarks``: ``(E, L, 2)``
+        - ``step(actions)`` takes ``(E, A, 3)`` and returns observations ``(E, A, D)`` float32,
+          rewards ``(E, A)`` float32, terminated ``(E,)`` bool and a dict of per-step arrays.
+    """
+
+    def __init__(self, config: DefenceConfig, n_envs: int = 1) -> None:
+        if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
+            raise ValueError(f"n_envs must be a positive int, got {n_envs!r}")
+        self.config = cfg = config
+        self.n_envs = E = int(n_envs)
+        self.n_blue, self.n_red, self.n_landmarks = cfg.n_blue, cfg.n_red, cfg.n_landmarks
+        self.n_agents = A = cfg.n_agents
+        self.agents = cfg.possible_agents
+        self.layout = ObservationLayout(cfg.n_landmarks, max(cfg.n_blue, cfg.n_red))
+        self.obs_dim = self.layout.size
+        self.state_dim = 1 + 2 * cfg.n_landmarks + 7 * A
+
+        blue = np.arange(A) < cfg.n_blue
+        self.is_blue = blue
+
+        def per_team(name: str) -> np.ndarray:
+            return np.where(blue, getattr(cfg, f"blue_{name}"), getattr(cfg, f"red_{name}")).astype(np.float64)
+
+        self.size = per_team("size")
+        self.vision = per_team("drone_radius")
+        self.mass = per_team("mass")
+        self.max_speed = per_team("max_speed")
+        self.force_scale = per_team("max_accel") * per_team("action_range")
+        self.n_opponents = np.where(blue, cfg.n_red, cfg.n_blue).astype(np.float64)
+        self.landmark_sizes = np.full(cfg.n_landmarks, cfg.landmark_size)
+
+        # Pairwise constants, (observer i, target j).
+        self.same_team = blue[:, None] == blue[None, :]
+        self.red_sees_blue = ~blue[:, None] & blue[None, :]
+        self.pair_size = self.size[:, None] + self.size[None, :]
+        self.vision_sq = (self.vision**2)[:, None]
+        self._slot_flat = self._make_slots()
+        std = np.array([cfg.radar_pos_noise] * 2 + [cfg.radar_vel_noise] * 2 + [0.0, cfg.comm_noise])
+        scale = np.broadcast_to(std[:, None, None], (OTHER_FEATURES, A, A)).copy()
+        scale[5] *= self.same_team  # no comm is heard across teams, so no comm noise either
+        self._noise_scale = scale.reshape(OTHER_FEATURES, A * A).astype(np.float32)
+        self._use_noise = bool(np.any(std > 0))
+
+        self.rng = BatchedRandom(E)
+        self.rng.seed(np.random.SeedSequence().generate_state(E, dtype=np.uint64).astype(object))
+        self.pos = np.zeros((E, A, 2))
+        self.vel = np.zeros((E, A, 2))
+        self.active = np.ones((E, A), dtype=bool)
+        self.landmarks = np.zeros((E, cfg.n_landmarks, 2))
+        self.t = np.zeros(E, dtype=np.int64)
+        self.comm_claim = np.zeros((E, A))
+        self.comm_state = np.zeros((E, A))
+        self.goals = np.zeros((E, 2))  # desired goal per copy: (blue steps to hold, red radius)
+        self.goals[:] = self.true_goals
+        self.outcome = np.zeros(E, dtype=np.int8)
+        # Episode accumulators for the study's metrics.
+        self.ep_length = np.zeros(E, dtype=np.int64)
+        self.ep_tags = np.zeros(E, dtype=np.int64)
+        self.ep_collisions_opp = np.zeros((E, A), dtype=np.int64)
+        self.ep_collisions_team = np.zeros((E, A), dtype=np.int64)
+        self._obs = np.zeros((E, A, self.obs_dim), dtype=np.float32)
+        self._true_goals = self.true_goals
+        self._achieved = np.zeros((E, 2))
+        self._achieved[:, 1] = cfg.far_distance
+
+    # ------------------------------------------------------------------ setup helpers
+    def _make_slots(self) -> np.ndarray:
+        """For each observer, the flat pair index ``i * A + j`` of each teammate / opponent slot.
+
+        Shape ``(A, 2M - 1)``; empty slots point to the extra zero row ``A * A``.
+        """
+        A, M = self.n_agents, self.layout.n_slots
+        index = np.full((A, 2 * M - 1), A * A, dtype=np.intp)
+        for i in range(A):  # setup only, not in a step
+            mates = [j for j in range(A) if self.is_blue[j] == self.is_blue[i] and j != i]
+            opps = [j for j in range(A) if self.is_blue[j] != self.is_blue[i]]
+            index[i, : len(mates)] = [i * A + j for j in mates]
+            index[i, M - 1: M - 1 + len(opps)] = [i * A + j for j in opps]
+        return index
+
+    @property
+    def true_goals(self) -> np.ndarray:
+        """The goals of the real game: hold out for T steps, reach the restricted radius."""
+        return np.array([float(self.config.max_cycles), self.config.restricted_radius])
+
+    def _rows(self, rows: np.ndarray | None) -> np.ndarray:
+        return np.arange(self.n_envs) if rows is None else np.asarray(rows, dtype=np.int64)
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, rows: np.ndarray | None = None, seeds: list[int] | None = None,
+              options: dict[str, Any] | None = None) -> np.ndarray:
+        """Start new episodes in copies ``rows`` (all if None); returns their observations ``(R, A, D)``.
+
+        ``options`` may hold ``positions`` / ``velocities`` (``(A, 2)`` or ``(R, A, 2)``, or a dict
+        agent -> (x, y)), ``landmarks`` (``(L, 2)`` or ``(R, L, 2)``), ``active`` (``(A,)`` bools or a
+        dict agent -> bool) and ``goals`` (``{"blue": steps, "red": radius}``, goal mode).
+        """
+        cfg = self.config
+        rows = self._rows(rows)
+        R = len(rows)
+        if seeds is not None:
+            self.rng.seed(seeds, rows)
+        u = self.rng.uniform((self.n_agents + self.n_landmarks, 2), rows)
+        radius = np.empty(u.shape[:2])
+        nb = self.n_blue
+        # Uniform by area: r = sqrt(r0^2 + u (r1^2 - r0^2)).
+        radius[:, :nb] = cfg.restricted_radius * np.sqrt(u[:, :nb, 0])
+        radius[:, nb: self.n_agents] = np.sqrt(
+            cfg.intercept_radius**2 + u[:, nb: self.n_agents, 0] * (cfg.screen_radius**2 - cfg.intercept_radius**2))
+        radius[:, self.n_agents:] = np.sqrt(
+            cfg.restricted_radius**2 + u[:, self.n_agents:, 0] * (cfg.intercept_radius**2 - cfg.restricted_radius**2))
+        angle = 2.0 * np.pi * u[..., 1]
+        points = radius[..., None] * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+        self.pos[rows] = points[:, : self.n_agents]
+        self.landmarks[rows] = points[:, self.n_agents:]
+        self.vel[rows] = 0.0
+        self.active[rows] = True
+        self.t[rows] = 0
+        self.comm_claim[rows] = 0.0
+        self.goals[rows] = self.true_goals
+        self.outcome[rows] = NONE
+        self.ep_length[rows] = 0
+        self.ep_tags[rows] = 0
+        self.ep_collisions_opp[rows] = 0
+        self.ep_collisions_team[rows] = 0
+        if options:
+            self._apply_options(rows, R, options)
+        pair = self._pairwise(rows)
+        self.comm_state[rows] = self._comm_state(rows, pair[1])
+        self._achieved[rows] = self._achieved_goals(rows, np.full(R, NONE, dtype=np.int8))
+        self._obs[rows] = self._observe(rows, *pair)
+        return self._obs[rows]
+
+    def _apply_options(self, rows: np.ndarray, R: int, options: dict[str, Any]) -> None:
+        valid = {"positions", "velocities", "landmarks", "active", "goals"}
+        unknown = sorted(set(options) - valid)
+        if unknown:
+            # Not an error: wrappers and PettingZoo's API test pass options meant for others.
+            warnings.warn(f"ignoring unknown reset option(s) {unknown}; this env reads {sorted(valid)}",
+                          stacklevel=3)
+        for key, target in (("positions", self.pos), ("velocities", self.vel)):
+            if key in options:
+                target[rows] = self._agent_array(options[key], key, R, (2,), target[rows])
+        if "landmarks" in options:
+            lm = np.asarray(options["landmarks"], dtype=np.float64)
+            if lm.shape not in ((self.n_landmarks, 2), (R, self.n_landmarks, 2)):
+                raise ValueError(f"landmarks must have shape ({self.n_landmarks}, 2), got {lm.shape}")
+            self.landmarks[rows] = lm
+        if "active" in options:
+            self.active[rows] = self._agent_array(options["active"], "active", R, (), self.active[rows]).astype(bool)
+            self.vel[rows] *= self.active[rows][..., None]
+        if "goals" in options:
+            self.goals[rows] = self._check_goals(options["goals"])
+        if not np.all(np.isfinite(self.pos[rows])) or not np.all(np.isfinite(self.vel[rows])):
+            raise ValueError("reset options must give finite positions and velocities")
+
+    def _agent_array(self, value: Any, key: str, R: int, tail: tuple[int, ...], current: np.ndarray) -> np.ndarray:
+        """Accept an array over agents or a dict agent -> value (unlisted agents keep ``current``)."""
+        if isinstance(value, dict):
+            out = current.astype(np.float64).copy()
+            for agent, v in value.items():
+                if agent not in self.agents:
+                    raise ValueError(f"{key}: unknown agent {agent!r}; agents are {self.agents}")
+                v = np.asarray(v, dtype=np.float64)
+                if v.shape != tail:
+                    raise ValueError(f"{key}[{agent!r}] must have shape {tail}, got {v.shape}")
+                out[:, self.agents.index(agent)] = v
+            return out
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape not in ((self.n_agents, *tail), (R, self.n_agents, *tail)):
+            raise ValueError(f"{key} must have shape {(self.n_agents, *tail)} (agents in possible_agents "
+                             f"order) or be a dict agent -> value, got shape {arr.shape}")
+        return np.broadcast_to(arr, (R, self.n_agents, *tail))
+
+    def _check_goals(self, goals: Any) -> np.ndarray:
+        cfg = self.config
+        if not isinstance(goals, dict) or not set(goals) <= {"blue", "red"}:
+            raise ValueError(f"goals must be a dict with keys 'blue' and/or 'red', got {goals!r}")
+        blue = float(goals.get("blue", cfg.max_cycles))
+        red = float(goals.get("red", cfg.restricted_radius))
+        if not (1 <= blue <= cfg.max_cycles) or blue != int(blue):
+            raise ValueError(f"blue's goal is a whole number of steps in [1, max_cycles={cfg.max_cycles}], got {blue}")
+        if not (0 < red <= cfg.screen_radius):
+            raise ValueError(f"red's goal is a radius in (0, screen_radius={cfg.screen_radius}], got {red}")
+        return np.array([blue, red])
+
+    # ------------------------------------------------------------------ step
+    def check_actions(self, actions: np.ndarray) -> np.ndarray:
+        """Validate and clip ``(E, A, 3)`` actions to the action space ``[-1, 1]``."""
+        actions = np.asarray(actions)
+        expected = (self.n_envs, self.n_agents, 3)
+        if actions.shape != expected:
+            raise ValueError(f"actions must have shape {expected} (copies, agents, [force_x, force_y, comm]), "
+                             f"got {actions.shape}")
+        if not np.issubdtype(actions.dtype, np.number):
+            raise ValueError(f"actions must be numeric, got dtype {actions.dtype}")
+        if not np.all(np.isfinite(actions)):
+            bad = np.argwhere(~np.isfinite(actions))[0]
+            raise ValueError(f"actions contain NaN or inf (first at copy {bad[0]}, agent "
+                             f"{self.agents[bad[1]]}, component {bad[2]})")
+        return np.clip(actions, -1.0, 1.0)
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+        """Advance every copy one step. Copies already ended must be reset first (not checked here)."""
+        cfg = self.config
+        a = self.check_actions(actions)
+        active = self.active
+        force = (a[..., 0] + 1j * a[..., 1]) * (self.force_scale * active)
+        force += contact_forces(self.pos, self.size, self.landmarks, self.landmark_sizes,
+                                cfg.contact_force, cfg.contact_margin)
+        integrate(self.pos, self.vel, force, active, self.mass, self.max_speed, cfg.dt, cfg.damping)
+        # Comm claim: [-1, 1] mapped linearly to [0, number of opponents]; disabled drones are silent.
+        self.comm_claim = (a[..., 2] + 1.0) * 0.5 * self.n_opponents[None, :] * active
+        self.t += 1
+        self.ep_length += 1
+
+        rel, dist_sq = self._pairwise(None)
+        overlap = dist_sq < self.pair_size**2
+        np.einsum("eii->ei", overlap)[...] = False
+        # Tag: an active blue overlapping an active red disables the red.
+        nb = self.n_blue
+        tagged = (overlap[:, :nb, nb:] & active[:, :nb, None]).any(axis=1) & active[:, nb:]
+        n_tags = tagged.sum(axis=1)
+        if n_tags.any():
+            active[:, nb:] &= ~tagged
+            red_vel = self.vel[:, nb:]
+            red_vel[tagged] = 0.0
+        collisions_opp = (overlap & ~self.same_team).sum(axis=2)
+        collisions_team = (overlap & self.same_team).sum(axis=2)
+        self.ep_tags += n_tags
+        self.ep_collisions_opp += collisions_opp
+        self.ep_collisions_team += collisions_team
+        self.comm_state = self._comm_state(None, dist_sq)
+
+        radius = np.abs(as_complex(self.pos))
+        outcome = self._outcome(radius)
+        self.outcome = outcome
+        self._achieved = self._achieved_goals(None, outcome, radius)
+        rewards, goal_free = self._rewards(outcome, n_tags)
+        self._obs = self._observe(None, rel, dist_sq)
+        terminated = outcome != NONE
+        info = {
+            "outcome": outcome, "tags": n_tags, "collisions_opponents": collisions_opp,
+            "collisions_teammates": collisions_team, "goal_free_reward": goal_free,
+        }
+        return self._obs, rewards, terminated, info
+
+    def _pairwise(self, rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Relative positions as complex numbers, target minus observer, and squared distances.
+
+        Shapes: returns ``(R, A, A)`` complex128 and ``(R, A, A)`` float64.
+        """
+        z = as_complex(self.pos if rows is None else self.pos[rows])
+        rel = z[:, None, :] - z[:, :, None]
+        return rel, rel.real**2 + rel.imag**2
+
+    def _comm_state(self, rows: np.ndarray | None, dist_sq: np.ndarray) -> np.ndarray:
+        """True number of active opponents inside each active drone's zone, ``(R, A)``."""
+        active = self.active if rows is None else self.active[rows]
+        seen = (dist_sq <= self.vision_sq) & ~self.same_team & active[:, None, :]
+        return seen.sum(axis=2) * active
+
+    def _outcome(self, radius: np.ndarray) -> np.ndarray:
+        """The first of SPEC §1's end conditions that holds, per copy (``(E,)`` codes).
+
+        ``radius``: ``(E, A)`` distances of the drones to the origin.
+        """
+        cfg = self.config
+        nb = self.n_blue
+        red_active = self.active[:, nb:]
+        red_in = (red_active & (radius[:, nb:] <= self.goals[:, 1:2])).any(axis=1)
+        blue_exit = (radius[:, :nb] > cfg.screen_radius).any(axis=1)
+        red_exit = (radius[:, nb:] > cfg.screen_radius).any(axis=1)
+        blue_held = (self.t >= self.goals[:, 0]) | ~red_active.any(axis=1) | (self.t >= cfg.max_cycles)
+        # Later conditions first, so that earlier ones overwrite them: the first that holds decides.
+        outcome = np.where(blue_held, BLUE_WIN, NONE).astype(np.int8)
+        outcome[red_exit] = RED_EXIT
+        outcome[blue_exit] = BLUE_EXIT
+        outcome[red_in] = RED_WIN
+        return outcome
+
+    def _achieved_goals(self, rows: np.ndarray | None, outcome: np.ndarray,
+                        radius: np.ndarray | None = None) -> np.ndarray:
+        """``(R, 2)``: blue's steps held out so far, red's closest active approach to the origin now.
+
+        Blue holds out a step unless that step ends in a red win or an exit; once every red drone is
+        disabled blue has held out for good (``max_cycles``). This makes ``compute_reward`` agree with
+        the episode's real end for every goal the env actually played.
+        """
+        cfg = self.config
+        nb = self.n_blue
+        t = self.t if rows is None else self.t[rows]
+        pos = self.pos if rows is None else self.pos[rows]
+        active = self.active if rows is None else self.active[rows]
+        red_active = active[:, nb:]
+        held = np.where((outcome == RED_WIN) | (outcome == BLUE_EXIT) | (outcome == RED_EXIT), t - 1, t)
+        held = np.where(~red_active.any(axis=1) & (outcome == BLUE_WIN), cfg.max_cycles, held)
+        if radius is None:
+            radius = np.abs(as_complex(pos))
+        closest = np.where(red_active, radius[:, nb:], cfg.far_distance).min(axis=1)
+        return np.stack([held.astype(np.float64), closest], axis=1)
+
+    def goal_reward(self, team_is_blue: np.ndarray, achieved: np.ndarray, desired: np.ndarray) -> np.ndarray:
+        """Reward for meeting a goal: ``big_reward`` for the true goal, ``hindsight_reward`` otherwise.
+
+        Shapes: all inputs ``(B,)``; returns ``(B,)``.
+        """
+        cfg = self.config
+        met = np.where(team_is_blue, achieved >= desired, achieved <= desired)
+        true = np.where(team_is_blue, np.isclose(desired, cfg.max_cycles), np.isclose(desired, cfg.restricted_radius))
+        return met * np.where(true, cfg.big_reward, cfg.hindsight_reward)
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        """Reward of any batch of (possibly relabelled) goals, as the env would have paid it.
+
+        ``reward = goal_reward(team, achieved, desired) + info["goal_free_reward"]`` where the second term
+        (tags, exits, the opponent meeting its goal) does not depend on the team's own goal.
+
+        Args:
+            achieved_goal, desired_goal: ``(B, 1)``, ``(B,)`` or ``(1,)`` goals of drones.
+            info: one info dict, a sequence of ``B`` info dicts (as SB3's HER passes them), or a dict of
+                arrays with keys ``team`` (``"blue"``/``"red"`` per item) and ``goal_free_reward``.
+
+        Returns:
+            ``(B,)`` float32 rewards (a float32 scalar for a single info dict).
+        """
+        achieved = np.asarray(achieved_goal, dtype=np.float64).reshape(-1)
+        desired = np.asarray(desired_goal, dtype=np.float64).reshape(-1)
+        single = isinstance(info, dict) and np.ndim(info.get("team")) == 0
+        if isinstance(info, dict):
+            teams = np.atleast_1d(np.asarray(info["team"]))
+            free = np.atleast_1d(np.asarray(info["goal_free_reward"], dtype=np.float64))
+        else:
+            infos = list(info)
+            try:
+                teams = np.array([i["team"] for i in infos])
+                free = np.array([i["goal_free_reward"] for i in infos], dtype=np.float64)
+            except (KeyError, TypeError) as err:
+                raise ValueError("compute_reward needs infos from this env with 'team' and "
+                                 "'goal_free_reward' keys") from err
+        if not (len(achieved) == len(desired) == len(teams) == len(free)):
+            raise ValueError(f"compute_reward: batch sizes differ: achieved {achieved.shape}, desired "
+                             f"{desired.shape}, {len(teams)} infos")
+        if not np.isin(teams, ("blue", "red")).all():
+            raise ValueError(f"info['team'] must be 'blue' or 'red', got {sorted(set(teams.tolist()))}")
+        reward = (self.goal_reward(teams == "blue", achieved, desired) + free).astype(np.float32)
+        return reward[0] if single else reward
+
+    def _rewards(self, outcome: np.ndarray, n_tags: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Team rewards broadcast to drones ``(E, A)``, and the part that does not depend on own goal."""
+        cfg = self.config
+        true_blue, true_red = (np.abs(self.goals - self._true_goals) < 1e-9).T
+        win_blue = np.where(true_blue, cfg.big_reward, cfg.hindsight_reward) * (outcome == BLUE_WIN)
+        win_red = np.where(true_red, cfg.big_reward, cfg.hindsight_reward) * (outcome == RED_WIN)
+        tag = cfg.tag_reward * n_tags
+        free_blue = tag - win_red - cfg.big_reward * (outcome == BLUE_EXIT)
+        free_red = -tag - win_blue - cfg.big_reward * (outcome == RED_EXIT)
+        goal_free = np.where(self.is_blue[None, :], free_blue[:, None], free_red[:, None])
+        rewards = goal_free + np.where(self.is_blue[None, :], win_blue[:, None], win_red[:, None])
+        return rewards.astype(np.float32), goal_free.astype(np.float32)
+
+    # ------------------------------------------------------------------ observations
+    def _observe(self, rows: np.ndarray | None, rel: np.ndarray, dist_sq: np.ndarray) -> np.ndarray:
+        """Observations ``(R, A, D)`` float32 of copies ``rows`` (see :class:`ObservationLayout`).
+
+        ``rel`` (relative positions) and ``dist_sq`` come from :meth:`_pairwise` for the same rows.
+        """
+        cfg = self.config
+        sel = slice(None) if rows is None else rows
+        pos, vel, active = self.pos[sel], self.vel[sel], self.active[sel]
+        claim, comm_state, t = self.comm_claim[sel], self.comm_state[sel], self.t[sel]
+        R, A = pos.shape[:2]
+        status = active.astype(np.float32)
+
+        # Every (observer, target) pair, feature-major: (R, feature, i * A + j), plus one zero column
+        # that empty slots point to. Feature-major keeps every mask broadcast on a long contiguous
+        # axis (a trailing axis of 6 makes numpy's broadcasting several times slower).
+        AA = A * A
+        other = np.empty((R, OTHER_FEATURES, AA + 1), dtype=np.float32)
+        other[:, :, AA] = 0.0
+        pairs = other[:, :, :AA]
+        pairs[:, 0] = rel.real.reshape(R, AA)
+        pairs[:, 1] = rel.imag.reshape(R, AA)
+        zv = as_complex(vel)
+        rel_vel = (zv[:, None, :] - zv[:, :, None]).reshape(R, AA)
+        pairs[:, 2] = rel_vel.real
+        pairs[:, 3] = rel_vel.imag
+        pairs[:, 4] = np.broadcast_to(status[:, None, :], (R, A, A)).reshape(R, AA)
+        pairs[:, 5] = (claim[:, None, :] * self.same_team).reshape(R, AA)  # nobody hears the other team
+        outside = (dist_sq > self.vision_sq).reshape(R, 1, AA)
+        if self._use_noise:
+            noise = self.rng.normal((OTHER_FEATURES, AA), rows)
+            noise *= self._noise_scale  # zero std on status and on cross-team comm
+            noise *= outside
+            pairs += noise
+        # Red has no radar: blue drones beyond red's own drone zone are unseen (all zeros).
+        pairs *= ~(self.red_sees_blue.reshape(1, 1, AA) & outside)
+
+        head = np.empty((R, A, self.layout.own.stop), dtype=np.float32)
+        head[..., 0] = (t / cfg.max_cycles)[:, None]
+        if self.n_landmarks:
+            head[..., self.layout.landmarks] = self.landmarks[sel].reshape(R, 1, -1)
+        own = head[..., self.layout.own]
+        own[..., 0:2] = pos
+        own[..., 2:4] = vel
+        own[..., 4] = status
+        own[..., 5] = comm_state
+        slots = other[:, :, self._slot_flat].reshape(R, OTHER_FEATURES, A, -1).transpose(0, 2, 3, 1)
+        return np.concatenate([head, slots.reshape(R, A, -1)], axis=2)
+
+    def episode_stats(self, rows: np.ndarray) -> list[dict[str, dict[str, Any]]]:
+        """The study's metrics of the episodes just ended in copies ``rows``, per team.
+
+        Returns one ``{"blue": {...}, "red": {...}}`` per row with ``win``, ``exit`` (this team left the
+        screen), ``outcome``, ``tags``, ``length`` and the per-drone means ``collisions_opponents`` and
+        ``collisions_teammates`` (overlap counts summed over the episode's steps).
+        """
+        nb = self.n_blue
+        rows = np.asarray(rows, dtype=np.int64)
+        opp, team = self.ep_collisions_opp[rows], self.ep_collisions_team[rows]
+        columns = {
+            "outcome": [OUTCOMES[o] for o in self.outcome[rows].tolist()],
+            "tags": self.ep_tags[rows].tolist(), "length": self.ep_length[rows].tolist(),
+            "blue_opp": opp[:, :nb].mean(axis=1).tolist(), "red_opp": opp[:, nb:].mean(axis=1).tolist(),
+            "blue_team": team[:, :nb].mean(axis=1).tolist(), "red_team": team[:, nb:].mean(axis=1).tolist(),
+        }
+        out = []
+        for k in range(len(rows)):  # only copies whose episode ended, not every step
+            outcome, tags, length = columns["outcome"][k], columns["tags"][k], columns["length"][k]
+            out.append({
+                team_name: {
+                    "win": outcome == f"{team_name}_win", "exit": outcome == f"{team_name}_exit",
+                    "outcome": outcome, "tags": tags, "length": length,
+                    "collisions_opponents": columns[f"{team_name}_opp"][k],
+                    "collisions_teammates": columns[f"{team_name}_team"][k],
+                } for team_name in ("blue", "red")
+            })
+        return out
+
+    @property
+    def observations(self) -> np.ndarray:
+        """The latest observations ``(E, A, D)``."""
+        return self._obs
+
+    @property
+    def achieved_goals(self) -> np.ndarray:
+        """``(E, 2)``: (blue steps held, red closest radius) after the latest step or reset."""
+        return self._achieved
+
+    def goal_observations(self, obs: np.ndarray, rows: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Goal-mode observation dict per drone: ``observation (R, A, D)``, goals ``(R, A, 1)``."""
+        sel = slice(None) if rows is None else rows
+        pick = np.where(self.is_blue, 0, 1)
+        return {
+            "observation": obs,
+            "achieved_goal": self._achieved[sel][:, pick, None].astype(np.float32),
+            "desired_goal": self.goals[sel][:, pick, None].astype(np.float32),
+        }
+
+    def state(self) -> np.ndarray:
+        """Exact global state ``(E, 1 + 2L + 7A)``: time, landmarks, pos, vel, status, claims, comm states."""
+        E = self.n_envs
+        return np.concatenate([
+            (self.t / self.config.max_cycles)[:, None], self.landmarks.reshape(E, -1), self.pos.reshape(E, -1),
+            self.vel.reshape(E, -1), self.active.astype(np.float64), self.comm_claim, self.comm_state,
+        ], axis=1).astype(np.float32)

@@ -1,0 +1,236 @@
+"""Area defence and tag: blue drones guard a restricted zone against red drones (SPEC.md §1).
+
+This is the PettingZoo front end of the batched game core (:class:`~sb3_marl_gnn.envs.core.DefenceCore`
+with one copy). The vectorised SB3 env (:func:`sb3_marl_gnn.make_defence_vec_env`) runs the same core
+with many copies, so both give identical trajectories for the same seed.
+
+| Import             | ``from sb3_marl_gnn.envs import defence_v0``                                 |
+|--------------------|------------------------------------------------------------------------------|
+| Actions            | Continuous                                                                   |
+| Parallel API       | Yes (``parallel_env()``; ``env()`` is the AEC version, ``raw_env`` the class)|
+| Agents             | ``blue_0 … blue_{x-1}, red_0 … red_{y-1}`` (x = n_blue, y = n_red, >= 1)     |
+| Action shape       | ``(3,)``: force_x, force_y, comm                                             |
+| Action values      | ``Box(-1, 1)``; out-of-range values are clipped, NaN is an error             |
+| Observation shape  | ``(1 + 2 L + 12 M,)``, ``M = max(x, y)``, ``L = n_landmarks``                |
+| Observation values | ``(-inf, inf)`` float32                                                      |
+| State shape        | ``(1 + 2 L + 7 (x + y),)`` (exact, for centralised critics / debugging)      |
+
+Observation layout (the same length for both teams; unused slots are zeros):
+
+| index range                    | field                                                               |
+|--------------------------------|---------------------------------------------------------------------|
+| ``[0]``                        | time elapsed / ``max_cycles``                                       |
+| ``[1, 1 + 2L)``                | landmark positions (x, y) relative to the origin                    |
+| ``[1 + 2L, 7 + 2L)``           | own position (2), velocity (2), status (1 active, 0 disabled), comm state |
+| next ``6 (M - 1)``             | teammate slots: rel. position (2), rel. velocity (2), status, comm value it sent |
+| next ``6 M``                   | opponent slots: rel. position (2), rel. velocity (2), status, 0     |
+
+The comm state is the true number of active opponents inside the drone's own zone.
+Relative values are target minus observer. Inside the observer's drone zone (``drone_radius``) they
+are exact; outside, teammates (and, for blue, opponents seen by radar) carry Gaussian noise
+(``radar_pos_noise``, ``radar_vel_noise``, ``comm_noise`` on the heard comm value). Red has no radar:
+blue drones outside a red drone's zone are all zeros. Nobody hears the other team's comm. The comm
+action ``a[2]`` is mapped linearly from ``[-1, 1]`` to ``[0, number of opponents]``.
+
+Outcomes (every agent terminates together; the first that holds decides):
+
+| outcome     | condition                                              | blue   | red    |
+|-------------|--------------------------------------------------------|--------|--------|
+| red_win     | an active red drone is inside the restricted zone      | -10    | +10    |
+| blue_exit   | a blue drone leaves the screen (``|p| > 1``)           | -10    | 0      |
+| red_exit    | a red drone leaves the screen                          | 0      | -10    |
+| blue_win    | ``max_cycles`` steps pass, or every red is disabled    | +10    | -10    |
+
+Each tag (an active blue overlapping an active red disables the red) pays ``+tag_reward`` to blue
+and ``-tag_reward`` to red on the step it happens. Reaching ``max_cycles`` is a termination (blue's
+win), not a truncation: elapsed time is part of the observation.
+
+Arguments: ``parallel_env(n_blue=3, n_red=3, n_landmarks=0, max_cycles=30, render_mode=None,
+goal_conditioned=False, **params)``; ``params`` are the other fields of
+:class:`~sb3_marl_gnn.envs.config.DefenceConfig` (unknown names raise ``ValueError`` listing them).
+
+``reset(seed=None, options=None)`` options: ``positions`` / ``velocities`` (dict agent -> (x, y), or an
+``(n_agents, 2)`` array), ``landmarks`` (``(n_landmarks, 2)``), ``active`` (dict agent -> bool) to
+place a constructed situation, and ``goals`` (``{"blue": steps, "red": radius}``) in goal mode.
+
+Goal mode (``goal_conditioned=True``): each observation is a ``Dict`` with ``observation``,
+``achieved_goal`` and ``desired_goal`` (shape ``(1,)``). Blue's goal is a number of steps to hold out
+(achieved: steps held so far), red's a radius to reach (achieved: the closest active red drone's
+distance to the origin). The episode ends when a team meets its goal; the true goals (``max_cycles``,
+``restricted_radius``) pay ``big_reward``, other goals ``hindsight_reward``.
+``compute_reward(achieved_goal, desired_goal, info)`` recomputes the reward for relabelled goals.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from .config import DefenceConfig
+from .core import OUTCOMES, DefenceCore
+
+RENDER_MODES = ("human", "rgb_array")
+
+
+def observation_space_for(core: DefenceCore) -> spaces.Space:
+    """The per-drone observation space (identical for every drone)."""
+    box = spaces.Box(-np.inf, np.inf, shape=(core.obs_dim,), dtype=np.float32)
+    if not core.config.goal_conditioned:
+        return box
+    goal = spaces.Box(-np.inf, np.inf, shape=(1,), dtype=np.float32)
+    return spaces.Dict({"observation": box, "achieved_goal": goal, "desired_goal": goal})
+
+
+def action_space() -> spaces.Box:
+    """A drone's action space: ``(force_x, force_y, comm)`` in ``[-1, 1]``."""
+    return spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+
+
+class DefenceParallelEnv(ParallelEnv):
+    """The area-defence game as a PettingZoo ``ParallelEnv`` (see the module docstring)."""
+
+    metadata = {"render_modes": list(RENDER_MODES), "name": "defence_v0", "is_parallelizable": True,
+                "render_fps": 10}
+
+    def __init__(self, n_blue: int = 3, n_red: int = 3, n_landmarks: int = 0, max_cycles: int = 30,
+                 render_mode: str | None = None, goal_conditioned: bool = False, **params: Any) -> None:
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"render_mode must be one of {RENDER_MODES} or None, got {render_mode!r}")
+        self.config = DefenceConfig.from_kwargs(n_blue=n_blue, n_red=n_red, n_landmarks=n_landmarks,
+                                                max_cycles=max_cycles, goal_conditioned=goal_conditioned,
+                                                **params)
+        self.render_mode = render_mode
+        self.core = DefenceCore(self.config, n_envs=1)
+        self.possible_agents = self.config.possible_agents
+        self.agents: list[str] = []
+        # One space object per agent, made once: seeding one agent's space must not touch another's.
+        self.observation_spaces = {a: observation_space_for(self.core) for a in self.possible_agents}
+        self.action_spaces = {a: action_space() for a in self.possible_agents}
+        self.state_space = spaces.Box(-np.inf, np.inf, shape=(self.core.state_dim,), dtype=np.float32)
+        self._renderer = None
+        self._window = None
+        self._seeded = False
+
+    # PettingZoo asks for spaces per agent; every drone has the same ones (cached above).
+    def observation_space(self, agent: str) -> spaces.Space:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Space:
+        return self.action_spaces[agent]
+
+    def _agent_obs(self, obs: np.ndarray) -> dict[str, Any]:
+        """Split ``(1, A, D)`` observations into the per-agent dict."""
+        if self.config.goal_conditioned:
+            goal = self.core.goal_observations(obs)
+            return {a: {k: v[0, i] for k, v in goal.items()} for i, a in enumerate(self.possible_agents)}
+        return {a: obs[0, i] for i, a in enumerate(self.possible_agents)}
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is None and not self._seeded:
+            seed = int(np.random.SeedSequence().generate_state(1)[0])
+        seeds = None if seed is None else [seed]
+        self._seeded = True
+        obs = self.core.reset(seeds=seeds, options=options)
+        self.agents = list(self.possible_agents)
+        infos = {a: {"team": a.split("_")[0]} for a in self.agents}
+        if self.render_mode == "human":
+            self.render()
+        return self._agent_obs(obs), infos
+
+    def step(self, actions: dict[str, Any]):
+        if not self.agents:
+            raise RuntimeError("the episode is over: call reset() before step()")
+        missing = [a for a in self.agents if a not in actions]
+        unknown = [a for a in actions if a not in self.possible_agents]
+        if missing or unknown:
+            raise ValueError(f"step() needs one action per live agent; missing {missing}, unknown {unknown}")
+        joint = np.zeros((1, self.core.n_agents, 3), dtype=np.float64)
+        for i, agent in enumerate(self.possible_agents):
+            a = np.asarray(actions[agent], dtype=np.float64)
+            if a.shape != (3,):
+                raise ValueError(f"action of {agent} must have shape (3,) [force_x, force_y, comm], got {a.shape}")
+            joint[0, i] = a
+        obs, rewards, terminated, info = self.core.step(joint)
+        done = bool(terminated[0])
+        outcome = OUTCOMES[int(info["outcome"][0])]
+        core = self.core
+        rew, term, trunc, infos = {}, {}, {}, {}
+        stats = core.episode_stats(np.array([0]))[0] if done else None
+        for i, agent in enumerate(self.possible_agents):
+            team = "blue" if core.is_blue[i] else "red"
+            rew[agent] = float(rewards[0, i])
+            term[agent] = done
+            trunc[agent] = False
+            item = {
+                "team": team,
+                "collisions_opponents": int(info["collisions_opponents"][0, i]),
+                "collisions_teammates": int(info["collisions_teammates"][0, i]),
+                "comm_state": float(core.comm_state[0, i]),
+                "comm_claim": float(core.comm_claim[0, i]),
+                "goal_free_reward": float(info["goal_free_reward"][0, i]),
+                "tags": int(info["tags"][0]),
+            }
+            if done:
+                item["outcome"] = outcome
+                item["is_success"] = outcome == f"{team}_win"
+                item["episode_team"] = stats[team]
+            infos[agent] = item
+        observations = self._agent_obs(obs)
+        if done:
+            self.agents = []
+        if self.render_mode == "human":
+            self.render()
+        return observations, rew, term, trunc, infos
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        """See :meth:`DefenceCore.compute_reward`."""
+        return self.core.compute_reward(achieved_goal, desired_goal, info)
+
+    def state(self) -> np.ndarray:
+        return self.core.state()[0]
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            import gymnasium
+
+            gymnasium.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        from .render import FrameRenderer, HumanWindow
+
+        if self._renderer is None:
+            self._renderer = FrameRenderer()
+        frame = self._renderer.render(self.core, 0)
+        if self.render_mode == "human":
+            if self._window is None:
+                self._window = HumanWindow(self._renderer.size, self.metadata["render_fps"])
+            self._window.show(frame)
+            return None
+        return frame
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+            self._window = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = self.__dict__.copy()
+        state["_window"] = None  # a pygame window cannot travel; it is reopened on demand
+        state["_renderer"] = None
+        return state
+
+
+raw_env = DefenceParallelEnv
+
+
+def parallel_env(**kwargs: Any) -> DefenceParallelEnv:
+    """The game as a PettingZoo ``ParallelEnv``; keywords as in :class:`DefenceParallelEnv`."""
+    return DefenceParallelEnv(**kwargs)
+
+
+def env(**kwargs: Any):
+    """The game as an order-enforced PettingZoo ``AECEnv`` (agents act in ``possible_agents`` order)."""
+    return parallel_to_aec(DefenceParallelEnv(**kwargs))

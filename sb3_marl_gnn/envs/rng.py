@@ -1,0 +1,109 @@
+"""A counter-based random number generator with one independent stream per env copy.
+
+Why not ``numpy.random.Generator``: the batched core must give each copy exactly the stream that a
+single env seeded with the same seed would see (DESIGN.md contract 3), and draw for all copies with
+one array operation — a list of generators would need a Python loop over copies in every step.
+Here every draw is a pure function of ``(seed[copy], counter[copy], index)``, hashed with the
+SplitMix64 finaliser, so any subset of copies draws at once and a copy's stream does not depend on
+how many other copies exist.
+
+Gaussian noise is the hot path (radar noise for every observer/target pair, every step), so
+``normal`` reads a contiguous block of a fixed table of standard normals at a hashed offset — one hash
+per copy instead of one per number, the trick of evolution-strategies noise tables. The blocks of
+different steps and copies start at independent random offsets; that is ample for sensor noise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_MIX1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX2 = np.uint64(0x94D049BB133111EB)
+_STREAM = np.uint64(0xD1B54A32D192ED03)
+_TWO_PI = 2.0 * np.pi
+_INV_2_32 = 1.0 / 4294967296.0
+_TABLE_SIZE = 1 << 21
+_NOISE_TABLE: np.ndarray | None = None
+
+
+def _noise_table() -> np.ndarray:
+    """The shared table of standard normals (float32, made once, same on every machine)."""
+    global _NOISE_TABLE
+    if _NOISE_TABLE is None:
+        _NOISE_TABLE = np.random.Generator(np.random.PCG64(20211212)).standard_normal(_TABLE_SIZE, np.float32)
+    return _NOISE_TABLE
+
+
+def _mix(z: np.ndarray) -> np.ndarray:
+    """SplitMix64 finaliser, in place on a fresh uint64 array."""
+    z ^= z >> np.uint64(30)
+    z *= _MIX1
+    z ^= z >> np.uint64(27)
+    z *= _MIX2
+    z ^= z >> np.uint64(31)
+    return z
+
+
+def seed_to_key(seed: int) -> np.uint64:
+    """Map any Python int seed to a 64-bit stream key."""
+    return _mix(np.array([int(seed) % (1 << 64)], dtype=np.uint64))[0]
+
+
+class BatchedRandom:
+    """Independent random streams for ``n`` copies.
+
+    Each call draws one *block* per selected copy and advances those copies' counters by one.
+
+    Shapes:
+        - ``uniform(shape, rows)``: ``(len(rows), *shape)`` float64 in ``[0, 1)``
+        - ``normal(shape, rows)``: ``(len(rows), *shape)`` float64, standard normal
+    """
+
+    def __init__(self, n: int) -> None:
+        self.keys = np.zeros(n, dtype=np.uint64)
+        self.counters = np.zeros(n, dtype=np.uint64)
+        self._windows: dict[int, np.ndarray] = {}
+
+    def seed(self, seeds: np.ndarray | list[int], rows: np.ndarray | None = None) -> None:
+        """Restart the streams of ``rows`` (all copies if None) from the given integer seeds."""
+        rows = np.arange(len(self.keys)) if rows is None else np.asarray(rows)
+        self.keys[rows] = [seed_to_key(s) for s in np.asarray(seeds).reshape(-1)]
+        self.counters[rows] = 0
+
+    def _bits(self, n_words: int, rows: np.ndarray | None) -> np.ndarray:
+        """``(len(rows), n_words)`` uint64 random words; advances the rows' counters."""
+        keys = self.keys if rows is None else self.keys[rows]
+        counters = self.counters if rows is None else self.counters[rows]
+        # A distinct 64-bit input per (copy, call, word); SplitMix64 turns it into well-mixed bits.
+        base = keys ^ (counters * _STREAM)
+        z = base[:, None] + (np.arange(1, n_words + 1, dtype=np.uint64) * _GOLDEN)[None, :]
+        if rows is None:
+            self.counters += np.uint64(1)
+        else:
+            self.counters[rows] += np.uint64(1)
+        return _mix(z)
+
+    def uniform(self, shape: tuple[int, ...], rows: np.ndarray | None = None) -> np.ndarray:
+        size = int(np.prod(shape))
+        words = self._bits((size + 1) // 2, rows)
+        # Two 32-bit uniforms per 64-bit word.
+        lo = (words & np.uint64(0xFFFFFFFF)).astype(np.float64)
+        hi = (words >> np.uint64(32)).astype(np.float64)
+        u = np.stack([lo, hi], axis=-1).reshape(len(words), -1)[:, :size] * _INV_2_32
+        return u.reshape((len(words), *shape))
+
+    def normal(self, shape: tuple[int, ...], rows: np.ndarray | None = None) -> np.ndarray:
+        size = int(np.prod(shape))
+        if size > _TABLE_SIZE // 4:
+            raise ValueError(f"normal block of {size} values is too large for the noise table")
+        windows = self._windows.get(size)
+        if windows is None:
+            # Rows of a sliding-window view are contiguous table slices: gathering them copies whole
+            # blocks, far cheaper than an element-wise fancy index.
+            windows = self._windows[size] = np.lib.stride_tricks.sliding_window_view(_noise_table(), size)
+        start = self._bits(1, rows)[:, 0] % np.uint64(len(windows))
+        return windows[start.astype(np.intp)].reshape((len(start), *shape))
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.keys.copy(), self.counters.copy()

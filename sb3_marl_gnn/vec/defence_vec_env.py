@@ -1,0 +1,218 @@
+"""The fast vectorised env: the batched game core behind SB3's ``VecEnv`` interface.
+
+One VecEnv row is one drone; rows are copy-major (DESIGN.md contract 4, :class:`TeamLayout`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
+
+from ..envs.config import DefenceConfig
+from ..envs.core import DefenceCore
+from ..envs.defence_v0 import RENDER_MODES, action_space, observation_space_for
+from .layout import TeamLayout
+
+
+class DefenceVecEnv(VecEnv):
+    """``n_envs`` copies of the area-defence game as one SB3 ``VecEnv`` of ``n_envs * n_agents`` rows.
+
+    Auto-resets a copy when its episode ends. Rows of an ended copy get, in ``infos``:
+    ``terminal_observation`` (the true last observation), ``TimeLimit.truncated`` (always False: the
+    game's time limit is blue's win, a real termination), ``outcome``, ``is_success`` (the row's team
+    won), ``team`` and ``episode_team`` (the team's episode metrics, see
+    :meth:`DefenceCore.episode_stats`). In goal mode every row's info also carries ``team`` and
+    ``goal_free_reward`` on every step, as HER's ``compute_reward`` needs. Per-step collision counts
+    of all rows are in :attr:`last_step` (arrays, no per-row dicts, to keep stepping fast).
+
+    ``seed(s)`` gives copy ``c`` the seed ``s + c`` at the next ``reset()`` — the same trajectory as
+    ``defence_v0.parallel_env().reset(seed=s + c)``. ``get_attr`` / ``set_attr`` / ``env_method`` act on
+    the shared core (one object for all rows), e.g. ``env_method("compute_reward", a, d, infos)``.
+    """
+
+    def __init__(self, n_envs: int = 8, n_blue: int = 3, n_red: int = 3, seed: int | None = None,
+                 render_mode: str | None = None, **env_kwargs: Any) -> None:
+        if render_mode is not None and render_mode not in RENDER_MODES:
+            raise ValueError(f"render_mode must be one of {RENDER_MODES} or None, got {render_mode!r}")
+        self.config = DefenceConfig.from_kwargs(n_blue=n_blue, n_red=n_red, **env_kwargs)
+        self.core = DefenceCore(self.config, n_envs)
+        self.n_copies = self.core.n_envs
+        self.n_agents = self.core.n_agents
+        self.possible_agents = self.config.possible_agents
+        self.team_layout = TeamLayout.copy_major(self.n_copies, {"blue": n_blue, "red": n_red})
+        self.render_mode = render_mode  # read by VecEnv.__init__ through get_attr
+        super().__init__(self.n_copies * self.n_agents, observation_space_for(self.core), action_space())
+        self._goal_mode = self.config.goal_conditioned
+        self._row_team = np.tile(np.where(self.core.is_blue, "blue", "red"), self.n_copies)
+        self._copy_seeds: list[int] | None = None
+        self._reset_options: dict[str, Any] | None = None
+        self._actions: np.ndarray | None = None
+        self._renderer = None
+        self._window = None
+        self.last_step: dict[str, np.ndarray] = {}
+        if seed is not None:
+            self.seed(seed)
+
+    # ------------------------------------------------------------------ seeding and options
+    def seed(self, seed: int | None = None) -> Sequence[None | int]:
+        """Seed copy ``c`` with ``seed + c`` at the next ``reset()``; returns the seed of every row."""
+        if seed is None:
+            seed = int(np.random.SeedSequence().generate_state(1)[0])
+        self._copy_seeds = [int(seed) + c for c in range(self.n_copies)]
+        return [s for s in self._copy_seeds for _ in range(self.n_agents)]
+
+    def set_options(self, options: list[dict] | dict | None = None) -> None:
+        """Reset options (see ``defence_v0``) applied to every copy at the next ``reset()``."""
+        if isinstance(options, list):
+            options = options[0] if options else None
+        self._reset_options = options
+
+    # ------------------------------------------------------------------ VecEnv API
+    def _rows(self, obs: np.ndarray, copies: np.ndarray | None = None) -> np.ndarray | dict[str, np.ndarray]:
+        """``(C, A, D)`` core observations to VecEnv rows ``(C * A, D)`` (a dict in goal mode)."""
+        flat = obs.reshape(-1, obs.shape[-1])
+        if not self._goal_mode:
+            return flat
+        goal = self.core.goal_observations(obs, copies)
+        return {k: v.reshape(-1, v.shape[-1]) for k, v in goal.items()}
+
+    def reset(self) -> np.ndarray | dict[str, np.ndarray]:
+        seeds = self._copy_seeds
+        if seeds is None and not getattr(self, "_ever_seeded", False):
+            seeds = self.seed(None)[:: self.n_agents]
+        self._ever_seeded = True
+        obs = self.core.reset(seeds=seeds, options=self._reset_options)
+        self._copy_seeds = None
+        self.reset_infos = [{"team": t} for t in self._row_team]
+        return self._rows(obs)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs, 3):
+            raise ValueError(f"actions must have shape ({self.num_envs}, 3): one (force_x, force_y, comm) per row "
+                             f"({self.n_copies} copies x {self.n_agents} drones), got {actions.shape}")
+        self._actions = actions
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        core = self.core
+        A = self.n_agents
+        obs, rewards, terminated, info = core.step(self._actions.reshape(self.n_copies, A, 3))
+        self._actions = None
+        self.last_step = info
+        rows_obs = self._rows(obs)
+        dones = np.repeat(terminated, A)
+        if self._goal_mode:
+            free = info["goal_free_reward"].reshape(-1).tolist()
+            infos = [{"team": t, "goal_free_reward": f} for t, f in zip(self._row_team, free)]
+        else:
+            infos = [{} for _ in range(self.num_envs)]
+        ended = np.flatnonzero(terminated)
+        if len(ended):
+            self._finish_episodes(ended, rows_obs, infos)
+            new_obs = core.reset(ended)
+            rows = (ended[:, None] * A + np.arange(A)).reshape(-1)
+            fresh = self._rows(new_obs, ended)
+            if self._goal_mode:
+                for k in rows_obs:
+                    rows_obs[k] = rows_obs[k].copy()
+                    rows_obs[k][rows] = fresh[k]
+            else:
+                rows_obs = rows_obs.copy()
+                rows_obs[rows] = fresh
+        return rows_obs, rewards.reshape(-1), dones, infos
+
+    def _finish_episodes(self, ended: np.ndarray, rows_obs: Any, infos: list[dict]) -> None:
+        """Fill the infos of the rows whose copy just ended (before those copies reset)."""
+        A = self.n_agents
+        stats = self.core.episode_stats(ended)
+        rows = (ended[:, None] * A + np.arange(A)).reshape(-1)
+        if self._goal_mode:
+            gathered = {k: v[rows] for k, v in rows_obs.items()}
+            terminals = [{k: v[n] for k, v in gathered.items()} for n in range(len(rows))]
+        else:
+            terminals = list(rows_obs[rows])  # one gather: each item is its own copy
+        for n, row in enumerate(rows.tolist()):  # only rows of ended copies
+            team = self._row_team[row]
+            team_stats = stats[n // A][team]
+            infos[row] = {
+                **infos[row], "terminal_observation": terminals[n], "TimeLimit.truncated": False,
+                "outcome": team_stats["outcome"], "is_success": team_stats["win"], "team": team,
+                "episode_team": team_stats,
+            }
+
+    def close(self) -> None:
+        if self._window is not None:
+            self._window.close()
+            self._window = None
+
+    # ------------------------------------------------------------------ attributes and methods
+    def _target(self, name: str) -> Any:
+        for obj in (self, self.core, self.config):
+            if hasattr(obj, name):
+                return obj
+        raise AttributeError(f"neither the vec env, its core nor its config has an attribute {name!r}")
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        value = getattr(self._target(attr_name), attr_name)
+        return [value for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """Sets the attribute on the shared core (all rows share one game object)."""
+        if hasattr(self.config, attr_name):
+            raise ValueError(f"{attr_name!r} is a game parameter; build a new env with {attr_name}=... instead")
+        setattr(self.core, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
+                   **method_kwargs: Any) -> list[Any]:
+        method = getattr(self._target(method_name), method_name)
+        return [method(*method_args, **method_kwargs) for _ in self._get_indices(indices)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    # ------------------------------------------------------------------ rendering
+    def _frame(self, copy: int = 0) -> np.ndarray:
+        from ..envs.render import FrameRenderer
+
+        if self._renderer is None:
+            self._renderer = FrameRenderer()
+        return self._renderer.render(self.core, copy)
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        frames = [self._frame(c) for c in range(self.n_copies)]
+        return [frames[r // self.n_agents] for r in range(self.num_envs)]
+
+    def render(self, mode: str | None = None) -> np.ndarray | None:
+        """Copy 0 as an ``(H, W, 3)`` uint8 frame (``rgb_array``) or in a pygame window (``human``)."""
+        mode = mode or self.render_mode or "rgb_array"
+        frame = self._frame(0)
+        if mode == "human":
+            from ..envs.render import HumanWindow
+
+            if self._window is None:
+                self._window = HumanWindow(frame.shape[0], 10)
+            self._window.show(frame)
+            return None
+        if mode != "rgb_array":
+            raise ValueError(f"render mode must be one of {RENDER_MODES}, got {mode!r}")
+        return frame
+
+    @property
+    def single_observation_space(self) -> spaces.Space:
+        return self.observation_space
+
+
+def make_defence_vec_env(n_envs: int = 8, n_blue: int = 3, n_red: int = 3, seed: int | None = None,
+                         **env_kwargs: Any) -> DefenceVecEnv:
+    """``n_envs`` copies of the defence game as an SB3 ``VecEnv`` with ``n_envs * (n_blue + n_red)`` rows.
+
+    ``env_kwargs`` are fields of :class:`~sb3_marl_gnn.envs.config.DefenceConfig` (``max_cycles``,
+    ``n_landmarks``, ``goal_conditioned``, ...) and ``render_mode``.
+    """
+    return DefenceVecEnv(n_envs=n_envs, n_blue=n_blue, n_red=n_red, seed=seed, **env_kwargs)
