@@ -215,6 +215,8 @@ class DefenceCore:
         pair = self._pairwise(rows)
         self.comm_state[rows] = self._comm_state(rows, pair[1])
         self._achieved[rows] = self._achieved_goals(rows, np.full(R, NONE, dtype=np.int8))
+        # A fresh array: observations handed out earlier (views of the old one) must not change.
+        self._obs = self._obs.copy()
         self._obs[rows] = self._observe(rows, *pair)
         return self._obs[rows]
 
@@ -285,7 +287,8 @@ class DefenceCore:
             bad = np.argwhere(~np.isfinite(actions))[0]
             raise ValueError(f"actions contain NaN or inf (first at copy {bad[0]}, agent "
                              f"{self.agents[bad[1]]}, component {bad[2]})")
-        return np.clip(actions, -1.0, 1.0)
+        # float64 whatever came in, so every front end computes bit-identical physics.
+        return np.clip(actions, -1.0, 1.0, dtype=np.float64)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """Advance every copy one step. Copies already ended must be reset first (not checked here)."""

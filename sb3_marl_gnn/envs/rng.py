@@ -105,5 +105,13 @@ class BatchedRandom:
         start = self._bits(1, rows)[:, 0] % np.uint64(len(windows))
         return windows[start.astype(np.intp)].reshape((len(start), *shape))
 
+    def __getstate__(self) -> dict:
+        # The window views alias the shared noise table; pickled, each would expand to gigabytes.
+        return {"keys": self.keys, "counters": self.counters}
+
+    def __setstate__(self, state: dict) -> None:
+        self.keys, self.counters = state["keys"], state["counters"]
+        self._windows = {}
+
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         return self.keys.copy(), self.counters.copy()
