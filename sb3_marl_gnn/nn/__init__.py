@@ -1,0 +1,58 @@
+"""Graph layers and centralised critics (SPEC §2): GATv2, Graph Multiset Transformer pooling, Q/V critics.
+
+Two implementations of the graph layers share one set of parameters: ``impl="dense"`` (default,
+batched ``(batch, n_nodes, features)`` tensors) and ``impl="pyg"`` (PyG's ``GATv2Conv`` on a batched
+complete-graph ``edge_index``). See ``docs/critics.md``.
+"""
+
+from .critics import (
+    CRITICS,
+    GraphEncoder,
+    JointActionHead,
+    MlpQCritic,
+    MlpVCritic,
+    QCritic,
+    VCritic,
+    make_critic,
+)
+from .gatv2 import (
+    IMPLS,
+    DenseGATv2Conv,
+    GATv2Stack,
+    PygGATv2Conv,
+    complete_graph_edge_index,
+    make_gatv2_conv,
+)
+from .gmt import (
+    GMPool,
+    GraphMultiheadAttention,
+    GraphMultisetTransformer,
+    RowwiseFeedForward,
+    SelfAtt,
+    num_seeds,
+)
+from .mlp import MLP
+
+__all__ = [
+    "CRITICS",
+    "IMPLS",
+    "MLP",
+    "DenseGATv2Conv",
+    "GATv2Stack",
+    "GMPool",
+    "GraphEncoder",
+    "GraphMultiheadAttention",
+    "GraphMultisetTransformer",
+    "JointActionHead",
+    "MlpQCritic",
+    "MlpVCritic",
+    "PygGATv2Conv",
+    "QCritic",
+    "RowwiseFeedForward",
+    "SelfAtt",
+    "VCritic",
+    "complete_graph_edge_index",
+    "make_critic",
+    "make_gatv2_conv",
+    "num_seeds",
+]

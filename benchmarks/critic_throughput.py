@@ -1,0 +1,133 @@
+"""Single-thread throughput of the team critics: dense graph layers vs PyG graph layers vs MLP baseline.
+
+Times ``QCritic`` (default study sizes) with ``impl="dense"`` and ``impl="pyg"`` (same weights) and the
+feed-forward ``MlpQCritic``, for batches of team graphs of ``n`` drones, with the game's observation
+size ``1 + 6 + 6 (n - 1) + 6 n``. "forward" runs under ``torch.no_grad()`` (as target-value
+computation does); "forward+backward" is one forward plus ``backward()`` of the summed output, with
+the gradients zeroed in between (as a training step does, less the optimiser).
+
+The three models are timed in turn inside each repetition, so a slow patch of a shared machine hits
+them alike; the table reports the median over repetitions.
+
+Usage::
+
+    python benchmarks/critic_throughput.py                     # the full table (about 5 minutes)
+    python benchmarks/critic_throughput.py --batches 256 --nodes 3 --repeats 3
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+# One thread, set before torch is imported so that OpenMP/MKL pick it up too.
+os.environ["OMP_NUM_THREADS"] = "1"
+os.environ["MKL_NUM_THREADS"] = "1"
+
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+
+import torch  # noqa: E402
+import torch_geometric  # noqa: E402
+
+# Run from a checkout without installing: put the repository root on the path.
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from sb3_marl_gnn.nn import MlpQCritic, QCritic  # noqa: E402
+
+
+def game_obs_dim(n: int) -> int:
+    """Per-drone observation size of the defence game for n-v-n."""
+    return 1 + 6 + 6 * (n - 1) + 6 * n
+
+
+def _timed(fn: Callable[[], None]) -> float:
+    start = time.perf_counter()
+    fn()
+    return (time.perf_counter() - start) * 1e3
+
+
+def bench_case(n: int, batch: int, repeats: int, warmup: int) -> dict[str, tuple[float, float]]:
+    """Median (forward ms, forward+backward ms) per model for one (n, batch)."""
+    obs_dim = game_obs_dim(n)
+    torch.manual_seed(0)
+    models: dict[str, torch.nn.Module] = {
+        "dense": QCritic(obs_dim, 3, n, impl="dense"),
+        "pyg": QCritic(obs_dim, 3, n, impl="pyg"),
+        "mlp": MlpQCritic(obs_dim, 3, n),
+    }
+    models["pyg"].load_state_dict(models["dense"].state_dict())
+    obs = torch.randn(batch, n, obs_dim)
+    actions = torch.rand(batch, n, 3) * 2 - 1
+
+    def forward(model: torch.nn.Module) -> Callable[[], None]:
+        def run() -> None:
+            with torch.no_grad():
+                model(obs, actions)
+
+        return run
+
+    def forward_backward(model: torch.nn.Module) -> Callable[[], None]:
+        def run() -> None:
+            model.zero_grad(set_to_none=True)
+            model(obs, actions).sum().backward()
+
+        return run
+
+    times: dict[str, tuple[list[float], list[float]]] = {name: ([], []) for name in models}
+    for rep in range(warmup + repeats):
+        for name, model in models.items():
+            t_fwd = _timed(forward(model))
+            t_fb = _timed(forward_backward(model))
+            if rep >= warmup:
+                times[name][0].append(t_fwd)
+                times[name][1].append(t_fb)
+    return {name: (statistics.median(f), statistics.median(fb)) for name, (f, fb) in times.items()}
+
+
+def machine_description() -> str:
+    """CPU model, core count and library versions, for the results table."""
+    model = platform.processor() or "unknown CPU"
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    return (
+        f"{model}, {os.cpu_count()} logical cores (1 thread used: torch.get_num_threads() = "
+        f"{torch.get_num_threads()}), torch {torch.__version__}, torch_geometric {torch_geometric.__version__}, "
+        f"Python {platform.python_version()}"
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batches", type=int, nargs="+", default=[256, 1024, 4096])
+    parser.add_argument("--nodes", type=int, nargs="+", default=[2, 3, 8])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--warmup", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+
+    print(machine_description())
+    print()
+    print("| n | batch | model | forward ms | forward+backward ms | dense speed-up vs PyG (fwd / fwd+bwd) |")
+    print("| ---: | ---: | --- | ---: | ---: | ---: |")
+    for n in args.nodes:
+        for batch in args.batches:
+            result = bench_case(n, batch, args.repeats, args.warmup)
+            speed_f = result["pyg"][0] / result["dense"][0]
+            speed_fb = result["pyg"][1] / result["dense"][1]
+            for name, label in (("dense", "QCritic dense"), ("pyg", "QCritic pyg"), ("mlp", "MlpQCritic")):
+                fwd, fb = result[name]
+                extra = f"{speed_f:.2f}x / {speed_fb:.2f}x" if name == "dense" else ""
+                print(f"| {n} | {batch} | {label} | {fwd:.1f} | {fb:.1f} | {extra} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()

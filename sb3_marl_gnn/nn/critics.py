@@ -1,0 +1,454 @@
+r"""Centralised team critics of SPEC §2: graph critics (GATv2 + GMT) and feed-forward baselines.
+
+=================  ==========================================================  =====================
+class              computes                                                    used by
+=================  ==========================================================  =====================
+:class:`QCritic`   :math:`Q(\mathbf{x}, a_1..a_n[, g])` from the team graph     MADDPG, MADDPGv2
+:class:`VCritic`   :math:`V(\mathbf{x}[, g])` from the team graph               MAPPO
+:class:`MlpQCritic`  same as ``QCritic`` on the concatenated team observation  ``MlpCriticPolicy``
+:class:`MlpVCritic`  same as ``VCritic`` on the concatenated team observation  ``MlpCriticPolicy``
+=================  ==========================================================  =====================
+
+Every critic takes team tensors ``obs (*batch, n_nodes, obs_dim)`` (drones in team order), for Q
+critics ``actions (*batch, n_nodes, action_dim)``, and for goal-conditioned critics (``goal_dim > 0``,
+MADDPGv2) the team's desired goal ``goal (*batch, goal_dim)``; it returns ``(*batch, 1)``.
+
+Node features of the graph critics are ``[obs_i ‖ a_i ‖ g]``: the drone's observation, its action
+(Q critics) and the team goal (goal-conditioned critics). The goal goes to every node rather than only
+to the head, so that the attention itself can depend on the goal (UVFA conditions the whole value
+function). An action is ``[force (force_dims) ‖ comm (comm_dims)]``; the Q critics also feed the joint
+force actions and the joint comm actions, in team order, through their own MLPs.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from ._checks import check_goal, check_positive_int, check_same_batch, check_team_tensor
+from .gatv2 import GATv2Stack, check_impl
+from .gmt import GraphMultisetTransformer
+from .mlp import MLP
+
+
+def _require_n_nodes(n_nodes: int | None) -> int:
+    if n_nodes is None:
+        raise ValueError("n_nodes (the number of drones in the team) is required, got None")
+    return check_positive_int("n_nodes", n_nodes)
+
+
+def _check_goal_dim(goal_dim: int) -> int:
+    return check_positive_int("goal_dim", goal_dim, minimum=0)
+
+
+def _node_inputs(obs: Tensor, actions: Tensor | None, goal: Tensor | None) -> Tensor:
+    """Per-node features ``[obs_i ‖ a_i ‖ g]``, shape ``(*batch, n, obs_dim [+ action_dim] [+ goal_dim])``."""
+    parts = [obs]
+    if actions is not None:
+        parts.append(actions)
+    if goal is not None:
+        parts.append(goal.unsqueeze(-2).expand(*obs.shape[:-1], goal.shape[-1]))
+    return torch.cat(parts, dim=-1) if len(parts) > 1 else obs
+
+
+class GraphEncoder(nn.Module):
+    r"""Team graph -> one vector: :class:`~.gatv2.GATv2Stack` then
+    :class:`~.gmt.GraphMultisetTransformer` (SPEC §2 items 1-2).
+
+    Args:
+        node_channels: node feature size.
+        n_nodes: team size (sizes the GMT seeds).
+        gnn_hidden, gnn_layers, gnn_heads: GATv2 width per node, depth, heads.
+        pool_hidden, pool_heads, pool_ratio: GMT width (= output size), heads, :math:`k/n`.
+        impl: ``"dense"`` or ``"pyg"`` graph layers.
+
+    Shapes:
+        - **input:** :math:`(*, n, F_{node})`
+        - **output:** :math:`(*, F_{pool})`
+    """
+
+    def __init__(
+        self,
+        node_channels: int,
+        n_nodes: int,
+        gnn_hidden: int = 128,
+        gnn_layers: int = 3,
+        gnn_heads: int = 1,
+        pool_hidden: int = 128,
+        pool_heads: int = 4,
+        pool_ratio: float = 0.25,
+        impl: str = "dense",
+    ) -> None:
+        super().__init__()
+        self.gnn = GATv2Stack(node_channels, gnn_hidden, gnn_layers, heads=gnn_heads, impl=impl)
+        self.pool = GraphMultisetTransformer(
+            gnn_hidden, pool_hidden, heads=pool_heads, pool_ratio=pool_ratio, n_nodes=n_nodes, impl=impl
+        )
+        self.out_channels = pool_hidden
+
+    def reset_parameters(self) -> None:
+        self.gnn.reset_parameters()
+        self.pool.reset_parameters()
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.pool(self.gnn(x))
+
+
+class JointActionHead(nn.Module):
+    r"""The Q head of SPEC §2 item 3: ``head([state ‖ MLP_f(forces) ‖ MLP_c(comms)]) -> 1``.
+
+    The joint force actions (``n * force_dims`` values, drone by drone) and the joint comm actions
+    (``n * comm_dims`` values) each go through their own MLP (2 layers of 64 in the study); the
+    results are concatenated with the team's state vector and go through the head MLP (2 layers of
+    128 in the study) to one output. With ``comm_dims = 0`` the comm branch is left out.
+
+    Shapes:
+        - **input:** state :math:`(N, F_{state})`, actions :math:`(N, n, F_{force} + F_{comm})`
+        - **output:** :math:`(N, 1)`
+    """
+
+    def __init__(
+        self,
+        state_channels: int,
+        n_nodes: int,
+        force_dims: int = 2,
+        comm_dims: int = 1,
+        action_hidden: int = 64,
+        action_layers: int = 2,
+        head_hidden: int = 128,
+        head_layers: int = 2,
+    ) -> None:
+        super().__init__()
+        self.force_dims = check_positive_int("force_dims", force_dims)
+        self.comm_dims = check_positive_int("comm_dims", comm_dims, minimum=0)
+        self.n_nodes = n_nodes
+        self.force_mlp = MLP(n_nodes * force_dims, [action_hidden] * action_layers)
+        self.comm_mlp = MLP(n_nodes * comm_dims, [action_hidden] * action_layers) if comm_dims else None
+        head_in = state_channels + action_hidden * (2 if comm_dims else 1)
+        self.head = MLP(head_in, [head_hidden] * head_layers, out_channels=1)
+
+    def reset_parameters(self) -> None:
+        for module in (self.force_mlp, self.comm_mlp, self.head):
+            if module is not None:
+                module.reset_parameters()
+
+    def forward(self, state: Tensor, actions: Tensor) -> Tensor:
+        n_batch = actions.shape[0]
+        parts = [state, self.force_mlp(actions[..., : self.force_dims].reshape(n_batch, -1))]
+        if self.comm_mlp is not None:
+            parts.append(self.comm_mlp(actions[..., self.force_dims :].reshape(n_batch, -1)))
+        return self.head(torch.cat(parts, dim=-1))
+
+
+def _check_action_layout(action_dim: int, force_dims: int, comm_dims: int) -> int:
+    check_positive_int("action_dim", action_dim)
+    if action_dim != force_dims + comm_dims:
+        raise ValueError(
+            f"action_dim ({action_dim}) must equal force_dims + comm_dims ({force_dims} + {comm_dims}); "
+            "an action is [force (force_dims) ‖ comm (comm_dims)]"
+        )
+    return action_dim
+
+
+class _TeamCritic(nn.Module):
+    """Input checks and batch flattening shared by the four critics."""
+
+    obs_dim: int
+    n_nodes: int
+    goal_dim: int
+    action_dim: int | None = None
+
+    def _validate(self, obs: Tensor, actions: Tensor | None, goal: Tensor | None) -> torch.Size:
+        batch = check_team_tensor(obs, "obs", self.n_nodes, self.obs_dim)
+        if self.action_dim is not None:
+            if actions is None:
+                expected = tuple(batch) + (self.n_nodes, self.action_dim)
+                raise ValueError(f"actions of shape {expected} are required, got None")
+            check_same_batch(actions, "actions", batch, (self.n_nodes, self.action_dim), "obs")
+        check_goal(goal, self.goal_dim, batch)
+        return batch
+
+    def reset_parameters(self) -> None:
+        """Re-draw every parameter (reproducible under ``torch.manual_seed``)."""
+        for child in self.children():
+            child.reset_parameters()  # type: ignore[operator]
+
+    def extra_repr(self) -> str:
+        fields = [f"obs_dim={self.obs_dim}"]
+        if self.action_dim is not None:
+            fields.append(f"action_dim={self.action_dim}")
+        fields += [f"n_nodes={self.n_nodes}", f"goal_dim={self.goal_dim}"]
+        impl = getattr(self, "impl", None)
+        if impl is not None:
+            fields.append(f"impl={impl!r}")
+        return ", ".join(fields)
+
+
+class QCritic(_TeamCritic):
+    r"""Centralised graph Q critic :math:`Q(\mathbf{x}, a_1, \dots, a_n)` for MADDPG (SPEC §2 items 1-3).
+
+    Node :math:`i` of the team's complete graph has features :math:`[o_i \Vert a_i (\Vert g)]`;
+    3 GATv2 layers (`GATv2 <https://arxiv.org/abs/2105.14491>`_) give node embeddings, the Graph
+    Multiset Transformer (`GMT <https://arxiv.org/abs/2102.11533>`_) pools them into one vector, and
+    :class:`JointActionHead` combines it with the joint force and comm actions into one value.
+    With ``goal_dim > 0`` it is the goal-conditioned critic :math:`Q(\mathbf{x}, a, g)` of MADDPGv2.
+
+    Args:
+        obs_dim: per-drone observation size.
+        action_dim: per-drone action size, ``force_dims + comm_dims`` (3).
+        n_nodes: drones in the team (required; sizes the joint-action MLPs and the GMT seeds).
+        goal_dim: team goal size; 0 = not goal-conditioned.
+        gnn_hidden, gnn_layers, gnn_heads: GATv2 units per node (128), layers (3), heads (1).
+        pool_hidden, pool_heads, pool_ratio: GMT hidden/output size (128), heads (4), ratio (0.25).
+        action_hidden: width of the force and comm MLPs (64).
+        head_hidden: width of the head MLP (128).
+        impl: ``"dense"`` (default, batched tensors) or ``"pyg"`` (PyG GATv2Conv reference); the
+            parameters are the same, so a ``state_dict`` loads into either.
+        force_dims, comm_dims: action layout, ``action[..., :force_dims]`` are forces.
+        action_layers, head_layers: depth of the action MLPs (2) and of the head (2).
+
+    Shapes:
+        - **input:** obs :math:`(*, n, F_{obs})`, actions :math:`(*, n, F_{act})`,
+          goal :math:`(*, F_{goal})` or ``None``
+        - **output:** :math:`(*, 1)`
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int = 3,
+        n_nodes: int | None = None,
+        goal_dim: int = 0,
+        gnn_hidden: int = 128,
+        gnn_layers: int = 3,
+        gnn_heads: int = 1,
+        pool_hidden: int = 128,
+        pool_heads: int = 4,
+        pool_ratio: float = 0.25,
+        action_hidden: int = 64,
+        head_hidden: int = 128,
+        impl: str = "dense",
+        *,
+        force_dims: int = 2,
+        comm_dims: int = 1,
+        action_layers: int = 2,
+        head_layers: int = 2,
+    ) -> None:
+        super().__init__()
+        self.obs_dim = check_positive_int("obs_dim", obs_dim)
+        self.n_nodes = _require_n_nodes(n_nodes)
+        self.goal_dim = _check_goal_dim(goal_dim)
+        self.action_dim = _check_action_layout(action_dim, force_dims, comm_dims)
+        self.impl = check_impl(impl)
+        self.encoder = GraphEncoder(
+            obs_dim + action_dim + goal_dim,
+            self.n_nodes,
+            gnn_hidden=gnn_hidden,
+            gnn_layers=gnn_layers,
+            gnn_heads=gnn_heads,
+            pool_hidden=pool_hidden,
+            pool_heads=pool_heads,
+            pool_ratio=pool_ratio,
+            impl=impl,
+        )
+        self.q_head = JointActionHead(
+            pool_hidden,
+            self.n_nodes,
+            force_dims=force_dims,
+            comm_dims=comm_dims,
+            action_hidden=action_hidden,
+            action_layers=action_layers,
+            head_hidden=head_hidden,
+            head_layers=head_layers,
+        )
+
+    def forward(self, obs: Tensor, actions: Tensor, goal: Tensor | None = None) -> Tensor:
+        """Q values ``(*batch, 1)`` of team observations ``(*batch, n, obs_dim)`` and actions
+        ``(*batch, n, action_dim)`` (and goals ``(*batch, goal_dim)`` when goal-conditioned)."""
+        batch = self._validate(obs, actions, goal)
+        nodes = _node_inputs(obs, actions, goal).reshape(-1, self.n_nodes, self.encoder.gnn.in_channels)
+        state = self.encoder(nodes)
+        q = self.q_head(state, actions.reshape(-1, self.n_nodes, self.action_dim))
+        return q.reshape(*batch, 1)
+
+
+class VCritic(_TeamCritic):
+    r"""Centralised graph value critic :math:`V(\mathbf{x})` for MAPPO (SPEC §2 items 1, 2, 4).
+
+    Node features are the drones' observations (plus the team goal when ``goal_dim > 0``); GATv2
+    (`paper <https://arxiv.org/abs/2105.14491>`_) and GMT (`paper <https://arxiv.org/abs/2102.11533>`_)
+    give one vector per team, and an MLP (``head_layers`` of ``head_hidden``) maps it to one value.
+
+    Args:
+        obs_dim, n_nodes, goal_dim, gnn_*, pool_*, head_hidden, impl: as :class:`QCritic`.
+        head_layers: hidden layers of the value MLP (2).
+
+    Shapes:
+        - **input:** obs :math:`(*, n, F_{obs})`, goal :math:`(*, F_{goal})` or ``None``
+        - **output:** :math:`(*, 1)`
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        n_nodes: int,
+        goal_dim: int = 0,
+        gnn_hidden: int = 128,
+        gnn_layers: int = 3,
+        gnn_heads: int = 1,
+        pool_hidden: int = 128,
+        pool_heads: int = 4,
+        pool_ratio: float = 0.25,
+        head_hidden: int = 128,
+        impl: str = "dense",
+        *,
+        head_layers: int = 2,
+    ) -> None:
+        super().__init__()
+        self.obs_dim = check_positive_int("obs_dim", obs_dim)
+        self.n_nodes = _require_n_nodes(n_nodes)
+        self.goal_dim = _check_goal_dim(goal_dim)
+        self.impl = check_impl(impl)
+        self.encoder = GraphEncoder(
+            obs_dim + goal_dim,
+            self.n_nodes,
+            gnn_hidden=gnn_hidden,
+            gnn_layers=gnn_layers,
+            gnn_heads=gnn_heads,
+            pool_hidden=pool_hidden,
+            pool_heads=pool_heads,
+            pool_ratio=pool_ratio,
+            impl=impl,
+        )
+        self.v_head = MLP(pool_hidden, [head_hidden] * head_layers, out_channels=1)
+
+    def forward(self, obs: Tensor, goal: Tensor | None = None) -> Tensor:
+        """Values ``(*batch, 1)`` of team observations ``(*batch, n, obs_dim)`` (and goals)."""
+        batch = self._validate(obs, None, goal)
+        nodes = _node_inputs(obs, None, goal).reshape(-1, self.n_nodes, self.encoder.gnn.in_channels)
+        return self.v_head(self.encoder(nodes)).reshape(*batch, 1)
+
+
+class MlpQCritic(_TeamCritic):
+    r"""Feed-forward ablation of :class:`QCritic`: no graph, same action branches and head.
+
+    The GATv2 + GMT encoder is replaced by an MLP (``layers`` of ``hidden``, 3 x 128 by default, like
+    the 3 GATv2 layers of 128) on the concatenated team input
+    :math:`[o_1 \Vert a_1 \Vert \cdots \Vert o_n \Vert a_n (\Vert g)]`; its output takes the place of
+    the pooled graph vector in :class:`JointActionHead`. Unlike the graph critic it depends on the
+    order of the drones.
+
+    Args:
+        obs_dim, action_dim, n_nodes, goal_dim, action_hidden, head_hidden, force_dims, comm_dims,
+        action_layers, head_layers: as :class:`QCritic`.
+        hidden, layers: width and depth of the team-input MLP.
+
+    Shapes:
+        - **input:** obs :math:`(*, n, F_{obs})`, actions :math:`(*, n, F_{act})`,
+          goal :math:`(*, F_{goal})` or ``None``
+        - **output:** :math:`(*, 1)`
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_dim: int = 3,
+        n_nodes: int | None = None,
+        goal_dim: int = 0,
+        hidden: int = 128,
+        layers: int = 3,
+        action_hidden: int = 64,
+        head_hidden: int = 128,
+        *,
+        force_dims: int = 2,
+        comm_dims: int = 1,
+        action_layers: int = 2,
+        head_layers: int = 2,
+    ) -> None:
+        super().__init__()
+        self.obs_dim = check_positive_int("obs_dim", obs_dim)
+        self.n_nodes = _require_n_nodes(n_nodes)
+        self.goal_dim = _check_goal_dim(goal_dim)
+        self.action_dim = _check_action_layout(action_dim, force_dims, comm_dims)
+        in_channels = self.n_nodes * (obs_dim + action_dim) + goal_dim
+        self.encoder = MLP(in_channels, [hidden] * check_positive_int("layers", layers))
+        self.q_head = JointActionHead(
+            hidden,
+            self.n_nodes,
+            force_dims=force_dims,
+            comm_dims=comm_dims,
+            action_hidden=action_hidden,
+            action_layers=action_layers,
+            head_hidden=head_hidden,
+            head_layers=head_layers,
+        )
+
+    def forward(self, obs: Tensor, actions: Tensor, goal: Tensor | None = None) -> Tensor:
+        """Q values ``(*batch, 1)``; same inputs as :meth:`QCritic.forward`."""
+        batch = self._validate(obs, actions, goal)
+        flat_actions = actions.reshape(-1, self.n_nodes, self.action_dim)
+        parts = [torch.cat([obs, actions], dim=-1).reshape(flat_actions.shape[0], -1)]
+        if goal is not None:
+            parts.append(goal.reshape(-1, self.goal_dim))
+        state = self.encoder(torch.cat(parts, dim=-1))
+        return self.q_head(state, flat_actions).reshape(*batch, 1)
+
+
+class MlpVCritic(_TeamCritic):
+    r"""Feed-forward ablation of :class:`VCritic`: an MLP on :math:`[o_1 \Vert \cdots \Vert o_n (\Vert g)]`.
+
+    Args:
+        obs_dim, n_nodes, goal_dim, head_hidden, head_layers: as :class:`VCritic`.
+        hidden, layers: width and depth of the team-input MLP (3 x 128).
+
+    Shapes:
+        - **input:** obs :math:`(*, n, F_{obs})`, goal :math:`(*, F_{goal})` or ``None``
+        - **output:** :math:`(*, 1)`
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        n_nodes: int,
+        goal_dim: int = 0,
+        hidden: int = 128,
+        layers: int = 3,
+        head_hidden: int = 128,
+        *,
+        head_layers: int = 2,
+    ) -> None:
+        super().__init__()
+        self.obs_dim = check_positive_int("obs_dim", obs_dim)
+        self.n_nodes = _require_n_nodes(n_nodes)
+        self.goal_dim = _check_goal_dim(goal_dim)
+        self.encoder = MLP(self.n_nodes * obs_dim + goal_dim, [hidden] * check_positive_int("layers", layers))
+        self.v_head = MLP(hidden, [head_hidden] * head_layers, out_channels=1)
+
+    def forward(self, obs: Tensor, goal: Tensor | None = None) -> Tensor:
+        """Values ``(*batch, 1)``; same inputs as :meth:`VCritic.forward`."""
+        batch = self._validate(obs, None, goal)
+        parts = [obs.reshape(-1, self.n_nodes * self.obs_dim)]
+        if goal is not None:
+            parts.append(goal.reshape(-1, self.goal_dim))
+        return self.v_head(self.encoder(torch.cat(parts, dim=-1))).reshape(*batch, 1)
+
+
+CRITICS: dict[str, type[_TeamCritic]] = {
+    "gnn_q": QCritic,
+    "gnn_v": VCritic,
+    "mlp_q": MlpQCritic,
+    "mlp_v": MlpVCritic,
+}
+
+
+def make_critic(kind: str, **kwargs: Any) -> _TeamCritic:
+    """Build a critic by name: ``"gnn_q"``, ``"gnn_v"``, ``"mlp_q"`` or ``"mlp_v"``.
+
+    ``kwargs`` go to the class's constructor (see :data:`CRITICS`), e.g.
+    ``make_critic("gnn_q", obs_dim=37, n_nodes=3, impl="dense")``.
+    """
+    if kind not in CRITICS:
+        raise ValueError(f"unknown critic kind {kind!r}; expected one of {sorted(CRITICS)}")
+    return CRITICS[kind](**kwargs)

@@ -1,0 +1,351 @@
+r"""GATv2 message passing over complete team graphs, in two interchangeable implementations.
+
+A team is a complete graph: every drone is linked to every drone, itself included. Two layers compute
+the same function with the same parameters:
+
+- :class:`DenseGATv2Conv` works on dense ``(*batch, n_nodes, features)`` tensors with no
+  ``edge_index``; every pairwise score is one broadcast add, and aggregation is one batched matmul.
+  It is the default because the team graphs are small and complete.
+- :class:`PygGATv2Conv` *is* a :class:`torch_geometric.nn.GATv2Conv` (``share_weights=False``), fed a
+  complete-graph ``edge_index`` batched with node offsets. It is the reference the dense layer is
+  tested against.
+
+Both store ``lin_l.weight``, ``lin_l.bias``, ``lin_r.weight``, ``lin_r.bias``, ``att`` and ``bias``
+with PyG's shapes, so a ``state_dict`` of one loads into the other.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+from torch_geometric.nn import GATv2Conv
+
+from ._checks import check_node_features, check_positive_int
+
+IMPLS: tuple[str, str] = ("dense", "pyg")
+
+
+def check_impl(impl: str) -> str:
+    """Return ``impl`` if it names an implementation (``"dense"`` or ``"pyg"``), else raise."""
+    if impl not in IMPLS:
+        raise ValueError(f"impl must be one of {IMPLS}, got {impl!r}")
+    return impl
+
+
+def _glorot_(tensor: Tensor) -> None:
+    # Same bound as torch_geometric.nn.inits.glorot (uses the last two dims), so both impls
+    # draw from one distribution.
+    bound = math.sqrt(6.0 / (tensor.size(-2) + tensor.size(-1)))
+    with torch.no_grad():
+        tensor.uniform_(-bound, bound)
+
+
+class _PygLikeLinear(nn.Linear):
+    """``nn.Linear`` initialised like PyG's ``Linear(..., weight_initializer="glorot")``.
+
+    Glorot-uniform weight and a bias uniform in ``±1/sqrt(in_features)``. Keeping PyG's init means the
+    dense layer starts from the same distribution as the GATv2Conv it replaces.
+    """
+
+    def reset_parameters(self) -> None:
+        _glorot_(self.weight)
+        if self.bias is not None:
+            bound = 1.0 / math.sqrt(self.in_features) if self.in_features > 0 else 0.0
+            with torch.no_grad():
+                self.bias.uniform_(-bound, bound)
+
+
+class DenseGATv2Conv(nn.Module):
+    r"""GATv2 layer on dense complete graphs (self-loops included), from `"How Attentive are Graph
+    Attention Networks?" <https://arxiv.org/abs/2105.14491>`_ (Brody et al., 2022).
+
+    For every node :math:`i` of a graph of :math:`n` nodes, with :math:`j` over all :math:`n` nodes:
+
+    .. math::
+        e_{ij} = \mathbf{a}^{\top}\mathrm{LeakyReLU}\left(\mathbf{\Theta}_{r}\mathbf{x}_i
+                 + \mathbf{\Theta}_{l}\mathbf{x}_j\right), \qquad
+        \alpha_{ij} = \mathrm{softmax}_j(e_{ij}), \qquad
+        \mathbf{x}'_i = \sum_{j} \alpha_{ij}\,\mathbf{\Theta}_{l}\mathbf{x}_j + \mathbf{b}
+
+    which is the study's eq. 2.6, :math:`\mathbf{a}^{\top}\mathrm{LeakyReLU}(\mathbf{W}[\mathbf{h}_u
+    \Vert \mathbf{h}_v])` with :math:`\mathbf{W} = [\mathbf{\Theta}_r \Vert \mathbf{\Theta}_l]`: the
+    attention vector comes *after* the non-linearity (dynamic attention). :math:`\Theta_l` is
+    ``lin_l`` (source / neighbour side, also the message), :math:`\Theta_r` is ``lin_r`` (target side),
+    exactly as :class:`torch_geometric.nn.GATv2Conv` with ``share_weights=False``; each head has its
+    own :math:`\mathbf{a}`, and heads are concatenated (``concat=True``) or averaged.
+
+    Args:
+        in_channels: size of each input node feature vector.
+        out_channels: size of each output per head.
+        heads: number of attention heads.
+        concat: concatenate the heads (output ``heads * out_channels``) or average them.
+        negative_slope: LeakyReLU slope for negative inputs.
+        bias: learn an additive output bias.
+
+    Shapes:
+        - **input:** node features :math:`(*, n, F_{in})`, any leading batch dims, :math:`n \geq 1`
+        - **output:** node features :math:`(*, n, H \cdot F_{out})` (or :math:`(*, n, F_{out})` when
+          ``concat=False``)
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        heads: int = 1,
+        concat: bool = True,
+        negative_slope: float = 0.2,
+        bias: bool = True,
+    ) -> None:
+        super().__init__()
+        self.in_channels = check_positive_int("in_channels", in_channels)
+        self.out_channels = check_positive_int("out_channels", out_channels)
+        self.heads = check_positive_int("heads", heads)
+        self.concat = concat
+        self.negative_slope = negative_slope
+        self.lin_l = _PygLikeLinear(in_channels, heads * out_channels, bias=bias)
+        self.lin_r = _PygLikeLinear(in_channels, heads * out_channels, bias=bias)
+        self.att = nn.Parameter(torch.empty(1, heads, out_channels))
+        total_out = heads * out_channels if concat else out_channels
+        if bias:
+            self.bias = nn.Parameter(torch.empty(total_out))
+        else:
+            self.register_parameter("bias", None)
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Re-draw all parameters (same order and distributions as PyG's GATv2Conv)."""
+        self.lin_l.reset_parameters()
+        self.lin_r.reset_parameters()
+        _glorot_(self.att)
+        if self.bias is not None:
+            nn.init.zeros_(self.bias)
+
+    def forward(self, x: Tensor) -> Tensor:
+        """Run one round of attention over the complete graph of each batch entry.
+
+        Args:
+            x: node features, shape ``(*batch, n_nodes, in_channels)``.
+
+        Returns:
+            Node features, shape ``(*batch, n_nodes, heads * out_channels)`` (``out_channels`` when
+            ``concat=False``).
+        """
+        check_node_features(x, self.in_channels)
+        heads, channels = self.heads, self.out_channels
+        # lin_l and lin_r read the same x: one matmul with the stacked weights instead of two.
+        weight = torch.cat([self.lin_l.weight, self.lin_r.weight])
+        bias = None if self.lin_l.bias is None else torch.cat([self.lin_l.bias, self.lin_r.bias])
+        x_l, x_r = F.linear(x, weight, bias).unflatten(-1, (2, heads, channels)).unbind(-3)
+        # x_l: (*, n_j, H, C) neighbour side and message; x_r: (*, n_i, H, C) target side.
+        # All n*n pairs at once by broadcasting: (*, n_i, 1, H, C) + (*, 1, n_j, H, C). The sum is a
+        # fresh tensor nothing else needs, so the LeakyReLU may overwrite it (saves one n*n*H*C buffer;
+        # autograd then differentiates through the output, which needs a positive slope).
+        pair = F.leaky_relu(
+            x_r.unsqueeze(-3) + x_l.unsqueeze(-4), self.negative_slope, inplace=self.negative_slope > 0
+        )
+        score = torch.matmul(pair.flatten(-2), self._att_matrix())  # (*, n_i, n_j, H)
+        alpha = torch.softmax(score, dim=-2)  # normalise over the neighbours j
+        out = torch.einsum("...ijh,...jhc->...ihc", alpha, x_l)  # (*, n_i, H, C)
+        out = out.flatten(-2) if self.concat else out.mean(dim=-2)
+        if self.bias is not None:
+            out = out + self.bias
+        return out
+
+    def _att_matrix(self) -> Tensor:
+        """``att`` as a block-diagonal ``(H * C, H)`` matrix: column ``h`` holds head ``h``'s vector.
+
+        Scoring every pair is then one plain matmul over the flattened ``(H * C)`` features. ATen
+        runs the alternatives (an einsum over heads, or a broadcast batched matmul) as a permute copy
+        or a loop of tiny per-matrix products, which measured slower for the team sizes here.
+        """
+        heads, channels = self.heads, self.out_channels
+        if heads == 1:
+            return self.att.reshape(channels, 1)
+        eye = torch.eye(heads, dtype=self.att.dtype, device=self.att.device)
+        return (self.att.reshape(heads, channels, 1) * eye.unsqueeze(1)).reshape(heads * channels, heads)
+
+    def __repr__(self) -> str:
+        return f"{self.__class__.__name__}({self.in_channels}, {self.out_channels}, heads={self.heads})"
+
+
+def complete_graph_edge_index(
+    n_nodes: int, n_graphs: int, device: torch.device | str | None = None
+) -> Tensor:
+    """``edge_index`` of ``n_graphs`` disjoint complete graphs of ``n_nodes`` nodes, self-loops included.
+
+    Graph ``g`` owns nodes ``g * n_nodes ... (g + 1) * n_nodes - 1`` (the row-major flattening of a
+    ``(n_graphs, n_nodes, F)`` tensor). Edges are grouped by target node.
+
+    Shapes:
+        - **output:** :math:`(2, n_{graphs} \\cdot n_{nodes}^2)`, row 0 = source, row 1 = target
+    """
+    check_positive_int("n_nodes", n_nodes)
+    check_positive_int("n_graphs", n_graphs, minimum=0)
+    local = torch.arange(n_nodes, device=device)
+    src = local.repeat(n_nodes)  # for each target i: every source j
+    dst = local.repeat_interleave(n_nodes)
+    offset = (torch.arange(n_graphs, device=device) * n_nodes).unsqueeze(-1)
+    return torch.stack([(src + offset).reshape(-1), (dst + offset).reshape(-1)])
+
+
+class PygGATv2Conv(GATv2Conv):
+    r"""Reference GATv2 layer: PyG's :class:`~torch_geometric.nn.GATv2Conv` on batched complete graphs.
+
+    Same maths, parameters and ``Shapes:`` as :class:`DenseGATv2Conv` (`paper
+    <https://arxiv.org/abs/2105.14491>`_); the ``(*batch, n, F)`` input is flattened to
+    ``(batch * n, F)`` nodes and message passing runs over :func:`complete_graph_edge_index`.
+    Self-loops are already in that ``edge_index``, so the conv is built with ``add_self_loops=False``
+    (PyG would otherwise remove and re-add them on every call).
+
+    Args:
+        in_channels, out_channels, heads, concat, negative_slope, bias: as :class:`DenseGATv2Conv`.
+
+    Shapes:
+        - **input:** node features :math:`(*, n, F_{in})`, :math:`n \geq 1`
+        - **output:** node features :math:`(*, n, H \cdot F_{out})` (or :math:`(*, n, F_{out})` when
+          ``concat=False``)
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        out_channels: int,
+        heads: int = 1,
+        concat: bool = True,
+        negative_slope: float = 0.2,
+        bias: bool = True,
+    ) -> None:
+        check_positive_int("in_channels", in_channels)
+        check_positive_int("out_channels", out_channels)
+        check_positive_int("heads", heads)
+        super().__init__(
+            in_channels,
+            out_channels,
+            heads=heads,
+            concat=concat,
+            negative_slope=negative_slope,
+            add_self_loops=False,
+            bias=bias,
+            share_weights=False,
+        )
+        # edge_index per (n_nodes, n_graphs, device); rebuilt only when the batch shape changes.
+        self._edge_cache: dict[tuple[int, int, torch.device], Tensor] = {}
+
+    def _edge_index(self, n_nodes: int, n_graphs: int, device: torch.device) -> Tensor:
+        key = (n_nodes, n_graphs, device)
+        edge_index = self._edge_cache.get(key)
+        if edge_index is None:
+            if len(self._edge_cache) >= 8:  # a few batch sizes (rollout, train) in turn; keep it small
+                self._edge_cache.clear()
+            edge_index = complete_graph_edge_index(n_nodes, n_graphs, device)
+            self._edge_cache[key] = edge_index
+        return edge_index
+
+    def forward(self, x: Tensor) -> Tensor:  # type: ignore[override]
+        """Flatten the batch of graphs, run PyG's GATv2Conv, and restore the batch shape.
+
+        Args:
+            x: node features, shape ``(*batch, n_nodes, in_channels)``.
+
+        Returns:
+            Node features, shape ``(*batch, n_nodes, heads * out_channels)``.
+        """
+        check_node_features(x, self.in_channels)
+        n_nodes = x.shape[-2]
+        flat = x.reshape(-1, n_nodes, x.shape[-1])
+        edge_index = self._edge_index(n_nodes, flat.shape[0], x.device)
+        out = super().forward(flat.reshape(-1, x.shape[-1]), edge_index)
+        return out.reshape(*x.shape[:-1], out.shape[-1])
+
+
+GATv2Layer = DenseGATv2Conv | PygGATv2Conv
+
+
+def make_gatv2_conv(
+    impl: str,
+    in_channels: int,
+    out_channels: int,
+    heads: int = 1,
+    concat: bool = True,
+    negative_slope: float = 0.2,
+    bias: bool = True,
+) -> DenseGATv2Conv | PygGATv2Conv:
+    """Build a GATv2 layer of the given implementation (``"dense"`` or ``"pyg"``)."""
+    cls = DenseGATv2Conv if check_impl(impl) == "dense" else PygGATv2Conv
+    return cls(
+        in_channels, out_channels, heads=heads, concat=concat, negative_slope=negative_slope, bias=bias
+    )
+
+
+class GATv2Stack(nn.Module):
+    r"""``num_layers`` GATv2 layers over each team's complete graph, ReLU between layers.
+
+    The study's critic uses 3 layers, 1 head, 128 units per node. The activation goes *between* layers
+    (not after the last), as PyG's ``BasicGNN`` models do, so the node embeddings handed to the pooling
+    are not clipped at zero. With ``heads > 1`` the heads are concatenated, so ``hidden_channels`` is
+    the total width per node and must be divisible by ``heads``.
+
+    Args:
+        in_channels: node feature size.
+        hidden_channels: output size per node of every layer (all heads together).
+        num_layers: number of message-passing rounds.
+        heads: attention heads per layer.
+        negative_slope: LeakyReLU slope inside the attention scores.
+        impl: ``"dense"`` (:class:`DenseGATv2Conv`, default) or ``"pyg"`` (:class:`PygGATv2Conv`).
+
+    Shapes:
+        - **input:** :math:`(*, n, F_{in})`
+        - **output:** :math:`(*, n, F_{hidden})`
+    """
+
+    def __init__(
+        self,
+        in_channels: int,
+        hidden_channels: int = 128,
+        num_layers: int = 3,
+        heads: int = 1,
+        negative_slope: float = 0.2,
+        impl: str = "dense",
+    ) -> None:
+        super().__init__()
+        check_positive_int("in_channels", in_channels)
+        check_positive_int("hidden_channels", hidden_channels)
+        check_positive_int("num_layers", num_layers)
+        check_positive_int("heads", heads)
+        if hidden_channels % heads != 0:
+            raise ValueError(
+                f"hidden_channels ({hidden_channels}) must be divisible by heads ({heads}): heads are "
+                "concatenated into hidden_channels units per node"
+            )
+        self.in_channels = in_channels
+        self.hidden_channels = hidden_channels
+        self.num_layers = num_layers
+        self.heads = heads
+        self.impl = check_impl(impl)
+        sizes = [in_channels] + [hidden_channels] * num_layers
+        per_head = hidden_channels // heads
+        self.convs = nn.ModuleList(
+            make_gatv2_conv(impl, sizes[i], per_head, heads=heads, negative_slope=negative_slope)
+            for i in range(num_layers)
+        )
+
+    def reset_parameters(self) -> None:
+        """Re-draw the parameters of every layer."""
+        for conv in self.convs:
+            conv.reset_parameters()
+
+    def forward(self, x: Tensor) -> Tensor:
+        """Node features ``(*batch, n, in_channels)`` -> node embeddings ``(*batch, n, hidden_channels)``."""
+        check_node_features(x, self.in_channels)
+        for i, conv in enumerate(self.convs):
+            x = conv(x)
+            if i < self.num_layers - 1:
+                x = F.relu(x)
+        return x
+
+    def extra_repr(self) -> str:
+        return f"impl={self.impl!r}"
