@@ -1,0 +1,6 @@
+"""MADDPG with centralised team critics."""
+
+from .algo import MADDPG
+from .policies import GnnCriticPolicy, MlpCriticPolicy
+
+__all__ = ["MADDPG", "GnnCriticPolicy", "MlpCriticPolicy"]

@@ -1,0 +1,185 @@
+"""Team policies shared by the multi-agent algorithms: decentralised MLP actors, one centralised
+critic per team, their target copies and optimisers, behind SB3's ``BasePolicy`` interface.
+
+A VecEnv row is one drone (DESIGN.md contract 4): row ``r`` is drone ``r % n_agents`` of its copy,
+agents ordered all blue then all red, so a policy needs only the team sizes to route rows.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+
+from ..nn import MLP, MlpQCritic, QCritic
+
+CRITIC_KINDS = {"gnn": QCritic, "mlp": MlpQCritic}
+
+
+class Actor(nn.Module):
+    """Deterministic actor: an MLP (3 x 128 by default) on the drone's own observation, tanh output.
+
+    Shapes: ``(*, obs_dim)`` -> ``(*, action_dim)`` in ``[-1, 1]``.
+    """
+
+    def __init__(self, obs_dim: int, action_dim: int, net_arch: tuple[int, ...] = (128, 128, 128)) -> None:
+        super().__init__()
+        self.net = MLP(obs_dim, list(net_arch), action_dim)
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        return th.tanh(self.net(obs))
+
+
+class TeamActors(nn.Module):
+    """The actors of one team: one shared actor (parameter sharing) or one per drone.
+
+    Shapes: ``forward(obs)``: ``(*, n, obs_dim)`` -> ``(*, n, action_dim)``;
+    ``act(obs, drone)``: ``(N, obs_dim)``, ``(N,)`` drone index in the team -> ``(N, action_dim)``.
+    """
+
+    def __init__(self, n_drones: int, obs_dim: int, action_dim: int, share_parameters: bool,
+                 net_arch: tuple[int, ...]) -> None:
+        super().__init__()
+        self.n_drones = n_drones
+        self.share_parameters = share_parameters
+        n_actors = 1 if share_parameters else n_drones
+        self.actors = nn.ModuleList(Actor(obs_dim, action_dim, net_arch) for _ in range(n_actors))
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        if self.share_parameters:
+            return self.actors[0](obs)
+        # One small MLP per drone; drones in a team are few, so a loop over actors is cheap here.
+        return th.stack([actor(obs[..., i, :]) for i, actor in enumerate(self.actors)], dim=-2)
+
+    def act(self, obs: th.Tensor, drone: th.Tensor) -> th.Tensor:
+        if self.share_parameters:
+            return self.actors[0](obs)
+        out = obs.new_empty((obs.shape[0], self.actors[0].net.out_channels))
+        for i, actor in enumerate(self.actors):
+            mask = drone == i
+            if mask.any():
+                out[mask] = actor(obs[mask])
+        return out
+
+
+class TeamPolicy(nn.Module):
+    """Actors, centralised Q critic and their targets for one team, with the two optimisers.
+
+    The critic sees the team's complete graph: every drone's observation and action.
+    """
+
+    def __init__(self, n_drones: int, obs_dim: int, action_dim: int, share_parameters: bool,
+                 net_arch: tuple[int, ...], critic: str, critic_kwargs: dict[str, Any]) -> None:
+        super().__init__()
+        self.n_drones = n_drones
+        self.actors = TeamActors(n_drones, obs_dim, action_dim, share_parameters, net_arch)
+        self.critic = CRITIC_KINDS[critic](obs_dim=obs_dim, action_dim=action_dim, n_nodes=n_drones,
+                                           **critic_kwargs)
+        self.actors_target = copy.deepcopy(self.actors)
+        self.critic_target = copy.deepcopy(self.critic)
+        for module in (self.actors_target, self.critic_target):
+            module.requires_grad_(False)
+        self.actor_optimizer: th.optim.Optimizer | None = None
+        self.critic_optimizer: th.optim.Optimizer | None = None
+
+
+class MultiTeamPolicy(BasePolicy):
+    """One :class:`TeamPolicy` per learning team, routing VecEnv rows to their team's actors.
+
+    Args:
+        observation_space, action_space: a drone's spaces (every row has the same ones).
+        lr_schedule: learning rate schedule of both optimisers.
+        team_sizes: drones per team in agent order, e.g. ``{"blue": 3, "red": 3}``.
+        learning_teams: the teams this policy holds networks for.
+        share_parameters: one actor per team (True) or one per drone (False).
+        net_arch: hidden sizes of each actor.
+        critic_kwargs: keyword arguments of the critic (sizes, ``impl``), see ``sb3_marl_gnn.nn``.
+        optimizer_class, optimizer_kwargs: optimiser of actors and critics (Adam).
+    """
+
+    critic_kind = "gnn"
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        team_sizes: dict[str, int],
+        learning_teams: tuple[str, ...] = ("blue", "red"),
+        share_parameters: bool = True,
+        net_arch: tuple[int, ...] | list[int] = (128, 128, 128),
+        critic_kwargs: dict[str, Any] | None = None,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__(observation_space, action_space, optimizer_class=optimizer_class,
+                         optimizer_kwargs=optimizer_kwargs, squash_output=False)
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise ValueError(f"this policy needs flat Box observations, got {observation_space}")
+        self.team_sizes = dict(team_sizes)
+        self.learning_teams = tuple(learning_teams)
+        self.share_parameters = share_parameters
+        self.net_arch = tuple(net_arch)
+        self.critic_kwargs = dict(critic_kwargs or {})
+        self.obs_dim = int(observation_space.shape[0])
+        self.action_dim = int(action_space.shape[0])
+        self.n_agents = sum(self.team_sizes.values())
+        # Per agent index: its team and its index inside the team.
+        names, drone = [], []
+        for team, size in self.team_sizes.items():
+            names += [team] * size
+            drone += list(range(size))
+        self.agent_team = np.array(names)
+        self.agent_drone = np.array(drone)
+        self.teams = nn.ModuleDict({
+            team: TeamPolicy(self.team_sizes[team], self.obs_dim, self.action_dim, share_parameters,
+                             self.net_arch, self.critic_kind, self.critic_kwargs)
+            for team in self.learning_teams
+        })
+        for team_policy in self.teams.values():
+            team_policy.actor_optimizer = self.optimizer_class(
+                team_policy.actors.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+            team_policy.critic_optimizer = self.optimizer_class(
+                team_policy.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def optimizer_names(self) -> list[str]:
+        """Attribute paths of every optimiser, for saving (``policy.teams.<team>.<which>_optimizer``)."""
+        return [f"policy.teams.{team}.{kind}_optimizer" for team in self.teams for kind in ("actor", "critic")]
+
+    def team_actions(self, team: str, obs: th.Tensor, drone: th.Tensor) -> th.Tensor:
+        """Deterministic actions ``(N, action_dim)`` of ``team``'s drones ``drone`` ``(N,)`` for obs ``(N, D)``."""
+        return self.teams[team].actors.act(obs, drone)
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        """Actions of all rows ``(N, D) -> (N, action_dim)``; rows of teams without actors get zeros."""
+        n = observation.shape[0]
+        if n % self.n_agents:
+            raise ValueError(f"expected whole games of {self.n_agents} drones (rows copy-major), got {n} rows")
+        agent = np.arange(n) % self.n_agents
+        actions = observation.new_zeros((n, self.action_dim))
+        for team in self.learning_teams:  # at most two teams
+            rows = np.flatnonzero(self.agent_team[agent] == team)
+            drone = th.as_tensor(self.agent_drone[agent[rows]], device=observation.device)
+            actions[rows] = self.team_actions(team, observation[rows], drone)
+        return actions
+
+    def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        return self._predict(obs, deterministic)
+
+
+class GnnCriticPolicy(MultiTeamPolicy):
+    """Team policies whose critics are GATv2 + Graph Multiset Transformer graph critics (SPEC §2)."""
+
+    critic_kind = "gnn"
+
+
+class MlpCriticPolicy(MultiTeamPolicy):
+    """Ablation baseline: centralised critics on the concatenated team observation, no graph."""
+
+    critic_kind = "mlp"
