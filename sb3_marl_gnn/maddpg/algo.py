@@ -176,8 +176,6 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
                     raise ValueError(f"team {team!r} does not learn: pass opponent='heuristic' or a trained model")
                 self._drivers[team] = make_driver(team, self.opponent, config, type(self))
         self._first_rows = {team: set(rows[:, 0].tolist()) for team, rows in layout.rows.items()}
-        self._row_drone = np.concatenate([np.arange(size) for size in layout.team_sizes.values()])
-        self._row_drone = np.tile(self._row_drone, layout.n_copies)
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         if getattr(env, "team_layout", None) is None:
@@ -204,10 +202,11 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
     def _joint_actions(self, obs: np.ndarray, original_obs: np.ndarray | None, explore: bool,
                        random: bool = False) -> np.ndarray:
         """Actions ``(n_rows, 3)``: learning teams from their actors (or uniform while warming up),
-        the other teams from their drivers."""
+        the other teams from their drivers. Rows are whole games, copy-major."""
         n = len(obs)
+        layout, row_drone = self._rows_layout(n)
         actions = np.zeros((n, self.action_space.shape[0]), dtype=np.float32)
-        learn_rows = np.concatenate([self._layout.rows[t].reshape(-1) for t in self.learning_teams])
+        learn_rows = np.concatenate([layout.rows[t].reshape(-1) for t in self.learning_teams])
         if random:
             actions[learn_rows] = np.random.uniform(-1, 1, size=(len(learn_rows), actions.shape[1]))
         else:
@@ -218,10 +217,29 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
                 noise = np.random.normal(0.0, self.exploration_noise_std, size=(len(learn_rows), actions.shape[1]))
                 actions[learn_rows] = np.clip(actions[learn_rows] + noise, -1.0, 1.0)
         raw = obs if original_obs is None else original_obs  # scripted drivers read unnormalised obs
-        for team, driver in self._drivers.items():
-            rows = self._layout.rows[team].reshape(-1)
-            actions[rows] = driver.act(raw[rows], self._row_drone[rows])
+        for team, driver in self._opponent_drivers().items():
+            rows = layout.rows[team].reshape(-1)
+            actions[rows] = driver.act(raw[rows], row_drone[rows])
         return actions
+
+    def _rows_layout(self, n_rows: int) -> tuple[TeamLayout, np.ndarray]:
+        """The copy-major layout of ``n_rows`` rows and each row's drone index within its team (cached)."""
+        n_agents = sum(self._team_sizes.values())
+        copies = n_rows // n_agents
+        cache = self.__dict__.setdefault("_layout_cache", {})
+        if copies not in cache:
+            layout = TeamLayout.copy_major(copies, self._team_sizes)
+            drone = np.tile(np.concatenate([np.arange(s) for s in self._team_sizes.values()]), copies)
+            cache[copies] = (layout, drone)
+        return cache[copies]
+
+    def _opponent_drivers(self) -> dict[str, TeamDriver]:
+        """Drivers of the teams that do not learn (built on first use when the model has no env)."""
+        if not self._drivers and len(self.learning_teams) < len(self._team_sizes):
+            config = DefenceConfig.from_kwargs(**{f"n_{t}": s for t, s in self._team_sizes.items()})
+            self._drivers = {t: make_driver(t, self.opponent, config, type(self))
+                             for t in self._team_sizes if t not in self.learning_teams}
+        return self._drivers
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1,
                        ) -> tuple[np.ndarray, np.ndarray]:
@@ -250,14 +268,6 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
         return self._predict_rows(obs, deterministic), None
 
     def _predict_rows(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
-        copies = len(obs) // sum(self._team_sizes.values())
-        if not hasattr(self, "_layout") or self._layout.n_copies != copies:
-            self._layout = TeamLayout.copy_major(copies, self._team_sizes)
-            self._row_drone = np.tile(np.concatenate([np.arange(s) for s in self._team_sizes.values()]), copies)
-            if not self._drivers and len(self.learning_teams) < len(self._team_sizes):
-                config = DefenceConfig.from_kwargs(**{f"n_{t}": s for t, s in self._team_sizes.items()})
-                self._drivers = {t: make_driver(t, self.opponent, config, type(self))
-                                 for t in self._team_sizes if t not in self.learning_teams}
         self.policy.set_training_mode(False)
         return self._joint_actions(obs, None, explore=not deterministic)
 

@@ -145,3 +145,10 @@ def test_evaluate_teams_scripted_and_model():
     assert res["red"]["episodes"] == 20
     with pytest.raises(ValueError, match="team_layout"):
         evaluate_teams(model, DummyVecEnv([lambda: __import__("gymnasium").make("Pendulum-v1")]))
+
+
+def test_predict_on_other_env_sizes_keeps_training_layout():
+    model, env = small_model(n_envs=2, learning_teams=("blue",))
+    evaluate_teams(model, make_defence_vec_env(n_envs=5, n_blue=1, n_red=1, max_cycles=10), n_episodes=5)
+    model.learn(8 * env.num_envs)  # would index rows of the 5-copy layout if predict had replaced it
+    assert model.num_timesteps == 8 * env.num_envs
