@@ -27,6 +27,7 @@ setup(
         "numpy",
         "pyyaml",
         "pygame",
+        "pillow",
     ],
     extras_require={
         "test": [

@@ -283,7 +283,9 @@ class DefenceCore:
                              f"got {actions.shape}")
         if not np.issubdtype(actions.dtype, np.number):
             raise ValueError(f"actions must be numeric, got dtype {actions.dtype}")
-        if not np.all(np.isfinite(actions)):
+        # One reduction detects NaN/inf (a finite sum can only overflow for absurd, still finite, values;
+        # the exact test below then decides).
+        if not np.isfinite(actions.sum()) and not np.all(np.isfinite(actions)):
             bad = np.argwhere(~np.isfinite(actions))[0]
             raise ValueError(f"actions contain NaN or inf (first at copy {bad[0]}, agent "
                              f"{self.agents[bad[1]]}, component {bad[2]})")
@@ -315,8 +317,8 @@ class DefenceCore:
             active[:, nb:] &= ~tagged
             red_vel = self.vel[:, nb:]
             red_vel[tagged] = 0.0
-        collisions_opp = (overlap & ~self.same_team).sum(axis=2)
         collisions_team = (overlap & self.same_team).sum(axis=2)
+        collisions_opp = overlap.sum(axis=2) - collisions_team
         self.ep_tags += n_tags
         self.ep_collisions_opp += collisions_opp
         self.ep_collisions_team += collisions_team

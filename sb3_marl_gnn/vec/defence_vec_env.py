@@ -66,7 +66,8 @@ class DefenceVecEnv(VecEnv):
         return [s for s in self._copy_seeds for _ in range(self.n_agents)]
 
     def set_options(self, options: list[dict] | dict | None = None) -> None:
-        """Reset options (see ``defence_v0``) applied to every copy at the next ``reset()``."""
+        """Reset options (see ``defence_v0``) applied to every copy at the next ``reset()`` only (auto-resets
+        after an episode ends never use them)."""
         if isinstance(options, list):
             options = options[0] if options else None
         self._reset_options = options
@@ -86,7 +87,9 @@ class DefenceVecEnv(VecEnv):
             seeds = self.seed(None)[:: self.n_agents]
         self._ever_seeded = True
         obs = self.core.reset(seeds=seeds, options=self._reset_options)
+        # As SB3's VecEnvs do: seeds and options apply to the next reset only.
         self._copy_seeds = None
+        self._reset_options = None
         self.reset_infos = [{"team": t} for t in self._row_team]
         return self._rows(obs)
 
@@ -115,16 +118,10 @@ class DefenceVecEnv(VecEnv):
         ended = np.flatnonzero(terminated)
         if len(ended):
             self._finish_episodes(ended, rows_obs, infos)
-            new_obs = core.reset(ended)
-            rows = (ended[:, None] * A + np.arange(A)).reshape(-1)
-            fresh = self._rows(new_obs, ended)
-            if self._goal_mode:
-                for k in rows_obs:
-                    rows_obs[k] = rows_obs[k].copy()
-                    rows_obs[k][rows] = fresh[k]
-            else:
-                rows_obs = rows_obs.copy()
-                rows_obs[rows] = fresh
+            core.reset(ended)
+            # The core's new observation array holds the fresh episodes' first observations in the
+            # ended copies and this step's observations elsewhere.
+            rows_obs = self._rows(core.observations)
         return rows_obs, rewards.reshape(-1), dones, infos
 
     def _finish_episodes(self, ended: np.ndarray, rows_obs: Any, infos: list[dict]) -> None:
@@ -137,14 +134,16 @@ class DefenceVecEnv(VecEnv):
             terminals = [{k: v[n] for k, v in gathered.items()} for n in range(len(rows))]
         else:
             terminals = list(rows_obs[rows])  # one gather: each item is its own copy
+        teams = self._row_team[rows].tolist()
+        row_stats = [stats[n // A][team] for n, team in enumerate(teams)]
+        extra = [infos[row] for row in rows.tolist()] if self._goal_mode else None
         for n, row in enumerate(rows.tolist()):  # only rows of ended copies
-            team = self._row_team[row]
-            team_stats = stats[n // A][team]
-            infos[row] = {
-                **infos[row], "terminal_observation": terminals[n], "TimeLimit.truncated": False,
-                "outcome": team_stats["outcome"], "is_success": team_stats["win"], "team": team,
-                "episode_team": team_stats,
-            }
+            st = row_stats[n]
+            info = {"terminal_observation": terminals[n], "TimeLimit.truncated": False, "outcome": st["outcome"],
+                    "is_success": st["win"], "team": teams[n], "episode_team": st}
+            if extra is not None:
+                info.update(extra[n])
+            infos[row] = info
 
     def close(self) -> None:
         if self._window is not None:

@@ -140,3 +140,12 @@ def test_bad_actions():
         make_defence_vec_env(n_envs=0)
     with pytest.raises(ValueError, match="valid parameters"):
         make_defence_vec_env(n_envs=1, speed=3)
+
+
+def test_options_and_seed_apply_to_the_next_reset_only():
+    env = make_defence_vec_env(n_envs=1, n_blue=1, n_red=1, seed=0)
+    env.set_options({"positions": {"blue_0": (0.05, 0.05)}})
+    env.reset()
+    np.testing.assert_array_equal(env.core.pos[0, 0], (0.05, 0.05))
+    env.reset()
+    assert not np.allclose(env.core.pos[0, 0], (0.05, 0.05))

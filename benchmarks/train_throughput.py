@@ -1,0 +1,104 @@
+"""Training throughput: env-steps/s during ``learn``, one thread, 3v3, 8 copies.
+
+Compares, in one run and on the same vectorised env:
+- MADDPG with ``GnnCriticPolicy`` (graph critics, both teams learning);
+- MADDPG with ``MlpCriticPolicy`` (feed-forward critics);
+- SB3's TD3 with an ``MlpPolicy`` whose actor has the same size (3 x 128), every drone an independent row
+  (the parameter-sharing baseline),
+with the same batch size (128), train frequency (every VecEnv step) and gradient steps (1).
+An env-step is one step of one game copy (8 per VecEnv step).
+
+    python benchmarks/train_throughput.py [--steps 300] [--markdown out.md]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+
+import torch  # noqa: E402
+from stable_baselines3 import TD3  # noqa: E402
+
+from sb3_marl_gnn import MADDPG, make_defence_vec_env  # noqa: E402
+
+N_ENVS, N_BLUE, N_RED = 8, 3, 3
+BATCH, TRAIN_FREQ, GRAD_STEPS = 128, 1, 1
+
+
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def build(kind: str):
+    env = make_defence_vec_env(n_envs=N_ENVS, n_blue=N_BLUE, n_red=N_RED, seed=0)
+    warmup = 2 * BATCH * env.num_envs // N_ENVS  # enough rows for the first batches of either algorithm
+    if kind == "td3":
+        model = TD3("MlpPolicy", env, batch_size=BATCH, train_freq=TRAIN_FREQ, gradient_steps=GRAD_STEPS,
+                    learning_starts=warmup, policy_kwargs={"net_arch": [128, 128, 128]}, seed=0)
+    else:
+        policy = "GnnCriticPolicy" if kind == "maddpg_gnn" else "MlpCriticPolicy"
+        model = MADDPG(policy, env, batch_size=BATCH, train_freq=TRAIN_FREQ, gradient_steps=GRAD_STEPS,
+                       learning_starts=warmup, seed=0)
+    return model, env, warmup
+
+
+def measure(kind: str, vec_steps: int) -> float:
+    """Env-steps per second of ``learn`` once training has started."""
+    model, env, warmup = build(kind)
+    model.learn(warmup + 10 * env.num_envs)  # past warm-up, a few gradient steps done
+    start_steps = model.num_timesteps
+    t0 = time.perf_counter()
+    model.learn(vec_steps * env.num_envs, reset_num_timesteps=False)
+    seconds = time.perf_counter() - t0
+    rows = model.num_timesteps - start_steps
+    return rows / (N_BLUE + N_RED) / seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--steps", type=int, default=300, help="VecEnv steps timed per configuration")
+    parser.add_argument("--markdown", default=None, help="also write the table to this file")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    results = {}
+    for kind in ("td3", "maddpg_gnn", "maddpg_mlp"):
+        results[kind] = measure(kind, args.steps)
+        print(f"{kind}: {results[kind]:.0f} env-steps/s", flush=True)
+    td3 = results["td3"]
+    lines = [
+        f"Machine: {cpu_name()}, {os.cpu_count()} cores, 1 torch thread, torch {torch.__version__}, "
+        f"Python {platform.python_version()}. 3v3, {N_ENVS} copies ({N_ENVS * (N_BLUE + N_RED)} rows), batch "
+        f"{BATCH}, train_freq {TRAIN_FREQ}, gradient_steps {GRAD_STEPS}, {args.steps} VecEnv steps timed.",
+        "",
+        "| algorithm | env-steps/s | vs TD3 |",
+        "|---|---|---|",
+    ]
+    names = {"td3": "SB3 TD3, MlpPolicy 3x128 (shared by all drones)", "maddpg_gnn": "MADDPG, GnnCriticPolicy",
+             "maddpg_mlp": "MADDPG, MlpCriticPolicy"}
+    for kind, value in results.items():
+        lines.append(f"| {names[kind]} | {value:.0f} | {value / td3:.2f}x |")
+    ratio = results["maddpg_gnn"] / td3
+    verdict = "PASS" if ratio >= 0.5 else "FALLS SHORT"
+    lines += ["", f"Target: MADDPG with the graph critic >= 0.5x TD3's throughput: {ratio:.2f}x -> {verdict}"]
+    table = "\n".join(lines)
+    print(table)
+    if args.markdown:
+        with open(args.markdown, "w") as f:
+            f.write(table + "\n")
+
+
+if __name__ == "__main__":
+    main()
