@@ -9,7 +9,7 @@ import numpy as np
 import torch as th
 
 from ..envs.config import DefenceConfig
-from ..envs.heuristics import scripted_actions
+from ..envs.heuristics import passive, scripted_actions
 
 
 class TeamDriver(Protocol):
@@ -29,6 +29,18 @@ class HeuristicDriver:
 
     def act(self, obs: np.ndarray, drone: np.ndarray) -> np.ndarray:
         return scripted_actions(self.team, obs, self.config)
+
+
+class PassiveDriver:
+    """A team that does nothing (zero force, claims no opponents): the easiest opponent."""
+
+    kind = "passive"
+
+    def __init__(self, team: str, config: DefenceConfig) -> None:
+        self.team, self.config = team, config
+
+    def act(self, obs: np.ndarray, drone: np.ndarray) -> np.ndarray:
+        return passive(obs, self.config)
 
 
 class ModelDriver:
@@ -52,16 +64,20 @@ class ModelDriver:
 
 
 def make_driver(team: str, opponent: Any, config: DefenceConfig, model_class: Any) -> TeamDriver:
-    """Build the driver of a non-learning ``team`` from ``"heuristic"``, a model file path or a model."""
+    """Build the driver of a non-learning ``team`` from ``"heuristic"``, ``"passive"``, a model file path,
+    a loaded model, or any object with an ``act(obs, drone)`` method."""
     if isinstance(opponent, str) and opponent == "heuristic":
         return HeuristicDriver(team, config)
+    if isinstance(opponent, str) and opponent == "passive":
+        return PassiveDriver(team, config)
     if isinstance(opponent, (str, pathlib.Path)):
         path = pathlib.Path(opponent)
         if not path.exists() and not path.with_suffix(".zip").exists():
-            raise ValueError(f"opponent {str(opponent)!r} is neither 'heuristic' nor an existing model file")
+            raise ValueError(f"opponent {str(opponent)!r} is neither 'heuristic', 'passive' nor an existing model file")
         return ModelDriver(team, model_class.load(path, device="cpu"))
     if hasattr(opponent, "policy"):
         return ModelDriver(team, opponent)
     if hasattr(opponent, "act"):
         return opponent
-    raise ValueError(f"opponent must be 'heuristic', a saved model's path or a loaded model, got {opponent!r}")
+    raise ValueError(f"opponent must be 'heuristic', 'passive', a saved model's path or a loaded model, "
+                     f"got {opponent!r}")

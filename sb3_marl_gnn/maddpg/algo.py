@@ -49,8 +49,9 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
         exploration_decay: the std decays as ``exploration_std * exp(-exploration_decay * episodes)``,
             episodes counted per env copy (2e-4).
         learning_teams: the teams that learn, ``("blue", "red")`` by default.
-        opponent: drives every team that does not learn: ``"heuristic"`` (the scripted policies), a
-            saved model's path, or a loaded model holding actors for that team.
+        opponent: drives every team that does not learn: ``"heuristic"`` (the scripted policies),
+            ``"passive"`` (a team that does nothing), a saved model's path, or a loaded model holding
+            actors for that team.
         share_parameters: one actor per team (True) or one per drone (False).
         policy_kwargs: extra policy arguments (``net_arch``, ``critic_kwargs``, ...).
         stats_window_size: episodes averaged in the team statistics that are logged.

@@ -152,3 +152,11 @@ def test_predict_on_other_env_sizes_keeps_training_layout():
     evaluate_teams(model, make_defence_vec_env(n_envs=5, n_blue=1, n_red=1, max_cycles=10), n_episodes=5)
     model.learn(8 * env.num_envs)  # would index rows of the 5-copy layout if predict had replaced it
     assert model.num_timesteps == 8 * env.num_envs
+
+
+def test_passive_opponent():
+    model, env = small_model(learning_teams=("red",), opponent="passive")
+    obs = env.reset()
+    blue_rows = env.team_layout.rows["blue"].reshape(-1)
+    actions = model.predict(obs)[0][blue_rows]
+    assert (actions[:, :2] == 0).all() and (actions[:, 2] == -1).all()

@@ -1,0 +1,40 @@
+"""Slow learning checks (``pytest -m slow``): MADDPG actually learns the 1v1 game.
+
+Budgets (timesteps are drone steps; 16 copies of 1v1 = 32 rows per VecEnv step, one gradient step per
+VecEnv step, SPEC §3 defaults otherwise), measured on a 2-core CPU with one torch thread:
+- blue against the scripted red: 80,000 timesteps (2,500 gradient steps), about 2 minutes;
+- red against a passive blue: 96,000 timesteps (3,000 gradient steps), about 2.5 minutes.
+Red against the *scripted* blue is not asserted here: the scripted interceptor wins 94% of 1v1 games
+even against the scripted red, and within budgets that fit CI (tried up to 320,000 timesteps) MADDPG's
+red learns only to leave the screen rather than be tagged (docs/maddpg.md, "Learning check").
+"""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from sb3_marl_gnn import MADDPG, evaluate_teams, make_defence_vec_env
+
+pytestmark = pytest.mark.slow
+
+
+def win_rate_gain(team: str, opponent: str, timesteps: int, seed: int) -> tuple[float, float]:
+    torch.set_num_threads(1)
+    env = make_defence_vec_env(n_envs=16, n_blue=1, n_red=1, seed=seed)
+    model = MADDPG("GnnCriticPolicy", env, learning_teams=(team,), opponent=opponent, seed=seed)
+    eval_env = make_defence_vec_env(n_envs=50, n_blue=1, n_red=1, seed=1000 + seed)
+    before = evaluate_teams(model, eval_env, n_episodes=200)[team]["win_rate"]
+    model.learn(timesteps)
+    after = evaluate_teams(model, eval_env, n_episodes=200)[team]["win_rate"]
+    return before, after
+
+
+def test_blue_learns_to_beat_scripted_red():
+    before, after = win_rate_gain("blue", "heuristic", 80_000, seed=1)
+    assert after >= before + 0.30, (before, after)
+
+
+def test_red_learns_to_beat_passive_blue():
+    before, after = win_rate_gain("red", "passive", 96_000, seed=0)
+    assert after >= before + 0.30, (before, after)
