@@ -7,12 +7,18 @@ computation does); "forward+backward" is one forward plus ``backward()`` of the 
 the gradients zeroed in between (as a training step does, less the optimiser).
 
 The three models are timed in turn inside each repetition, so a slow patch of a shared machine hits
-them alike; the table reports the median over repetitions.
+them alike; the table reports the median over repetitions. Big cases get fewer repetitions
+(``--repeats`` up to 1024 * 9 graph-pairs per batch, 3 up to 65536, then 2), so the full run stays
+around a minute.
+
+A second table times forward+backward of ``QCritic`` (dense) against ``MlpQCritic`` at the shapes
+MADDPG trains with (``--train-batches``, default 128 and 3 * 128 = 384, for the critic loss and the
+actor loss over the three drones), ``--train-nodes`` (3) drones.
 
 Usage::
 
-    python benchmarks/critic_throughput.py                     # the full table (about 5 minutes)
-    python benchmarks/critic_throughput.py --batches 256 --nodes 3 --repeats 3
+    python benchmarks/critic_throughput.py                     # both tables (about a minute)
+    python benchmarks/critic_throughput.py --batches 256 --nodes 3 --repeats 3 --train-batches
 """
 
 from __future__ import annotations
@@ -49,16 +55,28 @@ def _timed(fn: Callable[[], None]) -> float:
     return (time.perf_counter() - start) * 1e3
 
 
-def bench_case(n: int, batch: int, repeats: int, warmup: int) -> dict[str, tuple[float, float]]:
+def repeats_for(n: int, batch: int, repeats: int) -> int:
+    """Fewer timed repetitions for the big cases (the pairwise work grows with batch * n^2)."""
+    work = batch * n * n
+    if work <= 1024 * 9:
+        return repeats
+    return min(repeats, 3) if work <= 65536 else min(repeats, 2)
+
+
+def bench_case(
+    n: int, batch: int, repeats: int, warmup: int, names: tuple[str, ...] = ("dense", "pyg", "mlp")
+) -> dict[str, tuple[float, float]]:
     """Median (forward ms, forward+backward ms) per model for one (n, batch)."""
     obs_dim = game_obs_dim(n)
     torch.manual_seed(0)
-    models: dict[str, torch.nn.Module] = {
-        "dense": QCritic(obs_dim, 3, n, impl="dense"),
-        "pyg": QCritic(obs_dim, 3, n, impl="pyg"),
-        "mlp": MlpQCritic(obs_dim, 3, n),
+    builders: dict[str, Callable[[], torch.nn.Module]] = {
+        "dense": lambda: QCritic(obs_dim, 3, n, impl="dense"),
+        "pyg": lambda: QCritic(obs_dim, 3, n, impl="pyg"),
+        "mlp": lambda: MlpQCritic(obs_dim, 3, n),
     }
-    models["pyg"].load_state_dict(models["dense"].state_dict())
+    models = {name: builders[name]() for name in names}
+    if "pyg" in models and "dense" in models:
+        models["pyg"].load_state_dict(models["dense"].state_dict())
     obs = torch.randn(batch, n, obs_dim)
     actions = torch.rand(batch, n, 3) * 2 - 1
 
@@ -111,8 +129,12 @@ def main() -> None:
     parser.add_argument("--nodes", type=int, nargs="+", default=[2, 3, 8])
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--warmup", type=int, default=1)
+    parser.add_argument("--train-batches", type=int, nargs="*", default=[128, 384])
+    parser.add_argument("--train-nodes", type=int, default=3)
+    parser.add_argument("--train-repeats", type=int, default=20)
     args = parser.parse_args()
     torch.set_num_threads(1)
+    start = time.perf_counter()
 
     print(machine_description())
     print()
@@ -120,13 +142,27 @@ def main() -> None:
     print("| ---: | ---: | --- | ---: | ---: | ---: |")
     for n in args.nodes:
         for batch in args.batches:
-            result = bench_case(n, batch, args.repeats, args.warmup)
+            result = bench_case(n, batch, repeats_for(n, batch, args.repeats), args.warmup)
             speed_f = result["pyg"][0] / result["dense"][0]
             speed_fb = result["pyg"][1] / result["dense"][1]
             for name, label in (("dense", "QCritic dense"), ("pyg", "QCritic pyg"), ("mlp", "MlpQCritic")):
                 fwd, fb = result[name]
                 extra = f"{speed_f:.2f}x / {speed_fb:.2f}x" if name == "dense" else ""
                 print(f"| {n} | {batch} | {label} | {fwd:.1f} | {fb:.1f} | {extra} |", flush=True)
+
+    if args.train_batches:
+        n = args.train_nodes
+        print()
+        print(f"MADDPG training shapes, n = {n}, forward+backward ms (median of {args.train_repeats}):")
+        print()
+        print("| batch | QCritic dense | MlpQCritic | dense / MLP |")
+        print("| ---: | ---: | ---: | ---: |")
+        for batch in args.train_batches:
+            result = bench_case(n, batch, args.train_repeats, max(args.warmup, 2), names=("dense", "mlp"))
+            dense_fb, mlp_fb = result["dense"][1], result["mlp"][1]
+            print(f"| {batch} | {dense_fb:.2f} | {mlp_fb:.2f} | {dense_fb / mlp_fb:.1f}x |", flush=True)
+    print()
+    print(f"(total {time.perf_counter() - start:.0f} s)")
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ with PyG's shapes, so a ``state_dict`` of one loads into the other.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -56,6 +57,68 @@ class _PygLikeLinear(nn.Linear):
             bound = 1.0 / math.sqrt(self.in_features) if self.in_features > 0 else 0.0
             with torch.no_grad():
                 self.bias.uniform_(-bound, bound)
+
+
+class _PairScores(torch.autograd.Function):
+    r"""GATv2 scores of all node pairs, :math:`e_{ijh} = \mathbf{a}_h^{\top}\mathrm{LeakyReLU}(\Theta_r
+    \mathbf{x}_i + \Theta_l \mathbf{x}_j)_h`, with a hand-written backward.
+
+    The pairwise tensor ``(B, n, n, H, C)`` is the one large tensor of the layer; plain autograd walks
+    it about ten times (broadcast add, LeakyReLU, scoring matmul; outer product with ``a``, LeakyReLU
+    backward, the gradient of ``a``, two reductions for the two node sides). Here the forward writes
+    it once (add, in-place LeakyReLU, one score matmul) and the backward reads it once to form
+    :math:`W_{ijhc} = \partial e_{ijh} \cdot \mathrm{LeakyReLU}'(z_{ijhc})`, then reduces ``W`` over
+    ``j`` (:math:`P`) and over ``i`` (:math:`Q`). Everything else follows from the node-sized
+    :math:`P, Q` because :math:`z_{ij} = \mathbf{x}^r_i + \mathbf{x}^l_j`:
+
+    .. math::
+        \partial\mathbf{x}^r_i = \mathbf{a} \odot P_i, \quad
+        \partial\mathbf{x}^l_j = \mathbf{a} \odot Q_j, \quad
+        \partial\mathbf{a} = \textstyle\sum_i \mathbf{x}^r_i \odot P_i + \sum_j \mathbf{x}^l_j \odot Q_j
+
+    (the last one since :math:`\mathrm{LeakyReLU}(z) = \mathrm{LeakyReLU}'(z)\,z`).
+    """
+
+    @staticmethod
+    def forward(  # type: ignore[override]
+        ctx: Any, x_l: Tensor, x_r: Tensor, att: Tensor, negative_slope: float
+    ) -> Tensor:
+        # x_l (B, n_j, H, C) neighbour side, x_r (B, n_i, H, C) target side, att (1, H, C).
+        n_batch, n_nodes, heads, channels = x_l.shape
+        pair = x_r.unsqueeze(2) + x_l.unsqueeze(1)  # (B, n_i, n_j, H, C), a fresh tensor
+        F.leaky_relu_(pair, negative_slope)
+        flat = pair.reshape(-1, heads * channels)
+        if heads == 1:
+            score = torch.mv(flat, att.reshape(channels))
+        else:
+            score = torch.matmul(flat, _block_diagonal(att))  # (B*n*n, H)
+        ctx.negative_slope = negative_slope
+        ctx.save_for_backward(x_l, x_r, att, pair)
+        return score.reshape(n_batch, n_nodes, n_nodes, heads)
+
+    @staticmethod
+    def backward(ctx: Any, grad_score: Tensor) -> tuple[Tensor, Tensor, Tensor, None]:  # type: ignore[override]
+        x_l, x_r, att, pair = ctx.saved_tensors
+        # W = de * LeakyReLU'(z); the activation is saved and LeakyReLU keeps the sign (slope > 0).
+        weighted = torch.ops.aten.leaky_relu_backward(
+            grad_score.unsqueeze(-1).expand_as(pair), pair, ctx.negative_slope, True
+        )
+        p_sum = weighted.sum(2)  # (B, n_i, H, C): over the neighbours j
+        q_sum = weighted.sum(1)  # (B, n_j, H, C): over the targets i
+        grad_att = ((x_r * p_sum).sum((0, 1)) + (x_l * q_sum).sum((0, 1))).unsqueeze(0)
+        return q_sum * att, p_sum * att, grad_att, None
+
+
+def _block_diagonal(att: Tensor) -> Tensor:
+    """``att (1, H, C)`` as a block-diagonal ``(H * C, H)`` matrix: column ``h`` holds head ``h``'s vector.
+
+    Scoring every pair is then one plain matmul over the flattened ``(H * C)`` features. ATen runs
+    the alternatives (an einsum over heads, or a broadcast batched matmul) as a permute copy or a loop
+    of tiny per-matrix products.
+    """
+    heads, channels = att.shape[-2], att.shape[-1]
+    eye = torch.eye(heads, dtype=att.dtype, device=att.device)
+    return (att.reshape(heads, channels, 1) * eye.unsqueeze(1)).reshape(heads * channels, heads)
 
 
 class DenseGATv2Conv(nn.Module):
@@ -136,37 +199,38 @@ class DenseGATv2Conv(nn.Module):
         """
         check_node_features(x, self.in_channels)
         heads, channels = self.heads, self.out_channels
-        # lin_l and lin_r read the same x: one matmul with the stacked weights instead of two.
-        weight = torch.cat([self.lin_l.weight, self.lin_r.weight])
-        bias = None if self.lin_l.bias is None else torch.cat([self.lin_l.bias, self.lin_r.bias])
-        x_l, x_r = F.linear(x, weight, bias).unflatten(-1, (2, heads, channels)).unbind(-3)
-        # x_l: (*, n_j, H, C) neighbour side and message; x_r: (*, n_i, H, C) target side.
-        # All n*n pairs at once by broadcasting: (*, n_i, 1, H, C) + (*, 1, n_j, H, C). The sum is a
-        # fresh tensor nothing else needs, so the LeakyReLU may overwrite it (saves one n*n*H*C buffer;
-        # autograd then differentiates through the output, which needs a positive slope).
-        pair = F.leaky_relu(
-            x_r.unsqueeze(-3) + x_l.unsqueeze(-4), self.negative_slope, inplace=self.negative_slope > 0
-        )
-        score = torch.matmul(pair.flatten(-2), self._att_matrix())  # (*, n_i, n_j, H)
-        alpha = torch.softmax(score, dim=-2)  # normalise over the neighbours j
-        out = torch.einsum("...ijh,...jhc->...ihc", alpha, x_l)  # (*, n_i, H, C)
-        out = out.flatten(-2) if self.concat else out.mean(dim=-2)
+        lead, n_nodes = x.shape[:-2], x.shape[-2]
+        x = x.reshape(-1, n_nodes, self.in_channels)  # (B, n, F): one batch dim for bmm
+        # Two plain linear layers: their outputs are contiguous, so x_l goes to the batched matmul
+        # as it is. (One matmul with the stacked weights measured no faster: the saved call is paid
+        # back by concatenating the weights and copying the x_l half out of the joint output.)
+        x_l = self.lin_l(x)  # (B, n_j, H*C) neighbour side and message
+        x_r = self.lin_r(x)  # (B, n_i, H*C) target side
+        if self.negative_slope > 0:
+            # All n*n pair scores in one pass over the (B, n, n, H, C) tensor (see _PairScores).
+            score = _PairScores.apply(
+                x_l.unflatten(-1, (heads, channels)),
+                x_r.unflatten(-1, (heads, channels)),
+                self.att,
+                self.negative_slope,
+            )
+        else:  # the fused backward reads the sign off the activation, which needs a positive slope
+            pair = F.leaky_relu(x_r.unsqueeze(-2) + x_l.unsqueeze(-3), self.negative_slope)
+            score = torch.matmul(pair, _block_diagonal(self.att))  # (B, n_i, n_j, H)
+        if heads == 1:
+            # One head: softmax over the neighbours j (last axis), then one batched matmul
+            # (B, n_i, n_j) @ (B, n_j, C) that also adds the bias.
+            alpha = torch.softmax(score.squeeze(-1), dim=-1)
+            if self.bias is not None:
+                return torch.baddbmm(self.bias, alpha, x_l).reshape(*lead, n_nodes, channels)
+            out = torch.bmm(alpha, x_l)
+        else:
+            alpha = torch.softmax(score, dim=-2)  # (B, n_i, n_j, H), normalised over the neighbours j
+            out = torch.einsum("bijh,bjhc->bihc", alpha, x_l.unflatten(-1, (heads, channels)))
+            out = out.flatten(-2) if self.concat else out.mean(dim=-2)
         if self.bias is not None:
             out = out + self.bias
-        return out
-
-    def _att_matrix(self) -> Tensor:
-        """``att`` as a block-diagonal ``(H * C, H)`` matrix: column ``h`` holds head ``h``'s vector.
-
-        Scoring every pair is then one plain matmul over the flattened ``(H * C)`` features. ATen
-        runs the alternatives (an einsum over heads, or a broadcast batched matmul) as a permute copy
-        or a loop of tiny per-matrix products, which measured slower for the team sizes here.
-        """
-        heads, channels = self.heads, self.out_channels
-        if heads == 1:
-            return self.att.reshape(channels, 1)
-        eye = torch.eye(heads, dtype=self.att.dtype, device=self.att.device)
-        return (self.att.reshape(heads, channels, 1) * eye.unsqueeze(1)).reshape(heads * channels, heads)
+        return out.reshape(*lead, n_nodes, out.shape[-1])
 
     def __repr__(self) -> str:
         return f"{self.__class__.__name__}({self.in_channels}, {self.out_channels}, heads={self.heads})"

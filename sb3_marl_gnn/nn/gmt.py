@@ -15,16 +15,20 @@ From `"Accurate Learning of Graph Representations with Graph Multiset Pooling"
     \mathrm{GMPool}_1(\mathrm{SelfAtt}(\mathrm{GMPool}_k(\mathbf{H}, \mathbf{A})), \mathbf{A}')
 
 PyG's current ``aggr.GraphMultisetTransformer`` computes keys and values with linear layers; here
-:math:`\mathrm{GNN}_i^K`, :math:`\mathrm{GNN}_i^V` are GATv2 layers with one attention head per GMH
-head (a multi-head GATv2Conv with concatenated heads is exactly :math:`[\mathrm{GNN}_1\Vert\cdots\Vert
-\mathrm{GNN}_h]`). After ``GMPool_k`` the graph is gone; :math:`\mathbf{A}' = \mathbf{I}`, and a GATv2
-layer whose only edges are self-loops reduces to its ``lin_l`` (softmax over one neighbour is 1), so
-``SelfAtt`` and ``GMPool_1`` use linear keys and values, as in the authors' code.
+:math:`\mathrm{GNN}^K`, :math:`\mathrm{GNN}^V` are GATv2 layers over the team graph. As in the GMT
+authors' code (``K, V = self.layer_k(K, edge_index), self.layer_v(K, edge_index)``, then split into
+heads), there is one full-width GNN for the keys and one for the values (single-head GATv2, like the
+message passing), and head :math:`i` uses their :math:`i`-th slice:
+:math:`\mathrm{GNN}_i^K = \mathrm{GNN}^K[:, i\,d/h : (i+1)\,d/h]`. After ``GMPool_k`` the graph is
+gone; :math:`\mathbf{A}' = \mathbf{I}`, and a GATv2 layer whose only edges are self-loops reduces to
+its ``lin_l`` (softmax over one neighbour is 1), so ``SelfAtt`` and ``GMPool_1`` use linear keys and
+values, as in the authors' code.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -63,6 +67,25 @@ class RowwiseFeedForward(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         return torch.relu(self.lin(x))
+
+
+class _ZeroGradFor(torch.autograd.Function):
+    """Identity on ``out``; gives each of ``params`` an all-zero gradient.
+
+    For a branch whose contribution is known to be exactly zero (the scores of a softmax over one
+    key), skipped instead of computed: the parameters still get the zero gradient autograd would
+    have produced.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, out: Tensor, *params: Tensor) -> Tensor:  # type: ignore[override]
+        ctx.param_specs = [(p.shape, p.dtype, p.device) for p in params]
+        return out.view_as(out)
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor | None, ...]:  # type: ignore[override]
+        zeros = (torch.zeros(shape, dtype=dtype, device=device) for shape, dtype, device in ctx.param_specs)
+        return (grad, *zeros)
 
 
 class GraphMultiheadAttention(nn.Module):
@@ -109,9 +132,10 @@ class GraphMultiheadAttention(nn.Module):
         self.layer_k: nn.Module
         self.layer_v: nn.Module
         if graph_kv:
-            # One GATv2 head per attention head: GNN_i^K, GNN_i^V of eq. 2.9, concatenated.
-            self.layer_k = make_gatv2_conv(check_impl(impl), node_channels, dim // heads, heads=heads)
-            self.layer_v = make_gatv2_conv(impl, node_channels, dim // heads, heads=heads)
+            # As the GMT authors' code: one full-width GNN for the keys and one for the values (here
+            # single-head GATv2 layers, like the message passing), split into the attention heads.
+            self.layer_k = make_gatv2_conv(check_impl(impl), node_channels, dim, heads=1)
+            self.layer_v = make_gatv2_conv(impl, node_channels, dim, heads=1)
         else:
             self.layer_k = nn.Linear(node_channels, dim)
             self.layer_v = nn.Linear(node_channels, dim)
@@ -125,13 +149,39 @@ class GraphMultiheadAttention(nn.Module):
         """Attend from ``query`` rows over ``nodes``; see the class ``Shapes:``."""
         check_node_features(nodes, self.node_channels, name="nodes")
         heads, head_dim = self.heads, self.dim // self.heads
-        q = self.fc_q(query).unflatten(-1, (heads, head_dim)).transpose(-2, -3)  # (*, h, m, d/h)
-        k = self.layer_k(nodes).unflatten(-1, (heads, head_dim)).transpose(-2, -3)  # (*, h, n, d/h)
-        v = self.layer_v(nodes).unflatten(-1, (heads, head_dim)).transpose(-2, -3)  # (*, h, n, d/h)
-        # Batched matmuls over (batch, head); a (m, F_q) query broadcasts over the batch.
-        score = torch.matmul(q, k.transpose(-1, -2)) / math.sqrt(head_dim)  # (*, h, m, n)
-        out = torch.matmul(torch.softmax(score, dim=-1), v)  # (*, h, m, d/h)
-        return self.fc_o(out.transpose(-2, -3).flatten(-2))  # (*, m, d)
+        lead, n_nodes = nodes.shape[:-2], nodes.shape[-2]
+        nodes = nodes.reshape(-1, n_nodes, self.node_channels)  # (B, n, F)
+        n_batch, n_query = nodes.shape[0], query.shape[-2]
+        if n_nodes == 1:
+            # One key: the softmax is exactly 1, so every query gets the value, whatever the scores.
+            # SelfAtt and GMPool_1 over k = 1 pooled rows (teams of n <= 4) and one-drone teams hit
+            # this; skipping the queries and keys saves two linear layers and the score ops.
+            out = self.fc_o(self.layer_v(nodes)).expand(n_batch, n_query, self.dim)
+            # The skipped parameters keep the exactly-zero gradient that the full computation gives
+            # them (not None), so optimisers and checks see the same thing as in the general case.
+            out = _ZeroGradFor.apply(out, *self.fc_q.parameters(), *self.layer_k.parameters())
+            return out.reshape(*lead, n_query, self.dim)
+        q = self.fc_q(query) * (1.0 / math.sqrt(head_dim))  # (m, d) shared, or (*, m, d)
+        k = self.layer_k(nodes)  # (B, n, d)
+        v = self.layer_v(nodes)  # (B, n, d)
+        # The sets are tiny (m, n <= a few rows) and the heads narrow, so a (B * h)-batched matmul of
+        # (m, d/h) @ (d/h, n) matrices is a loop of tiny products in ATen; the scores are computed as
+        # one plain matmul (shared queries) or one broadcast product (per-graph queries) instead.
+        if q.dim() == 2:
+            # Shared queries (the seeds): the heads' queries as a block-diagonal (d, h * m) matrix,
+            # column (g, j) holding query j's head-g slice in rows of head g; one (B*n, d) matmul.
+            eye = torch.eye(heads, dtype=q.dtype, device=q.device)
+            q_block = q.reshape(n_query, heads, head_dim).permute(1, 2, 0).unsqueeze(2) * eye.reshape(
+                heads, 1, heads, 1
+            )
+            score = torch.matmul(k, q_block.reshape(self.dim, heads * n_query))  # (B, n, h*m)
+            score = score.reshape(n_batch, n_nodes, heads, n_query).permute(0, 3, 1, 2)  # (B, m, n, h)
+        else:
+            q = q.reshape(n_batch, n_query, 1, heads, head_dim)
+            score = (q * k.reshape(n_batch, 1, n_nodes, heads, head_dim)).sum(-1)  # (B, m, n, h)
+        alpha = torch.softmax(score, dim=-2)  # over the nodes
+        out = (alpha.unsqueeze(-1) * v.reshape(n_batch, 1, n_nodes, heads, head_dim)).sum(-3)  # (B, m, h, d/h)
+        return self.fc_o(out.reshape(*lead, n_query, self.dim))  # (*, m, d)
 
     def extra_repr(self) -> str:
         return f"dim={self.dim}, heads={self.heads}, graph_kv={self.graph_kv}"

@@ -171,3 +171,28 @@ def test_bad_constructor_arguments() -> None:
         GATv2Stack(6, 10, heads=3)
     with pytest.raises(ValueError, match="out_channels must be an int >= 1"):
         DenseGATv2Conv(6, 0)
+
+
+@pytest.mark.parametrize("heads", [1, 3])
+def test_pair_scores_backward_passes_gradcheck(heads: int) -> None:
+    # The hand-written backward of the pairwise scores against finite differences (float64).
+    from sb3_marl_gnn.nn.gatv2 import _PairScores
+
+    x_l = torch.randn(2, 4, heads, 3, dtype=torch.float64, requires_grad=True)
+    x_r = torch.randn(2, 4, heads, 3, dtype=torch.float64, requires_grad=True)
+    att = torch.randn(1, heads, 3, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda a, b, c: _PairScores.apply(a, b, c, 0.2), (x_l, x_r, att))
+
+
+@pytest.mark.parametrize("heads", [1, 2])
+def test_dense_equals_pyg_with_zero_slope(heads: int) -> None:
+    # negative_slope = 0 (plain ReLU) takes the unfused path; still PyG's maths.
+    dense = DenseGATv2Conv(6, 5, heads=heads, negative_slope=0.0)
+    pyg = PygGATv2Conv(6, 5, heads=heads, negative_slope=0.0)
+    pyg.load_state_dict(dense.state_dict())
+    x = torch.randn(3, 4, 6, requires_grad=True)
+    torch.testing.assert_close(dense(x), pyg(x), atol=1e-5, rtol=1e-5)
+    g_d = torch.autograd.grad(dense(x).square().sum(), [x, *dense.parameters()])
+    g_p = torch.autograd.grad(pyg(x).square().sum(), [x, *pyg.parameters()])
+    for a, b in zip(g_d, g_p):
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)

@@ -35,7 +35,9 @@ def test_keys_and_values_come_from_gatv2() -> None:
     gmt = GraphMultisetTransformer(8, 16, heads=4, n_nodes=8, impl="dense")
     assert isinstance(gmt.pool_k.attn.layer_k, DenseGATv2Conv)
     assert isinstance(gmt.pool_k.attn.layer_v, DenseGATv2Conv)
-    assert gmt.pool_k.attn.layer_k.heads == 4  # one GNN head per attention head (eq. 2.9)
+    # as the GMT authors' code: one full-width GNN for K and one for V, split into the 4 heads
+    for layer in (gmt.pool_k.attn.layer_k, gmt.pool_k.attn.layer_v):
+        assert (layer.heads, layer.out_channels) == (1, 16)
     # after GMPool_k the adjacency is the identity: linear keys/values
     assert isinstance(gmt.self_att.attn.layer_k, torch.nn.Linear)
     assert isinstance(gmt.pool_1.attn.layer_k, torch.nn.Linear)
@@ -119,8 +121,8 @@ def test_reset_parameters_and_repr() -> None:
     gmt.reset_parameters()
     assert all(torch.equal(v, first[k]) for k, v in gmt.state_dict().items())
     text = repr(gmt)
-    assert "num_seeds=2" in text and "n_nodes=8" in text and "DenseGATv2Conv(16, 4, heads=4)" not in text
-    assert "DenseGATv2Conv(8, 4, heads=4)" in text
+    assert "num_seeds=2" in text and "n_nodes=8" in text and "DenseGATv2Conv(16, 16, heads=1)" not in text
+    assert "DenseGATv2Conv(8, 16, heads=1)" in text
 
 
 def test_bad_input() -> None:
@@ -131,3 +133,40 @@ def test_bad_input() -> None:
         gmt(torch.randn(2, 0, 8))
     with pytest.raises(ValueError, match="divisible by heads"):
         GraphMultisetTransformer(8, 18, heads=4, n_nodes=3)
+
+
+@pytest.mark.parametrize("shared_query", [True, False])
+def test_single_key_shortcut_equals_the_full_attention(shared_query: bool) -> None:
+    # With one key the softmax is 1: the block skips queries and keys. Same output as the full
+    # formula, and the skipped parameters still get their (exactly zero) gradient, not None.
+    attn = GraphMultiheadAttention(16, 8, 16, 4, graph_kv=True)
+    nodes = torch.randn(5, 1, 8)
+    query = torch.randn(3, 16) if shared_query else torch.randn(5, 3, 16)
+    out = attn(query, nodes)
+    q = attn.fc_q(query).unflatten(-1, (4, 4)).transpose(-2, -3)
+    k = attn.layer_k(nodes).unflatten(-1, (4, 4)).transpose(-2, -3)
+    v = attn.layer_v(nodes).unflatten(-1, (4, 4)).transpose(-2, -3)
+    full = torch.softmax(q @ k.transpose(-1, -2) / 2.0, dim=-1) @ v
+    expected = attn.fc_o(full.transpose(-2, -3).flatten(-2))
+    torch.testing.assert_close(out, expected, atol=1e-6, rtol=1e-6)
+    (out * torch.randn_like(out)).sum().backward()
+    for name, param in attn.named_parameters():
+        assert param.grad is not None, name
+        if name.startswith(("fc_q.", "layer_k.")):
+            assert torch.count_nonzero(param.grad) == 0, name
+        elif name.startswith(("fc_o.", "layer_v.lin_l.")):  # (a one-node GATv2 ignores att, lin_r)
+            assert torch.count_nonzero(param.grad) > 0, name
+
+
+@pytest.mark.parametrize(("m", "n", "shared_query"), [(1, 3, True), (2, 8, True), (2, 2, False), (3, 5, False)])
+def test_attention_matches_the_per_head_formula(m: int, n: int, shared_query: bool) -> None:
+    # GMH / MH of eq. 2.9: per head softmax(Q_i K_i^T / sqrt(d/h)) V_i, heads concatenated, then W^O.
+    attn = GraphMultiheadAttention(16, 8, 16, 4, graph_kv=True)
+    nodes = torch.randn(6, n, 8)
+    query = torch.randn(m, 16) if shared_query else torch.randn(6, m, 16)
+    q = attn.fc_q(query).unflatten(-1, (4, 4)).transpose(-2, -3)
+    k = attn.layer_k(nodes).unflatten(-1, (4, 4)).transpose(-2, -3)
+    v = attn.layer_v(nodes).unflatten(-1, (4, 4)).transpose(-2, -3)
+    heads = torch.softmax(q @ k.transpose(-1, -2) / 2.0, dim=-1) @ v
+    expected = attn.fc_o(heads.transpose(-2, -3).flatten(-2))
+    torch.testing.assert_close(attn(query, nodes), expected, atol=1e-5, rtol=1e-5)
