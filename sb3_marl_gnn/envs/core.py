@@ -127,6 +127,7 @@ class DefenceCore:
         scale[5] *= self.same_team  # no comm is heard across teams, so no comm noise either
         self._noise_scale = scale.reshape(OTHER_FEATURES, A * A).astype(np.float32)
         self._use_noise = bool(np.any(std > 0))
+        self._goal_mode = cfg.goal_conditioned
 
         self.rng = BatchedRandom(E)
         self.rng.seed(np.random.SeedSequence().generate_state(E, dtype=np.uint64).astype(object))
@@ -214,7 +215,8 @@ class DefenceCore:
             self._apply_options(rows, R, options)
         pair = self._pairwise(rows)
         self.comm_state[rows] = self._comm_state(rows, pair[1])
-        self._achieved[rows] = self._achieved_goals(rows, np.full(R, NONE, dtype=np.int8))
+        if self._goal_mode:  # achieved goals are only observed (and paid for) in goal mode
+            self._achieved[rows] = self._achieved_goals(rows, np.full(R, NONE, dtype=np.int8))
         # A fresh array: observations handed out earlier (views of the old one) must not change.
         self._obs = self._obs.copy()
         self._obs[rows] = self._observe(rows, *pair)
@@ -327,7 +329,8 @@ class DefenceCore:
         radius = np.abs(as_complex(self.pos))
         outcome = self._outcome(radius)
         self.outcome = outcome
-        self._achieved = self._achieved_goals(None, outcome, radius)
+        if self._goal_mode:
+            self._achieved = self._achieved_goals(None, outcome, radius)
         rewards, goal_free = self._rewards(outcome, n_tags)
         self._obs = self._observe(None, rel, dist_sq)
         terminated = outcome != NONE
@@ -517,15 +520,16 @@ class DefenceCore:
             "blue_team": team[:, :nb].mean(axis=1).tolist(), "red_team": team[:, nb:].mean(axis=1).tolist(),
         }
         out = []
-        for k in range(len(rows)):  # only copies whose episode ended, not every step
-            outcome, tags, length = columns["outcome"][k], columns["tags"][k], columns["length"][k]
+        for outcome, tags, length, b_opp, r_opp, b_team, r_team in zip(  # only copies whose episode ended
+                columns["outcome"], columns["tags"], columns["length"], columns["blue_opp"], columns["red_opp"],
+                columns["blue_team"], columns["red_team"]):
             out.append({
-                team_name: {
-                    "win": outcome == f"{team_name}_win", "exit": outcome == f"{team_name}_exit",
-                    "outcome": outcome, "tags": tags, "length": length,
-                    "collisions_opponents": columns[f"{team_name}_opp"][k],
-                    "collisions_teammates": columns[f"{team_name}_team"][k],
-                } for team_name in ("blue", "red")
+                "blue": {"win": outcome == "blue_win", "exit": outcome == "blue_exit", "outcome": outcome,
+                         "tags": tags, "length": length, "collisions_opponents": b_opp,
+                         "collisions_teammates": b_team},
+                "red": {"win": outcome == "red_win", "exit": outcome == "red_exit", "outcome": outcome,
+                        "tags": tags, "length": length, "collisions_opponents": r_opp,
+                        "collisions_teammates": r_team},
             })
         return out
 
@@ -536,7 +540,8 @@ class DefenceCore:
 
     @property
     def achieved_goals(self) -> np.ndarray:
-        """``(E, 2)``: (blue steps held, red closest radius) after the latest step or reset."""
+        """``(E, 2)``: (blue steps held, red closest radius) after the latest step or reset (goal mode only;
+        outside goal mode they are not computed)."""
         return self._achieved
 
     def goal_observations(self, obs: np.ndarray, rows: np.ndarray | None = None) -> dict[str, np.ndarray]:

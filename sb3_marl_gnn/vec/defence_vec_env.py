@@ -135,14 +135,15 @@ class DefenceVecEnv(VecEnv):
         else:
             terminals = list(rows_obs[rows])  # one gather: each item is its own copy
         teams = self._row_team[rows].tolist()
-        row_stats = [stats[n // A][team] for n, team in enumerate(teams)]
-        extra = [infos[row] for row in rows.tolist()] if self._goal_mode else None
-        for n, row in enumerate(rows.tolist()):  # only rows of ended copies
-            st = row_stats[n]
-            info = {"terminal_observation": terminals[n], "TimeLimit.truncated": False, "outcome": st["outcome"],
-                    "is_success": st["win"], "team": teams[n], "episode_team": st}
-            if extra is not None:
-                info.update(extra[n])
+        copy_stats = [st for st in stats for _ in range(A)]
+        rows_list = rows.tolist()
+        new = [{"terminal_observation": terminal, "TimeLimit.truncated": False, "outcome": st[team]["outcome"],
+                "is_success": st[team]["win"], "team": team, "episode_team": st[team]}
+               for terminal, team, st in zip(terminals, teams, copy_stats)]
+        if self._goal_mode:  # keep the per-step goal-mode keys
+            for info, row in zip(new, rows_list):
+                info.update(infos[row])
+        for row, info in zip(rows_list, new):  # only rows of ended copies
             infos[row] = info
 
     def close(self) -> None:
