@@ -46,7 +46,7 @@ def _comm_action(comm_state: np.ndarray, n_opponents: int) -> np.ndarray:
     return np.clip(2.0 * comm_state / n_opponents - 1.0, -1.0, 1.0)
 
 
-def scripted_red(obs: Any, config: DefenceConfig, avoid_gain: float = 12.0) -> np.ndarray:
+def scripted_red(obs: Any, config: DefenceConfig, avoid_gain: float = 20.0) -> np.ndarray:
     """Red: head for the origin, swerving around blue drones inside the own drone zone.
 
     Shapes: ``obs`` ``(N, D)`` (or ``(D,)``); returns ``(N, 3)`` float32 actions.
