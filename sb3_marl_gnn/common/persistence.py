@@ -105,21 +105,28 @@ class SafeSaveMixin:
         model.observation_space, model.action_space = obs_space, act_space
         model._team_sizes = team_sizes
         model._setup_model()
-        names, _ = model._get_torch_save_params()
-        absent = [n for n in names if n not in state_dicts]
-        if absent:
-            raise ValueError(f"{where} lacks the weights {absent}; the file is incomplete or from another model")
-        for name in names:
-            try:
-                attrgetter(name)(model).load_state_dict(state_dicts[name])
-            except (RuntimeError, ValueError, KeyError) as err:
-                raise ValueError(f"{where}: the weights of {name!r} do not fit this model ({err}). The file was "
-                                 "made for other team sizes, observation sizes or network sizes.") from err
+        load_state_dicts(model, state_dicts, where)
         model.num_timesteps = int(data.get("num_timesteps", 0))
         model._episode_num = int(data.get("episode_num", 0))
         model._n_updates = int(data.get("n_updates", 0))
         model.policy.to(model.device)
         return model
+
+
+def load_state_dicts(model: Any, state_dicts: dict[str, Any], where: str, exact_match: bool = True) -> None:
+    """Load the modules' and optimisers' state dicts named by ``model._get_torch_save_params()``."""
+    names, _ = model._get_torch_save_params()
+    absent = [n for n in names if n not in state_dicts]
+    if exact_match and absent:
+        raise ValueError(f"{where} lacks the weights {absent}; the file is incomplete or from another model")
+    for name in names:
+        if name not in state_dicts:
+            continue
+        try:
+            attrgetter(name)(model).load_state_dict(state_dicts[name])
+        except (RuntimeError, ValueError, KeyError) as err:
+            raise ValueError(f"{where}: the weights of {name!r} do not fit this model ({err}). They were made "
+                             "for other team sizes, observation sizes or network sizes.") from err
 
 
 def plain_init_params(params: dict[str, Any]) -> dict[str, Any]:

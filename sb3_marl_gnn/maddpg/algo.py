@@ -18,7 +18,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import polyak_update, safe_mean
 
 from ..common.opponents import TeamDriver, make_driver
-from ..common.persistence import SafeSaveMixin, plain_init_params
+from ..common.persistence import SafeSaveMixin, load_state_dicts, plain_init_params
 from ..common.policies import MultiTeamPolicy
 from ..common.team_buffer import TeamReplayBuffer
 from ..envs.config import DefenceConfig
@@ -382,23 +382,13 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
         """Load weights from a dict of state dicts (as ``get_parameters`` returns) or a model file (read
         safely: see :meth:`load`)."""
         if isinstance(load_path_or_dict, dict):
-            params = load_path_or_dict
+            params, where = load_path_or_dict, "the given parameters"
         else:
             from ..common.save_util import load_zip
 
             _, params, _ = load_zip(load_path_or_dict, allow_pickle=allow_pickle, device="cpu")
-        names, _ = self._get_torch_save_params()
-        missing = [n for n in names if n not in params]
-        if exact_match and missing:
-            raise ValueError(f"parameters lack {missing}")
-        from operator import attrgetter
-
-        for name in names:
-            if name in params:
-                try:
-                    attrgetter(name)(self).load_state_dict(params[name])
-                except (RuntimeError, ValueError, KeyError) as err:
-                    raise ValueError(f"the parameters of {name!r} do not fit this model: {err}") from err
+            where = str(load_path_or_dict)
+        load_state_dicts(self, params, where, exact_match=exact_match)
 
     def save_replay_buffer(self, path: Any) -> None:
         """Save the team replay buffer (arrays + JSON metadata, no pickle)."""
