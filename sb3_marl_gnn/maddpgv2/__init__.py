@@ -1,0 +1,1 @@
+"""Reserved for maddpgv2 (DESIGN.md layout); not implemented yet."""

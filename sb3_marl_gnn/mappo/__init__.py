@@ -1,0 +1,1 @@
+"""Reserved for mappo (DESIGN.md layout); not implemented yet."""

@@ -1,0 +1,1 @@
+"""Reserved for zoo (DESIGN.md layout); not implemented yet."""
