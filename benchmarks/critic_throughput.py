@@ -41,6 +41,8 @@ import torch_geometric  # noqa: E402
 
 # Run from a checkout without installing: put the repository root on the path.
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from _machine import cpu_model  # noqa: E402
+
 from sb3_marl_gnn.nn import MlpQCritic, QCritic  # noqa: E402
 
 
@@ -107,15 +109,7 @@ def bench_case(
 
 def machine_description() -> str:
     """CPU model, core count and library versions, for the results table."""
-    model = platform.processor() or "unknown CPU"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    model = cpu_model()
     return (
         f"{model}, {os.cpu_count()} logical cores (1 thread used: torch.get_num_threads() = "
         f"{torch.get_num_threads()}), torch {torch.__version__}, torch_geometric {torch_geometric.__version__}, "

@@ -47,6 +47,8 @@ import numpy as np  # noqa: E402
 
 # Run from a checkout without installing: put the repository root on the path.
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from _machine import cpu_model  # noqa: E402
+
 from sb3_marl_gnn import make_defence_vec_env  # noqa: E402
 from sb3_marl_gnn.envs import defence_v0  # noqa: E402
 from sb3_marl_gnn.vec import from_supersuit  # noqa: E402
@@ -81,15 +83,7 @@ class Result:
 
 def machine_info() -> list[str]:
     """CPU model, cores and library versions, one line each."""
-    model = platform.processor() or "unknown"
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    model = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
+    model = cpu_model()
     try:
         usable = len(os.sched_getaffinity(0))
     except AttributeError:

@@ -23,23 +23,13 @@ import platform  # noqa: E402
 import time  # noqa: E402
 
 import torch  # noqa: E402
+from _machine import cpu_model  # noqa: E402
 from stable_baselines3 import TD3  # noqa: E402
 
 from sb3_marl_gnn import MADDPG, make_defence_vec_env  # noqa: E402
 
 N_ENVS, N_BLUE, N_RED = 8, 3, 3
 BATCH, TRAIN_FREQ, GRAD_STEPS = 128, 1, 1
-
-
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def build(kind: str):
@@ -79,7 +69,7 @@ def main() -> None:
         print(f"{kind}: {results[kind]:.0f} env-steps/s", flush=True)
     td3 = results["td3"]
     lines = [
-        f"Machine: {cpu_name()}, {os.cpu_count()} cores, 1 torch thread, torch {torch.__version__}, "
+        f"Machine: {cpu_model()}, {os.cpu_count()} cores, 1 torch thread, torch {torch.__version__}, "
         f"Python {platform.python_version()}. 3v3, {N_ENVS} copies ({N_ENVS * (N_BLUE + N_RED)} rows), batch "
         f"{BATCH}, train_freq {TRAIN_FREQ}, gradient_steps {GRAD_STEPS}, {args.steps} VecEnv steps timed.",
         "",

@@ -112,6 +112,3 @@ class BatchedRandom:
     def __setstate__(self, state: dict) -> None:
         self.keys, self.counters = state["keys"], state["counters"]
         self._windows = {}
-
-    def state(self) -> tuple[np.ndarray, np.ndarray]:
-        return self.keys.copy(), self.counters.copy()

@@ -190,9 +190,6 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", *self.policy.optimizer_names()], []
 
-    def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_drivers", "_layout", "_config", "opponent"]
-
     # ------------------------------------------------------------------ acting
     @property
     def exploration_noise_std(self) -> float:

@@ -9,7 +9,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
 from ..envs.config import DefenceConfig
@@ -202,10 +201,6 @@ class DefenceVecEnv(VecEnv):
         if mode != "rgb_array":
             raise ValueError(f"render mode must be one of {RENDER_MODES}, got {mode!r}")
         return frame
-
-    @property
-    def single_observation_space(self) -> spaces.Space:
-        return self.observation_space
 
 
 def make_defence_vec_env(n_envs: int = 8, n_blue: int = 3, n_red: int = 3, seed: int | None = None,
