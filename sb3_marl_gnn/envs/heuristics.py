@@ -70,8 +70,13 @@ def scripted_red(obs: Any, config: DefenceConfig, avoid_gain: float = 20.0) -> n
     return np.concatenate([force, comm[:, None]], axis=1).astype(np.float32)
 
 
-def scripted_blue(obs: Any, config: DefenceConfig, lead_steps: float = 3.0) -> np.ndarray:
+def scripted_blue(obs: Any, config: DefenceConfig, lead_steps: float = 1.0) -> np.ndarray:
     """Blue: intercept the nearest active red drone (radar), leading its motion; stay on screen.
+
+    ``lead_steps`` is how far ahead (in steps) blue aims along the red's relative velocity. The default,
+    one step, stops every direct run (the scripted red wins under 1 % of 1v1 games) yet leaves a red that
+    feints sideways a way through, so a learning red has something to find; with a 3-step lead no red
+    strategy we tried won more than 5 % of 1v1 games (docs/benchmarks.md, scripted outcomes).
 
     Shapes: ``obs`` ``(N, D)`` (or ``(D,)``); returns ``(N, 3)`` float32 actions.
     """

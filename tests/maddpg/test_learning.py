@@ -1,12 +1,12 @@
 """Slow learning checks (``pytest -m slow``): MADDPG actually learns the 1v1 game.
 
 Budgets (timesteps are drone steps; 16 copies of 1v1 = 32 rows per VecEnv step, one gradient step per
-VecEnv step, SPEC §3 defaults otherwise), measured on a 2-core CPU with one torch thread:
-- blue against the scripted red: 80,000 timesteps (2,500 gradient steps), about 2 minutes;
-- red against a passive blue: 96,000 timesteps (3,000 gradient steps), about 2.5 minutes.
-Red against the *scripted* blue is not asserted here: the scripted interceptor wins 94% of 1v1 games
-even against the scripted red, and within budgets that fit CI (tried up to 320,000 timesteps) MADDPG's
-red learns only to leave the screen rather than be tagged (docs/maddpg.md, "Learning check").
+VecEnv step, SPEC defaults otherwise), measured on a 2-core CPU with one torch thread:
+- blue against the scripted red: 80,000 timesteps (2,500 gradient steps), about 1 minute;
+- red against the scripted blue: 224,000 timesteps (7,000 gradient steps), about 3 minutes. Red first
+  learns to leave the screen rather than be tagged, then (after ~100,000 timesteps) to fly off to one
+  side and dive in behind the interceptor; over seeds 0 and 1 its win rate passed 0.45 by 192,000 and
+  stayed at 0.6-0.9 from 224,000 to 320,000 timesteps (docs/maddpg.md, "Learning check").
 """
 
 from __future__ import annotations
@@ -35,6 +35,6 @@ def test_blue_learns_to_beat_scripted_red():
     assert after >= before + 0.30, (before, after)
 
 
-def test_red_learns_to_beat_passive_blue():
-    before, after = win_rate_gain("red", "passive", 96_000, seed=0)
+def test_red_learns_to_beat_scripted_blue():
+    before, after = win_rate_gain("red", "heuristic", 224_000, seed=0)
     assert after >= before + 0.30, (before, after)

@@ -12,6 +12,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_marl_gnn import MADDPG, evaluate_teams, make_defence_vec_env
 from sb3_marl_gnn.envs import defence_v0
+from sb3_marl_gnn.envs.heuristics import scripted_blue
 
 
 @pytest.mark.parametrize("policy", ["GnnCriticPolicy", "MlpCriticPolicy"])
@@ -160,3 +161,25 @@ def test_passive_opponent():
     blue_rows = env.team_layout.rows["blue"].reshape(-1)
     actions = model.predict(obs)[0][blue_rows]
     assert (actions[:, :2] == 0).all() and (actions[:, 2] == -1).all()
+
+
+def test_custom_opponent_object_drives_its_team(tmp_path):
+    class LeadingBlue:  # the docs' example: any object with act(obs, drone)
+        def __init__(self):
+            self.calls = 0
+
+        def act(self, obs, drone):
+            self.calls += 1
+            return scripted_blue(obs, env.config, lead_steps=3.0)
+
+    opponent = LeadingBlue()
+    model, env = small_model(learning_teams=("red",), opponent=opponent)
+    obs = env.reset()
+    blue_rows = env.team_layout.rows["blue"].reshape(-1)
+    np.testing.assert_array_equal(model.predict(obs)[0][blue_rows],
+                                  scripted_blue(obs[blue_rows], env.config, lead_steps=3.0))
+    model.learn(8 * env.num_envs)
+    assert opponent.calls > 8
+    model.save(tmp_path / "m")  # the object is not stored, so load asks for the opponent again
+    loaded = type(model).load(tmp_path / "m", env=env, opponent=opponent)
+    np.testing.assert_array_equal(loaded.predict(obs)[0][blue_rows], model.predict(obs)[0][blue_rows])

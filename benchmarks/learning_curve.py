@@ -1,0 +1,59 @@
+"""Learning curve of one MADDPG team in 1v1 against a fixed opponent: win rate every ``--chunk`` timesteps.
+
+The set-up of ``tests/maddpg/test_learning.py`` (16 copies, one gradient step per VecEnv step, SPEC
+defaults, 200 deterministic evaluation games on a VecEnv seeded ``1000 + seed``), evaluated as it goes.
+
+    python benchmarks/learning_curve.py --team red --opponent heuristic --seeds 0 1   # ~4 min per seed
+
+One torch thread; prints one markdown row per seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import torch  # noqa: E402
+
+from sb3_marl_gnn import MADDPG, evaluate_teams, make_defence_vec_env  # noqa: E402
+
+
+def curve(team: str, opponent: str, seed: int, chunk: int, chunks: int, policy: str) -> list[float]:
+    env = make_defence_vec_env(n_envs=16, n_blue=1, n_red=1, seed=seed)
+    model = MADDPG(policy, env, learning_teams=(team,), opponent=opponent, seed=seed)
+    eval_env = make_defence_vec_env(n_envs=50, n_blue=1, n_red=1, seed=1000 + seed)
+    rates = [evaluate_teams(model, eval_env, n_episodes=200)[team]["win_rate"]]
+    start = time.perf_counter()
+    for _ in range(chunks):
+        model.learn(chunk, reset_num_timesteps=False)
+        rates.append(evaluate_teams(model, eval_env, n_episodes=200)[team]["win_rate"])
+        print(f"seed {seed} {model.num_timesteps:>8} timesteps: win rate {rates[-1]:.3f} "
+              f"({time.perf_counter() - start:.0f} s)", flush=True)
+    return rates
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--team", choices=("blue", "red"), default="red")
+    parser.add_argument("--opponent", default="heuristic", help="'heuristic', 'passive' or a model path")
+    parser.add_argument("--policy", default="GnnCriticPolicy")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--chunk", type=int, default=32_000, help="timesteps between evaluations")
+    parser.add_argument("--chunks", type=int, default=10)
+    args = parser.parse_args(argv)
+    if args.chunk < 1 or args.chunks < 1:
+        parser.error("--chunk and --chunks must be >= 1")
+    torch.set_num_threads(1)
+    rows = {seed: curve(args.team, args.opponent, seed, args.chunk, args.chunks, args.policy) for seed in args.seeds}
+    header = " | ".join(f"{args.chunk * k / 1000:g}k" for k in range(args.chunks + 1))
+    print(f"\n| timesteps | {header} |\n|---|" + "---|" * (args.chunks + 1))
+    for seed, rates in rows.items():
+        print(f"| seed {seed} | " + " | ".join(f"{r:.2f}" for r in rates) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
