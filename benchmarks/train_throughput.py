@@ -8,6 +8,12 @@ Compares, in one run and on the same vectorised env:
 with the same batch size (128), train frequency (every VecEnv step) and gradient steps (1).
 An env-step is one step of one game copy (8 per VecEnv step).
 
+It also counts the floating-point operations of one training call of each algorithm
+(``torch.utils.flop_counter``) and times a ``(1152 x 128) @ (128 x 128)`` matmul, the graph critic's
+typical product, in the same run: ``GFLOP / matmul rate`` is the least time a gradient step can take on
+this machine, so ``copies / that time`` bounds the env-steps/s any implementation of the same networks
+could reach here.
+
     python benchmarks/train_throughput.py [--steps 300] [--markdown out.md]
 """
 
@@ -25,6 +31,7 @@ import time  # noqa: E402
 import torch  # noqa: E402
 from _machine import cpu_model  # noqa: E402
 from stable_baselines3 import TD3  # noqa: E402
+from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
 from sb3_marl_gnn import MADDPG, make_defence_vec_env  # noqa: E402
 
@@ -45,8 +52,8 @@ def build(kind: str):
     return model, env, warmup
 
 
-def measure(kind: str, vec_steps: int) -> float:
-    """Env-steps per second of ``learn`` once training has started."""
+def measure(kind: str, vec_steps: int) -> tuple[float, float]:
+    """Env-steps per second of ``learn`` once training has started, and GFLOP per gradient step."""
     model, env, warmup = build(kind)
     model.learn(warmup + 10 * env.num_envs)  # past warm-up, a few gradient steps done
     start_steps = model.num_timesteps
@@ -54,7 +61,22 @@ def measure(kind: str, vec_steps: int) -> float:
     model.learn(vec_steps * env.num_envs, reset_num_timesteps=False)
     seconds = time.perf_counter() - t0
     rows = model.num_timesteps - start_steps
-    return rows / (N_BLUE + N_RED) / seconds
+    # TD3 updates its actor every second step (policy_delay 2): count two steps and halve.
+    steps = 2 if kind == "td3" else 1
+    with FlopCounterMode(display=False) as counter:
+        model.train(gradient_steps=steps, batch_size=BATCH)
+    return rows / (N_BLUE + N_RED) / seconds, counter.get_total_flops() / steps / 1e9
+
+
+def matmul_gflops(repeats: int = 300) -> float:
+    """Sustained single-thread fp32 GFLOP/s of the graph critic's typical matmul on this machine."""
+    a, b = torch.randn(1152, 128), torch.randn(128, 128)
+    for _ in range(20):
+        a @ b
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        a @ b
+    return 2 * 1152 * 128 * 128 * repeats / (time.perf_counter() - t0) / 1e9
 
 
 def main() -> None:
@@ -63,23 +85,26 @@ def main() -> None:
     parser.add_argument("--markdown", default=None, help="also write the table to this file")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    results = {}
+    results, gflop = {}, {}
     for kind in ("td3", "maddpg_gnn", "maddpg_mlp"):
-        results[kind] = measure(kind, args.steps)
-        print(f"{kind}: {results[kind]:.0f} env-steps/s", flush=True)
+        results[kind], gflop[kind] = measure(kind, args.steps)
+        print(f"{kind}: {results[kind]:.0f} env-steps/s, {gflop[kind]:.3f} GFLOP per gradient step", flush=True)
+    rate = matmul_gflops()
     td3 = results["td3"]
     lines = [
         f"Machine: {cpu_model()}, {os.cpu_count()} cores, 1 torch thread, torch {torch.__version__}, "
         f"Python {platform.python_version()}. 3v3, {N_ENVS} copies ({N_ENVS * (N_BLUE + N_RED)} rows), batch "
-        f"{BATCH}, train_freq {TRAIN_FREQ}, gradient_steps {GRAD_STEPS}, {args.steps} VecEnv steps timed.",
+        f"{BATCH}, train_freq {TRAIN_FREQ}, gradient_steps {GRAD_STEPS}, {args.steps} VecEnv steps timed. "
+        f"Matmul rate (1152x128 @ 128x128, fp32): {rate:.0f} GFLOP/s.",
         "",
-        "| algorithm | env-steps/s | vs TD3 |",
-        "|---|---|---|",
+        "| algorithm | env-steps/s | vs TD3 | GFLOP per gradient step | compute-bound ceiling, env-steps/s |",
+        "|---|---|---|---|---|",
     ]
     names = {"td3": "SB3 TD3, MlpPolicy 3x128 (shared by all drones)", "maddpg_gnn": "MADDPG, GnnCriticPolicy",
              "maddpg_mlp": "MADDPG, MlpCriticPolicy"}
     for kind, value in results.items():
-        lines.append(f"| {names[kind]} | {value:.0f} | {value / td3:.2f}x |")
+        ceiling = N_ENVS / (gflop[kind] / rate)  # copies per VecEnv step / least seconds per gradient step
+        lines.append(f"| {names[kind]} | {value:.0f} | {value / td3:.2f}x | {gflop[kind]:.3f} | {ceiling:.0f} |")
     ratio = results["maddpg_gnn"] / td3
     verdict = "PASS" if ratio >= 0.5 else "FALLS SHORT"
     lines += ["", f"Target: MADDPG with the graph critic >= 0.5x TD3's throughput: {ratio:.2f}x -> {verdict}"]
