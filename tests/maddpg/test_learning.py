@@ -4,9 +4,9 @@ Budgets (timesteps are drone steps; 16 copies of 1v1 = 32 rows per VecEnv step, 
 VecEnv step, SPEC defaults otherwise), measured on a 2-core CPU with one torch thread:
 - blue against the scripted red: 80,000 timesteps (2,500 gradient steps), about 1 minute;
 - red against the scripted blue: 224,000 timesteps (7,000 gradient steps), about 3 minutes. Red first
-  learns to leave the screen rather than be tagged, then (after ~100,000 timesteps) to fly off to one
-  side and dive in behind the interceptor; over seeds 0 and 1 its win rate passed 0.45 by 192,000 and
-  stayed at 0.6-0.9 from 224,000 to 320,000 timesteps (docs/maddpg.md, "Learning check").
+  learns to leave the screen rather than be tagged, then (after ~100,000-160,000 timesteps) to take a
+  detour past the interceptor (games of ~20 steps); over seeds 0, 1 and 2 its win rate passed 0.4 by 192,000
+  and stayed at 0.6-0.94 from 224,000 to 320,000 timesteps (docs/maddpg.md, "Learning check").
 """
 
 from __future__ import annotations
