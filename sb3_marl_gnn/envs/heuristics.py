@@ -74,9 +74,9 @@ def scripted_blue(obs: Any, config: DefenceConfig, lead_steps: float = 1.0) -> n
     """Blue: intercept the nearest active red drone (radar), leading its motion; stay on screen.
 
     ``lead_steps`` is how far ahead (in steps) blue aims along the red's relative velocity. The default,
-    one step, stops every direct run (the scripted red wins under 1 % of 1v1 games) yet leaves a red that
-    feints sideways a way through, so a learning red has something to find; with a 3-step lead no red
-    strategy we tried won more than 5 % of 1v1 games (docs/benchmarks.md, scripted outcomes).
+    one step, stops almost every direct run (the scripted red wins about 1 % of 1v1 games) yet leaves a red
+    that feints sideways a way through, so a learning red has something to find; with a 3-step lead no
+    red strategy we tried won more than 6 % of 1v1 games (docs/benchmarks.md, scripted outcomes).
 
     Shapes: ``obs`` ``(N, D)`` (or ``(D,)``); returns ``(N, 3)`` float32 actions.
     """

@@ -42,6 +42,28 @@ def test_scripted_blue_defends_better_than_passive():
     assert play(scripted_blue, scripted_red, 200)["red_win"] < play(passive, scripted_red, 200)["red_win"] - 40
 
 
+def feinting_red(obs, cfg, t_switch=15, angle=1.2):
+    """Fly ``angle`` rad off the bearing to the origin until step ``t_switch``, then head straight in."""
+    pos = obs[:, 1:3]  # no landmarks: own position follows the elapsed time
+    home = -pos / np.linalg.norm(pos, axis=1, keepdims=True)
+    c, s = np.cos(angle), np.sin(angle)
+    side = np.stack([home[:, 0] * c - home[:, 1] * s, home[:, 0] * s + home[:, 1] * c], axis=1)
+    force = np.where((obs[:, 0] * cfg.max_cycles < t_switch)[:, None], side, home)
+    return np.concatenate([force, np.zeros((len(obs), 1))], axis=1).astype(np.float32)
+
+
+def test_scripted_blue_stops_direct_runs_but_not_a_feint_1v1():
+    # The default blue must be beatable, or a learning red has nothing to find (docs/game.md, section 8);
+    # with a 3-step lead the same feint almost never gets through.
+    assert play(scripted_blue, scripted_red, 200, n_blue=1, n_red=1)["red_win"] <= 10
+    assert play(scripted_blue, feinting_red, 200, n_blue=1, n_red=1)["red_win"] >= 150
+
+    def leading_blue(obs, cfg):
+        return scripted_blue(obs, cfg, lead_steps=3.0)
+
+    assert play(leading_blue, feinting_red, 200, n_blue=1, n_red=1)["red_win"] <= 20
+
+
 def test_heuristics_shapes_and_single_observation():
     env = defence_v0.parallel_env(n_blue=2, n_red=3, n_landmarks=1)
     obs, _ = env.reset(seed=0)
