@@ -17,41 +17,16 @@ import argparse
 import itertools
 import os
 import sys
-from collections.abc import Callable
 
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from sb3_marl_gnn import evaluate_teams, make_defence_vec_env  # noqa: E402
-from sb3_marl_gnn.envs.config import DefenceConfig  # noqa: E402
-from sb3_marl_gnn.envs.core import ObservationLayout  # noqa: E402
-from sb3_marl_gnn.envs.heuristics import scripted_blue  # noqa: E402
+from sb3_marl_gnn.envs.heuristics import feinting_red, scripted_blue  # noqa: E402
 
 LEADS = (0.0, 1.0, 2.0, 3.0)
 SWITCH_STEPS = (3, 6, 10, 15)
 ANGLES = (0.8, 1.2, 1.57)
-
-Policy = Callable[[np.ndarray], np.ndarray]
-
-
-def feinting_red(config: DefenceConfig, t_switch: int, angle: float) -> Policy:
-    """Open-loop red: ``angle`` radians off the bearing to the origin until step ``t_switch``, then straight in.
-
-    Shapes: observations ``(N, D)`` -> actions ``(N, 3)``.
-    """
-    lay = ObservationLayout(config.n_landmarks, max(config.n_blue, config.n_red))
-    cos, sin = np.cos(angle), np.sin(angle)
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        pos = obs[:, lay.own][:, 0:2]
-        home = -pos / np.maximum(np.linalg.norm(pos, axis=1, keepdims=True), 1e-9)
-        side = np.stack([home[:, 0] * cos - home[:, 1] * sin, home[:, 0] * sin + home[:, 1] * cos], axis=1)
-        step = obs[:, 0] * config.max_cycles  # the first observation value is the elapsed time in [0, 1]
-        force = np.where((step < t_switch)[:, None], side, home)
-        return np.concatenate([force, np.zeros((len(obs), 1))], axis=1).astype(np.float32)
-
-    return act
-
 
 def sweep(episodes: int) -> list[dict[str, float]]:
     env = make_defence_vec_env(n_envs=min(episodes, 200), n_blue=1, n_red=1, seed=0)
@@ -64,7 +39,9 @@ def sweep(episodes: int) -> list[dict[str, float]]:
         scripted = evaluate_teams({"blue": blue, "red": "heuristic"}, env, n_episodes=episodes)["red"]["win_rate"]
         best = (-1.0, 0, 0.0)
         for t_switch, angle in itertools.product(SWITCH_STEPS, ANGLES):
-            red = feinting_red(config, t_switch, angle)
+            def red(obs: np.ndarray, t_switch: int = t_switch, angle: float = angle) -> np.ndarray:
+                return feinting_red(obs, config, t_switch, angle)
+
             rate = evaluate_teams({"blue": blue, "red": red}, env, n_episodes=episodes)["red"]["win_rate"]
             best = max(best, (rate, t_switch, angle))
         rows.append({"lead": lead, "scripted": scripted, "best": best[0], "t_switch": best[1], "angle": best[2]})

@@ -4,9 +4,11 @@ They act from a drone's own observation only (decentralised), so they can drive 
 PettingZoo env, in any VecEnv of the game, or as the fixed opponent of a learning team.
 
 - red (:func:`scripted_red`): head for the origin, swerving around the blue drones in view;
-- blue (:func:`scripted_blue`): intercept the nearest active red drone, leading its motion.
+- blue (:func:`scripted_blue`): intercept the nearest active red drone, leading its motion;
+- red, open loop (:func:`feinting_red`): a detour to one side, then straight in; it shows that the
+  scripted blue can be beaten.
 
-Both also send their true comm state as the comm action.
+The first two also send their true comm state as the comm action.
 """
 
 from __future__ import annotations
@@ -99,6 +101,24 @@ def scripted_blue(obs: Any, config: DefenceConfig, lead_steps: float = 1.0) -> n
     force = _unit(force * (1 - edge[:, None]) + _unit(-pos) * edge[:, None] * 2.0)
     comm = _comm_action(comm_state, config.n_red)
     return np.concatenate([force, comm[:, None]], axis=1).astype(np.float32)
+
+
+def feinting_red(obs: Any, config: DefenceConfig, t_switch: int = 15, angle: float = 1.2) -> np.ndarray:
+    """Red, open loop: fly ``angle`` radians off the bearing to the origin until step ``t_switch``, then
+    head straight in. The defaults beat the default :func:`scripted_blue` in most 1v1 games and the
+    3-step-lead blue in almost none (``benchmarks/blue_lead_sweep.py``).
+
+    Shapes: ``obs`` ``(N, D)`` (or ``(D,)``); returns ``(N, 3)`` float32 actions (comm claims zero).
+    """
+    obs = _flat_obs(obs)
+    pos = _parts(obs, config)[0]
+    home = _unit(-pos)
+    cos, sin = np.cos(angle), np.sin(angle)
+    side = np.stack([home[:, 0] * cos - home[:, 1] * sin, home[:, 0] * sin + home[:, 1] * cos], axis=1)
+    step = obs[:, 0] * config.max_cycles  # the first observation value is the elapsed time in [0, 1]
+    force = np.where((step < t_switch)[:, None], side, home)
+    comm = np.full((len(obs), 1), -1.0)
+    return np.concatenate([force, comm], axis=1).astype(np.float32)
 
 
 def passive(obs: Any, config: DefenceConfig) -> np.ndarray:

@@ -9,7 +9,7 @@ import pytest
 
 from sb3_marl_gnn import make_defence_vec_env
 from sb3_marl_gnn.envs import defence_v0
-from sb3_marl_gnn.envs.heuristics import passive, scripted_actions, scripted_blue, scripted_red
+from sb3_marl_gnn.envs.heuristics import feinting_red, passive, scripted_actions, scripted_blue, scripted_red
 
 
 def play(blue, red, n_episodes, n_blue=3, n_red=3, seed=0):
@@ -40,16 +40,6 @@ def test_scripted_blue_beats_passive_red():
 
 def test_scripted_blue_defends_better_than_passive():
     assert play(scripted_blue, scripted_red, 200)["red_win"] < play(passive, scripted_red, 200)["red_win"] - 40
-
-
-def feinting_red(obs, cfg, t_switch=15, angle=1.2):
-    """Fly ``angle`` rad off the bearing to the origin until step ``t_switch``, then head straight in."""
-    pos = obs[:, 1:3]  # no landmarks: own position follows the elapsed time
-    home = -pos / np.linalg.norm(pos, axis=1, keepdims=True)
-    c, s = np.cos(angle), np.sin(angle)
-    side = np.stack([home[:, 0] * c - home[:, 1] * s, home[:, 0] * s + home[:, 1] * c], axis=1)
-    force = np.where((obs[:, 0] * cfg.max_cycles < t_switch)[:, None], side, home)
-    return np.concatenate([force, np.zeros((len(obs), 1))], axis=1).astype(np.float32)
 
 
 def test_scripted_blue_stops_direct_runs_but_not_a_feint_1v1():
