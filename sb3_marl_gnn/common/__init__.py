@@ -1,6 +1,9 @@
-"""Parts shared by the algorithms: team policies, the team replay buffer, opponents, evaluation, safe saving."""
+"""The multi-team base every algorithm mixes in, the row layout, the team replay buffer, opponents,
+evaluation and safe saving (``docs/design.md``). Nothing here imports an algorithm folder."""
 
 from .evaluation import evaluate_teams, format_table
+from .layout import TeamLayout
+from .multi_team import MultiTeamMixin
 from .team_buffer import TeamReplayBuffer, TeamSamples
 
-__all__ = ["TeamReplayBuffer", "TeamSamples", "evaluate_teams", "format_table"]
+__all__ = ["MultiTeamMixin", "TeamLayout", "TeamReplayBuffer", "TeamSamples", "evaluate_teams", "format_table"]

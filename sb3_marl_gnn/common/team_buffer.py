@@ -3,7 +3,7 @@
 A VecEnv row is one drone (DESIGN.md contract 4); a *team transition* is one step of one env copy:
 every drone's observation, action and next observation, plus each team's shared reward and done.
 :class:`TeamReplayBuffer` stores each step once per copy, with the copy's rows reordered team by team
-through a :class:`~sb3_marl_gnn.vec.layout.TeamLayout`, so no row is stored twice and a team's drones
+through a :class:`~sb3_marl_gnn.common.layout.TeamLayout`, so no row is stored twice and a team's drones
 are one contiguous slice. Sampling draws (step, copy) indices once and cuts every team from the same
 transitions, so the critics of both teams see the same joint situations.
 
@@ -19,7 +19,7 @@ import pathlib
 import warnings
 import zipfile
 import zlib
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import torch as th
@@ -27,8 +27,8 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import BaseBuffer
 from stable_baselines3.common.vec_env import VecNormalize
 
+from sb3_marl_gnn.common.layout import TeamLayout
 from sb3_marl_gnn.common.save_util import atomic_write, space_from_data, space_to_data
-from sb3_marl_gnn.vec.layout import TeamLayout
 
 try:  # optional, as in SB3: only used to warn when the buffer will not fit in memory
     import psutil
@@ -110,6 +110,8 @@ class TeamReplayBuffer(BaseBuffer):
         - actions: ``(S, C, N, act_dim)``
         - rewards, dones, timeouts: ``(S, C, T)``
     """
+
+    needs_env: ClassVar[bool] = False
 
     observations: ObsArray
     next_observations: ObsArray

@@ -1,11 +1,16 @@
 """MADDPG (Lowe et al., 2017, https://arxiv.org/abs/1706.02275) for teams of drones, on SB3's
 off-policy base: decentralised deterministic actors, one centralised (graph) Q critic per team.
+
+What is not MADDPG's (row layout, opponents, ``predict``, team statistics, ``set_env``, save / load)
+comes from :class:`~sb3_marl_gnn.common.multi_team.MultiTeamMixin` (``docs/design.md``, "The multi-team
+base"); this module keeps exploration, the replay buffer and the MADDPG update.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
+import pathlib
+import warnings
 from typing import Any, ClassVar
 
 import numpy as np
@@ -15,19 +20,17 @@ from gymnasium import spaces
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
-from stable_baselines3.common.utils import polyak_update, safe_mean
+from stable_baselines3.common.utils import polyak_update
 
-from ..common.opponents import TeamDriver, make_driver
-from ..common.persistence import SafeSaveMixin, load_state_dicts, plain_init_params
-from ..common.policies import MultiTeamPolicy
+from ..common.layout import TeamLayout
+from ..common.multi_team import MultiTeamMixin, warn_dropped_buffer
+from ..common.persistence import load_state_dicts, plain_init_params
 from ..common.team_buffer import TeamReplayBuffer
-from ..envs.config import DefenceConfig
-from ..vec.layout import TeamLayout
-from .policies import GnnCriticPolicy, MlpCriticPolicy
+from .policies import GnnCriticPolicy, MlpCriticPolicy, MultiTeamPolicy, map_obs
 
 
-class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
-    """Multi-Agent DDPG with centralised team critics (SPEC §3).
+class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
+    """Multi-Agent DDPG with centralised team critics (``docs/design.md``, "Algorithms").
 
     A timestep is one VecEnv row step, i.e. one drone step, as everywhere in SB3 (``learn(100_000)``
     on a 3v3 env of 8 copies is about 2,100 env steps of each copy). A *team transition* is one copy's
@@ -38,6 +41,11 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
         env: a VecEnv of the game with ``team_layout`` (``make_defence_vec_env`` or ``from_supersuit``).
         learning_rate: Adam learning rate of actors and critics (5e-4), or a schedule.
         buffer_size: replay memory in team transitions (10,000).
+        replay_buffer_class: the replay buffer (default :class:`~sb3_marl_gnn.common.TeamReplayBuffer`).
+            It is built as ``cls(buffer_size, observation_space, action_space, team_layout=layout,
+            device=device, handle_timeout_termination=..., **replay_buffer_kwargs)``, plus ``env=<the
+            VecEnv>`` when the class sets ``needs_env = True`` (as SB3 does for HER).
+        replay_buffer_kwargs: extra arguments of the replay buffer.
         learning_starts: timesteps of uniformly random actions before learning starts.
         batch_size: team transitions per gradient step (128).
         tau: soft update coefficient of the target networks (0.01).
@@ -50,8 +58,9 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
             episodes counted per env copy (2e-4).
         learning_teams: the teams that learn, ``("blue", "red")`` by default.
         opponent: drives every team that does not learn: ``"heuristic"`` (the scripted policies),
-            ``"passive"`` (a team that does nothing), a saved model's path, or a loaded model holding
-            actors for that team.
+            ``"passive"`` (a team that does nothing), a saved model's path (``str`` or ``pathlib.Path``,
+            stored resolved), a loaded model holding actors for that team, or an object with
+            ``act(obs, drone)``.
         share_parameters: one actor per team (True) or one per drone (False).
         policy_kwargs: extra policy arguments (``net_arch``, ``critic_kwargs``, ...).
         stats_window_size: episodes averaged in the team statistics that are logged.
@@ -71,6 +80,8 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
         env: GymEnv | None,
         learning_rate: float | Schedule = 5e-4,
         buffer_size: int = 10_000,
+        replay_buffer_class: type[TeamReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
         learning_starts: int = 1_000,
         batch_size: int = 128,
         tau: float = 0.01,
@@ -93,11 +104,6 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
     ) -> None:
         if isinstance(policy, str) and policy not in self.policy_aliases:
             raise ValueError(f"unknown policy {policy!r}; {type(self).__name__} offers {sorted(self.policy_aliases)}")
-        if env is not None and getattr(env, "team_layout", None) is None:
-            raise ValueError(
-                f"{type(self).__name__} needs a VecEnv that says which rows form which team (team_layout): build "
-                "it with sb3_marl_gnn.make_defence_vec_env(...), or adapt a SuperSuit env with "
-                "sb3_marl_gnn.vec.from_supersuit(...)")
         for name, value in (("buffer_size", buffer_size), ("batch_size", batch_size)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
@@ -105,44 +111,38 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
             raise ValueError(f"need 0 < tau <= 1 and 0 <= gamma <= 1, got tau={tau}, gamma={gamma}")
         if max_grad_norm <= 0 or exploration_std < 0 or exploration_decay < 0:
             raise ValueError("max_grad_norm must be > 0, exploration_std and exploration_decay >= 0")
-        learning_teams = tuple(learning_teams)
-        if not learning_teams or len(set(learning_teams)) != len(learning_teams):
-            raise ValueError(f"learning_teams must name at least one team, each once, got {learning_teams}")
-        self.learning_teams = learning_teams
+        if replay_buffer_class is not None and not (isinstance(replay_buffer_class, type)
+                                                    and hasattr(replay_buffer_class, "sample")):
+            raise TypeError(f"replay_buffer_class must be a replay buffer class, got {replay_buffer_class!r}")
+        self._init_teams(env, learning_teams, opponent)
         self.max_grad_norm = max_grad_norm
         self.exploration_std = exploration_std
         self.exploration_decay = exploration_decay
         self.share_parameters = share_parameters
-        self.opponent = opponent
         self._init_params = plain_init_params({
-            "buffer_size": buffer_size, "learning_starts": learning_starts, "batch_size": batch_size,
+            "buffer_size": buffer_size, "replay_buffer_class": replay_buffer_class,
+            "replay_buffer_kwargs": replay_buffer_kwargs, "learning_starts": learning_starts, "batch_size": batch_size,
             "tau": tau, "gamma": gamma, "train_freq": train_freq, "gradient_steps": gradient_steps,
             "max_grad_norm": max_grad_norm, "exploration_std": exploration_std,
-            "exploration_decay": exploration_decay, "learning_teams": learning_teams,
-            "opponent": opponent if isinstance(opponent, str) else None, "share_parameters": share_parameters,
+            "exploration_decay": exploration_decay, "learning_teams": self.learning_teams,
+            "opponent": self.opponent if isinstance(self.opponent, str) else None, "share_parameters": share_parameters,
             "policy_kwargs": policy_kwargs, "stats_window_size": stats_window_size,
         })
-        self._team_sizes: dict[str, int] = {}
-        self._drivers: dict[str, TeamDriver] = {}
         super().__init__(
-            policy, env, learning_rate, buffer_size=buffer_size, learning_starts=learning_starts,
+            policy, env, learning_rate, buffer_size=buffer_size, replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs, learning_starts=learning_starts,
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
             policy_kwargs=policy_kwargs, stats_window_size=stats_window_size, tensorboard_log=tensorboard_log,
             verbose=verbose, device=device, seed=seed, support_multi_env=True, sde_support=False,
             supported_action_spaces=(spaces.Box,),
         )
-        if env is not None:
-            self._team_sizes = dict(env.team_layout.team_sizes)
         if _init_setup_model:
             self._setup_model()
 
     # ------------------------------------------------------------------ setup
-    def _check_teams(self) -> None:
-        unknown = [t for t in self.learning_teams if t not in self._team_sizes]
-        if unknown:
-            raise ValueError(f"learning_teams {unknown} do not exist; the env's teams are {list(self._team_sizes)}")
-
     def _setup_model(self) -> None:
+        """SB3's off-policy set-up (schedule, seed, policy, train frequency, replay buffer through
+        ``replay_buffer_class``), with the buffer sized by the env's team layout."""
         self._check_teams()
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
@@ -151,41 +151,29 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
             learning_teams=self.learning_teams, share_parameters=self.share_parameters, **self.policy_kwargs,
         ).to(self.device)
         self._convert_train_freq()
-        self._team_stats = {t: deque(maxlen=self._stats_window_size) for t in self._team_sizes}
+        self._setup_teams()
         self._last_losses: dict[str, float] = {}
         if self.env is not None:
             self._setup_env_parts(self.env)
 
-    def _setup_env_parts(self, env: Any) -> None:
-        """The replay buffer and opponent drivers, which depend on the env's copies and game."""
-        layout: TeamLayout = env.team_layout
-        if dict(layout.team_sizes) != self._team_sizes:
-            raise ValueError(f"the model's teams are {self._team_sizes}, the env's {dict(layout.team_sizes)}")
-        self._layout = layout
+    def _on_env_layout(self, layout: TeamLayout) -> None:
+        """Build the replay buffer for ``layout`` (kept when the number of copies is unchanged)."""
         buffer = getattr(self, "replay_buffer", None)
-        if buffer is None or buffer.team_layout.n_copies != layout.n_copies:
-            self.replay_buffer = TeamReplayBuffer(self.buffer_size, self.observation_space, self.action_space,
-                                                  layout, device=self.device)
-        config = getattr(env, "config", None)
-        if not isinstance(config, DefenceConfig):
-            config = env.get_attr("config", indices=[0])[0]
-        self._config = config
-        self._drivers = {}
-        for team in layout.teams:
-            if team not in self.learning_teams:
-                if self.opponent is None:
-                    raise ValueError(f"team {team!r} does not learn: pass opponent='heuristic' or a trained model")
-                self._drivers[team] = make_driver(team, self.opponent, config, type(self))
-        self._first_rows = {team: set(rows[:, 0].tolist()) for team, rows in layout.rows.items()}
+        if buffer is not None and buffer.team_layout.n_copies == layout.n_copies:
+            return
+        if buffer is not None:
+            warn_dropped_buffer(buffer.size() * buffer.n_envs)
+        self.replay_buffer = self._make_replay_buffer(layout)
 
-    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
-        if getattr(env, "team_layout", None) is None:
-            raise ValueError("set_env needs a VecEnv with team_layout (make_defence_vec_env or from_supersuit)")
-        if dict(env.team_layout.team_sizes) != self._team_sizes:
-            raise ValueError(f"the model was built for teams {self._team_sizes}, the env has "
-                             f"{dict(env.team_layout.team_sizes)}")
-        super().set_env(env, force_reset)
-        self._setup_env_parts(env)
+    def _make_replay_buffer(self, layout: TeamLayout) -> TeamReplayBuffer:
+        """The replay buffer as SB3 builds it: ``replay_buffer_class`` and ``replay_buffer_kwargs``."""
+        buffer_class = self.replay_buffer_class or TeamReplayBuffer
+        kwargs = dict(self.replay_buffer_kwargs or {})
+        kwargs.setdefault("handle_timeout_termination", True)
+        if getattr(buffer_class, "needs_env", False) is True:
+            kwargs["env"] = self.env
+        return buffer_class(self.buffer_size, self.observation_space, self.action_space, team_layout=layout,
+                            device=self.device, **kwargs)
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", *self.policy.optimizer_names()], []
@@ -197,77 +185,40 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
         n_agents = max(sum(self._team_sizes.values()), 1)
         return self.exploration_std * math.exp(-self.exploration_decay * self._episode_num / n_agents)
 
-    def _joint_actions(self, obs: np.ndarray, original_obs: np.ndarray | None, explore: bool,
-                       random: bool = False) -> np.ndarray:
-        """Actions ``(n_rows, 3)``: learning teams from their actors (or uniform while warming up),
-        the other teams from their drivers. Rows are whole games, copy-major."""
-        n = len(obs)
-        layout, row_drone = self._rows_layout(n)
-        actions = np.zeros((n, self.action_space.shape[0]), dtype=np.float32)
-        learn_rows = np.concatenate([layout.rows[t].reshape(-1) for t in self.learning_teams])
-        if random:
-            actions[learn_rows] = np.random.uniform(-1, 1, size=(len(learn_rows), actions.shape[1]))
-        else:
-            with th.no_grad():
-                obs_t = th.as_tensor(obs, dtype=th.float32, device=self.device)
-                actions[:] = self.policy._predict(obs_t).cpu().numpy()
-            if explore:
-                noise = np.random.normal(0.0, self.exploration_noise_std, size=(len(learn_rows), actions.shape[1]))
-                actions[learn_rows] = np.clip(actions[learn_rows] + noise, -1.0, 1.0)
-        raw = obs if original_obs is None else original_obs  # scripted drivers read unnormalised obs
-        for team, driver in self._opponent_drivers().items():
-            rows = layout.rows[team].reshape(-1)
-            actions[rows] = driver.act(raw[rows], row_drone[rows])
+    def _learning_team_actions(self, obs: Any, explore: bool) -> np.ndarray:
+        """The multi-team base's hook: deterministic actor actions, plus exploration noise if ``explore``.
+
+        Args:
+            obs: VecEnv rows ``(n_rows, D)`` (or a dict of such), whole games.
+            explore: add the Gaussian exploration noise (std :attr:`exploration_noise_std`), clipped to
+                ``[-1, 1]``, on the learning teams' rows.
+
+        Returns:
+            Actions ``(n_rows, action_dim)``.
+        """
+        with th.no_grad():
+            actions = self.policy._predict(self.policy.obs_to_tensor_rows(obs)).cpu().numpy()
+        if explore:
+            learn_rows = self._learning_rows(len(actions))
+            noise = np.random.normal(0.0, self.exploration_noise_std, size=(len(learn_rows), actions.shape[1]))
+            actions[learn_rows] = np.clip(actions[learn_rows] + noise, -1.0, 1.0)
         return actions
-
-    def _rows_layout(self, n_rows: int) -> tuple[TeamLayout, np.ndarray]:
-        """The copy-major layout of ``n_rows`` rows and each row's drone index within its team (cached)."""
-        n_agents = sum(self._team_sizes.values())
-        copies = n_rows // n_agents
-        cache = self.__dict__.setdefault("_layout_cache", {})
-        if copies not in cache:
-            layout = TeamLayout.copy_major(copies, self._team_sizes)
-            drone = np.tile(np.concatenate([np.arange(s) for s in self._team_sizes.values()]), copies)
-            cache[copies] = (layout, drone)
-        return cache[copies]
-
-    def _opponent_drivers(self) -> dict[str, TeamDriver]:
-        """Drivers of the teams that do not learn (built on first use when the model has no env)."""
-        if not self._drivers and len(self.learning_teams) < len(self._team_sizes):
-            config = DefenceConfig.from_kwargs(**{f"n_{t}": s for t, s in self._team_sizes.items()})
-            self._drivers = {t: make_driver(t, self.opponent, config, type(self))
-                             for t in self._team_sizes if t not in self.learning_teams}
-        return self._drivers
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1,
                        ) -> tuple[np.ndarray, np.ndarray]:
-        warmup = self.num_timesteps < learning_starts
-        original = self._last_original_obs if self._vec_normalize_env is not None else None
-        actions = self._joint_actions(self._last_obs, original, explore=True, random=warmup)
+        """Training actions: uniform for the learning teams while warming up (``learning_starts``), then
+        the actors with exploration noise; the drivers' actions for the other teams."""
+        obs = self._last_obs
+        if self.num_timesteps < learning_starts:
+            n = len(obs["observation"]) if isinstance(obs, dict) else len(obs)
+            actions = np.zeros((n, self.action_space.shape[0]), dtype=np.float32)
+            learn_rows = self._learning_rows(n)
+            actions[learn_rows] = np.random.uniform(-1, 1, size=(len(learn_rows), actions.shape[1]))
+        else:
+            actions = self._learning_team_actions(obs, explore=True)
+        raw = self._last_original_obs if self._vec_normalize_env is not None else obs
+        self._override_opponents(actions, raw)
         return actions, actions  # the action space is already [-1, 1]: buffer and env actions agree
-
-    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
-                deterministic: bool = True) -> tuple[Any, None]:
-        """Actions for all VecEnv rows ``(n_rows, D) -> (n_rows, 3)``, or for one PettingZoo observation
-        dict ``{agent: obs} -> {agent: action}``. Teams that do not learn are driven by the opponent."""
-        if isinstance(observation, dict):
-            agents = [f"{t}_{i}" for t, size in self._team_sizes.items() for i in range(size)]
-            missing = [a for a in agents if a not in observation]
-            if missing:
-                raise ValueError(f"predict needs an observation for every agent; missing {missing}")
-            rows = np.stack([np.asarray(observation[a], dtype=np.float32) for a in agents])
-            actions = self._predict_rows(rows, deterministic)
-            return {a: actions[i] for i, a in enumerate(agents)}, None
-        obs = np.asarray(observation, dtype=np.float32)
-        n_agents = sum(self._team_sizes.values())
-        if obs.ndim != 2 or obs.shape[0] % n_agents or obs.shape[1:] != self.observation_space.shape:
-            raise ValueError(f"predict takes VecEnv rows of shape (k * {n_agents}, {self.observation_space.shape[0]}) "
-                             f"or a PettingZoo observation dict, got shape {obs.shape}")
-        return self._predict_rows(obs, deterministic), None
-
-    def _predict_rows(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
-        self.policy.set_training_mode(False)
-        return self._joint_actions(obs, None, explore=not deterministic)
 
     # ------------------------------------------------------------------ training
     def train(self, gradient_steps: int, batch_size: int = 128) -> None:
@@ -301,10 +252,10 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
         tp = self.policy.teams[team]
         obs, actions = batch.observations, batch.actions
         with th.no_grad():
-            next_actions = tp.actors_target(batch.next_observations)
-            target_q = batch.rewards + (1.0 - batch.dones) * self.gamma * tp.critic_target(
-                batch.next_observations, next_actions)
-        critic_loss = F.mse_loss(tp.critic(obs, actions), target_q)
+            next_actions = tp.act(batch.next_observations, target=True)
+            target_q = batch.rewards + (1.0 - batch.dones) * self.gamma * tp.q_value(
+                batch.next_observations, next_actions, target=True)
+        critic_loss = F.mse_loss(tp.q_value(obs, actions), target_q)
         tp.critic_optimizer.zero_grad()
         critic_loss.backward()
         th.nn.utils.clip_grad_norm_(tp.critic.parameters(), self.max_grad_norm)
@@ -313,13 +264,13 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
         # Deterministic policy gradient: for drone i, only drone i's action comes from its actor; the
         # others are the replayed ones. All n variants go through the critic as one batch (n, B, ...).
         n = tp.n_drones
-        own = tp.actors(obs)
-        replace = th.eye(n, dtype=th.bool, device=obs.device)[:, None, :, None]  # (n, 1, n, 1)
+        own = tp.act(obs)
+        replace = th.eye(n, dtype=th.bool, device=actions.device)[:, None, :, None]  # (n, 1, n, 1)
         joint = th.where(replace, own.unsqueeze(0), actions.unsqueeze(0))
         critic_params = list(tp.critic.parameters())
         for p in critic_params:  # the actor step needs gradients w.r.t. the actions only
             p.requires_grad_(False)
-        q = tp.critic(obs.unsqueeze(0).expand(n, *obs.shape), joint)
+        q = tp.q_value(map_obs(lambda x: x.unsqueeze(0).expand(n, *x.shape), obs), joint)
         for p in critic_params:
             p.requires_grad_(True)
         actor_loss = -q.mean(dim=(1, 2)).sum()
@@ -332,39 +283,7 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
         polyak_update(tp.actors.parameters(), tp.actors_target.parameters(), self.tau)
         return float(critic_loss.item()), float(actor_loss.item())
 
-    # ------------------------------------------------------------------ logging
-    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
-        super()._update_info_buffer(infos, dones)
-        if dones is None or not hasattr(self, "_first_rows"):
-            return
-        for row in np.flatnonzero(dones).tolist():
-            stats = infos[row].get("episode_team")
-            if stats is None:
-                continue
-            for team, firsts in self._first_rows.items():
-                if row in firsts:  # one record per team and episode
-                    self._team_stats[team].append(stats)
-
-    def team_statistics(self) -> dict[str, dict[str, float]]:
-        """Mean win rate, exit rate and collisions per drone of each team over recent episodes."""
-        out = {}
-        for team, records in self._team_stats.items():
-            out[team] = {
-                "win_rate": safe_mean([r["win"] for r in records]),
-                "exit_rate": safe_mean([r["exit"] for r in records]),
-                "collisions_opponents": safe_mean([r["collisions_opponents"] for r in records]),
-                "episodes": float(len(records)),
-            }
-        return out
-
-    def dump_logs(self) -> None:
-        for team, stats in self.team_statistics().items():
-            if stats["episodes"]:
-                self.logger.record(f"{team}/win_rate", stats["win_rate"])
-                self.logger.record(f"{team}/exit_rate", stats["exit_rate"])
-                self.logger.record(f"{team}/collisions_opponents_per_drone", stats["collisions_opponents"])
-        super().dump_logs()
-
+    # ------------------------------------------------------------------ learn, parameters, buffer
     def learn(self, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 20,
               tb_log_name: str = "MADDPG", reset_num_timesteps: bool = True, progress_bar: bool = False,
               ) -> MADDPG:
@@ -388,10 +307,36 @@ class MADDPG(SafeSaveMixin, OffPolicyAlgorithm):
         load_state_dicts(self, params, where, exact_match=exact_match)
 
     def save_replay_buffer(self, path: Any) -> None:
-        """Save the team replay buffer (arrays + JSON metadata, no pickle)."""
+        """Save the team replay buffer (arrays + JSON metadata, no pickle).
+
+        Args:
+            path: the file; ``.npz`` is added when missing, so ``load_replay_buffer`` takes the same
+                argument.
+        """
         self.replay_buffer.save(path)
 
     def load_replay_buffer(self, path: Any, truncate_last_traj: bool = True) -> None:
-        """Load a team replay buffer saved by :meth:`save_replay_buffer` (must match the env's layout)."""
-        layout = getattr(self, "_layout", None)
-        self.replay_buffer = TeamReplayBuffer.load(path, device=self.device, team_layout=layout)
+        """Load a replay buffer saved by :meth:`save_replay_buffer` (it must match the env's layout).
+
+        Args:
+            path: the path given to ``save_replay_buffer`` (with or without ``.npz``).
+            truncate_last_traj: for a buffer with episodes (``truncate_last_trajectory``, as HER's),
+                drop the unfinished last episode of each copy, as SB3 does; plain team buffers have none.
+
+        Raises:
+            FileNotFoundError: if neither ``path`` nor ``path.npz`` exists.
+            ValueError: if the file is not a buffer of the model's layout.
+        """
+        path = pathlib.Path(path)
+        if not path.exists() and path.with_name(path.name + ".npz").exists():
+            path = path.with_name(path.name + ".npz")
+        buffer_class = self.replay_buffer_class or TeamReplayBuffer
+        self.replay_buffer = buffer_class.load(path, device=self.device, team_layout=getattr(self, "_layout", None))
+        if hasattr(self.replay_buffer, "set_env") and getattr(buffer_class, "needs_env", False) is True:
+            self.replay_buffer.set_env(self.env)
+        if hasattr(self.replay_buffer, "truncate_last_trajectory"):
+            if truncate_last_traj:
+                self.replay_buffer.truncate_last_trajectory()
+            else:
+                warnings.warn("the last trajectory of each copy is unfinished in the loaded buffer; learn with "
+                              "reset_num_timesteps=False and the env's state to continue it", stacklevel=2)

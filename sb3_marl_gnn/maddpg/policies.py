@@ -1,5 +1,276 @@
-"""Policy aliases of MADDPG: the graph critic (default) and the feed-forward ablation."""
+"""MADDPG's team policies: decentralised deterministic MLP actors, one centralised Q critic per team
+(built with :func:`sb3_marl_gnn.nn.make_critic`), their target copies and optimisers, behind SB3's
+``BasePolicy`` interface.
 
-from ..common.policies import GnnCriticPolicy, MlpCriticPolicy, MultiTeamPolicy
+A VecEnv row is one drone (``docs/design.md``, "Rows and teams"): row ``r`` is drone ``r % n_agents``
+of its copy, agents ordered all blue then all red, so a policy needs only the team sizes to route rows.
+What the actor and the critic read from an observation is decided by two hooks of :class:`TeamPolicy`
+(``actor_obs`` and ``critic_obs``), so a subclass can read Dict (goal-mode) observations while
+MADDPG's ``train`` stays unchanged.
+"""
 
-__all__ = ["GnnCriticPolicy", "MlpCriticPolicy", "MultiTeamPolicy"]
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+
+from ..nn import MLP, make_critic
+
+Obs = th.Tensor | dict[str, th.Tensor]
+
+
+def map_obs(fn: Any, obs: Any) -> Any:
+    """Apply ``fn`` to an observation tensor or to each tensor of a Dict observation."""
+    if isinstance(obs, dict):
+        return {k: fn(v) for k, v in obs.items()}
+    return fn(obs)
+
+
+class Actor(nn.Module):
+    """Deterministic actor: an MLP (3 x 128 by default) on the drone's own observation, tanh output.
+
+    Shapes: ``(*, obs_dim)`` -> ``(*, action_dim)`` in ``[-1, 1]``.
+    """
+
+    def __init__(self, obs_dim: int, action_dim: int, net_arch: tuple[int, ...] = (128, 128, 128)) -> None:
+        super().__init__()
+        self.net = MLP(obs_dim, list(net_arch), action_dim)
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        return th.tanh(self.net(obs))
+
+
+class TeamActors(nn.Module):
+    """The actors of one team: one shared actor (parameter sharing) or one per drone.
+
+    Shapes: ``forward(obs)``: ``(*, n, obs_dim)`` -> ``(*, n, action_dim)``;
+    ``act(obs, drone)``: ``(N, obs_dim)``, ``(N,)`` drone index in the team -> ``(N, action_dim)``.
+    """
+
+    def __init__(self, n_drones: int, obs_dim: int, action_dim: int, share_parameters: bool,
+                 net_arch: tuple[int, ...]) -> None:
+        super().__init__()
+        self.n_drones = n_drones
+        self.share_parameters = share_parameters
+        n_actors = 1 if share_parameters else n_drones
+        self.actors = nn.ModuleList(Actor(obs_dim, action_dim, net_arch) for _ in range(n_actors))
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        if self.share_parameters:
+            return self.actors[0](obs)
+        # One small MLP per drone; drones in a team are few, so a loop over actors is cheap here.
+        return th.stack([actor(obs[..., i, :]) for i, actor in enumerate(self.actors)], dim=-2)
+
+    def act(self, obs: th.Tensor, drone: th.Tensor) -> th.Tensor:
+        if self.share_parameters:
+            return self.actors[0](obs)
+        out = obs.new_empty((obs.shape[0], self.actors[0].net.out_channels))
+        for i, actor in enumerate(self.actors):
+            mask = drone == i
+            if mask.any():
+                out[mask] = actor(obs[mask])
+        return out
+
+
+class TeamPolicy(nn.Module):
+    """Actors, centralised Q critic and their targets for one team, with the two optimisers.
+
+    The critic sees the team's complete graph: every drone's observation and action.
+
+    Args:
+        n_drones: drones in the team.
+        obs_dim: length of a drone's observation.
+        action_dim: length of a drone's action.
+        share_parameters: one actor for the team (True) or one per drone.
+        net_arch: hidden sizes of each actor.
+        critic: a critic kind of :func:`sb3_marl_gnn.nn.make_critic` (``"gnn_q"``, ``"mlp_q"``).
+        critic_kwargs: its keyword arguments.
+
+    Shapes:
+        - ``act(obs)``: ``(*, n, obs_dim)`` -> ``(*, n, action_dim)``
+        - ``q_value(obs, actions)``: ``(*, n, obs_dim)``, ``(*, n, action_dim)`` -> ``(*, 1)``
+    """
+
+    def __init__(self, n_drones: int, obs_dim: int, action_dim: int, share_parameters: bool,
+                 net_arch: tuple[int, ...], critic: str, critic_kwargs: dict[str, Any]) -> None:
+        super().__init__()
+        self.n_drones = n_drones
+        self.actors = TeamActors(n_drones, obs_dim, action_dim, share_parameters, net_arch)
+        self.critic = make_critic(critic, obs_dim=obs_dim, action_dim=action_dim, n_nodes=n_drones,
+                                  **critic_kwargs)
+        self.actors_target = copy.deepcopy(self.actors)
+        self.critic_target = copy.deepcopy(self.critic)
+        for module in (self.actors_target, self.critic_target):
+            module.requires_grad_(False)
+        self.actor_optimizer: th.optim.Optimizer | None = None
+        self.critic_optimizer: th.optim.Optimizer | None = None
+
+    def actor_obs(self, obs: Obs) -> th.Tensor:
+        """Hook: what an actor reads from an observation (MADDPG: the flat observation itself)."""
+        return obs  # type: ignore[return-value]
+
+    def critic_obs(self, obs: Obs) -> th.Tensor:
+        """Hook: the node features the critic reads from an observation (MADDPG: the observation)."""
+        return obs  # type: ignore[return-value]
+
+    def act(self, obs: Obs, target: bool = False) -> th.Tensor:
+        """Deterministic team actions (of the target actors with ``target``)."""
+        return (self.actors_target if target else self.actors)(self.actor_obs(obs))
+
+    def q_value(self, obs: Obs, actions: th.Tensor, target: bool = False) -> th.Tensor:
+        """Q of the joint team action (of the target critic with ``target``)."""
+        return (self.critic_target if target else self.critic)(self.critic_obs(obs), actions)
+
+
+class MultiTeamPolicy(BasePolicy):
+    """One :class:`TeamPolicy` per learning team, routing VecEnv rows to their team's actors.
+
+    Args:
+        observation_space, action_space: a drone's spaces (every row has the same ones).
+        lr_schedule: learning rate schedule of both optimisers.
+        team_sizes: drones per team in agent order, e.g. ``{"blue": 3, "red": 3}``.
+        learning_teams: the teams this policy holds networks for.
+        share_parameters: one actor per team (True) or one per drone (False).
+        net_arch: hidden sizes of each actor.
+        critic_kwargs: keyword arguments of the critic (sizes, ``impl``), see ``sb3_marl_gnn.nn``.
+        optimizer_class, optimizer_kwargs: optimiser of actors and critics (Adam).
+
+    Raises:
+        ValueError: if the observation space is not one this policy reads (see ``check_observation_space``).
+    """
+
+    critic_kind = "gnn_q"
+    team_policy_class: type[TeamPolicy] = TeamPolicy
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        team_sizes: dict[str, int],
+        learning_teams: tuple[str, ...] = ("blue", "red"),
+        share_parameters: bool = True,
+        net_arch: tuple[int, ...] | list[int] = (128, 128, 128),
+        critic_kwargs: dict[str, Any] | None = None,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        optimizer_kwargs = dict(optimizer_kwargs or {})
+        if optimizer_class in (th.optim.Adam, th.optim.AdamW) and not {"fused", "foreach"} & set(optimizer_kwargs):
+            # The fused kernel steps all of a critic's small tensors at once: about 7x faster than the
+            # default per-tensor loop on CPU for these networks, with the same maths.
+            optimizer_kwargs["fused"] = True
+        super().__init__(observation_space, action_space, optimizer_class=optimizer_class,
+                         optimizer_kwargs=optimizer_kwargs, squash_output=False)
+        self.check_observation_space(observation_space)
+        self.team_sizes = dict(team_sizes)
+        self.learning_teams = tuple(learning_teams)
+        self.share_parameters = share_parameters
+        self.net_arch = tuple(net_arch)
+        self.critic_kwargs = dict(critic_kwargs or {})
+        self.obs_dim = self.node_obs_dim(observation_space)
+        self.action_dim = int(action_space.shape[0])
+        self.n_agents = sum(self.team_sizes.values())
+        # Per agent index: its team and its index inside the team.
+        names, drone = [], []
+        for team, size in self.team_sizes.items():
+            names += [team] * size
+            drone += list(range(size))
+        self.agent_team = np.array(names)
+        self.agent_drone = np.array(drone)
+        self.teams = nn.ModuleDict({
+            team: self.team_policy_class(self.team_sizes[team], self.obs_dim, self.action_dim, share_parameters,
+                             self.net_arch, self.critic_kind, self.critic_kwargs)
+            for team in self.learning_teams
+        })
+        for team_policy in self.teams.values():
+            team_policy.actor_optimizer = self.optimizer_class(
+                team_policy.actors.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+            team_policy.critic_optimizer = self.optimizer_class(
+                team_policy.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    @staticmethod
+    def check_observation_space(space: spaces.Space) -> None:
+        """Hook: raise ``ValueError`` for observations this policy cannot read (MADDPG: a flat Box)."""
+        if not isinstance(space, spaces.Box) or len(space.shape) != 1:
+            raise ValueError(f"this policy needs flat Box observations, got {space}; for goal-mode Dict "
+                             "observations use MADDPGv2")
+
+    @staticmethod
+    def node_obs_dim(space: spaces.Space) -> int:
+        """Hook: the length of a drone's observation as the actors read it."""
+        return int(space.shape[0])
+
+    def obs_to_tensor_rows(self, obs: Any) -> Obs:
+        """Observation rows (an array or a dict of arrays) as float tensors on the policy's device."""
+        return map_obs(lambda x: th.as_tensor(np.asarray(x), dtype=th.float32, device=self.device), obs)
+
+    def set_training_mode(self, mode: bool) -> None:
+        # SB3 switches modes at every rollout and every training round, and walking every submodule
+        # costs about a millisecond each time. Only dropout and batch norm behave differently in the two
+        # modes; without them the walk is skipped and only the flag changes.
+        sensitive = self.__dict__.get("_mode_sensitive")
+        if sensitive is None:
+            kinds = (nn.Dropout, nn.modules.batchnorm._BatchNorm)
+            sensitive = self.__dict__["_mode_sensitive"] = any(isinstance(m, kinds) for m in self.modules())
+        if sensitive:
+            super().set_training_mode(mode)
+        else:
+            self.training = mode
+
+    def optimizer_names(self) -> list[str]:
+        """Attribute paths of every optimiser, for saving (``policy.teams.<team>.<which>_optimizer``)."""
+        return [f"policy.teams.{team}.{kind}_optimizer" for team in self.teams for kind in ("actor", "critic")]
+
+    def team_actions(self, team: str, obs: Obs, drone: th.Tensor) -> th.Tensor:
+        """Deterministic actions of some of ``team``'s drones.
+
+        Args:
+            team: a learning team.
+            obs: the drones' observations ``(N, D)`` (or a dict of such).
+            drone: each row's drone index in the team ``(N,)``.
+
+        Returns:
+            Actions ``(N, action_dim)``.
+        """
+        tp = self.teams[team]
+        return tp.actors.act(tp.actor_obs(obs), drone)
+
+    def _predict(self, observation: Obs, deterministic: bool = True) -> th.Tensor:
+        """Deterministic actions of all rows ``(N, D) -> (N, action_dim)``; rows of teams without actors
+        get zeros. ``deterministic`` is ignored: the actors are deterministic (exploration noise is the
+        algorithm's, as in SB3's TD3)."""
+        first = next(iter(observation.values())) if isinstance(observation, dict) else observation
+        n = first.shape[0]
+        if n % self.n_agents:
+            raise ValueError(f"expected whole games of {self.n_agents} drones (rows copy-major), got {n} rows")
+        agent = np.arange(n) % self.n_agents
+        actions = first.new_zeros((n, self.action_dim))
+        for team in self.learning_teams:  # at most two teams
+            rows = np.flatnonzero(self.agent_team[agent] == team)
+            drone = th.as_tensor(self.agent_drone[agent[rows]], device=first.device)
+            actions[rows] = self.team_actions(team, map_obs(lambda x, r=rows: x[r], observation), drone)
+        return actions
+
+    def forward(self, obs: Obs, deterministic: bool = True) -> th.Tensor:
+        return self._predict(obs, deterministic)
+
+
+class GnnCriticPolicy(MultiTeamPolicy):
+    """Team policies whose critics are GATv2 + Graph Multiset Transformer graph critics
+    (``docs/design.md``, "Models")."""
+
+    critic_kind = "gnn_q"
+
+
+class MlpCriticPolicy(MultiTeamPolicy):
+    """Ablation baseline: centralised critics on the concatenated team observation, no graph."""
+
+    critic_kind = "mlp_q"

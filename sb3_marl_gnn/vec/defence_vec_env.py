@@ -11,10 +11,10 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv, VecEnvIndices, VecEnvStepReturn
 
+from ..common.layout import TeamLayout
 from ..envs.config import DefenceConfig
 from ..envs.core import DefenceCore
 from ..envs.defence_v0 import RENDER_MODES, action_space, observation_space_for
-from .layout import TeamLayout
 
 
 class DefenceVecEnv(VecEnv):

@@ -14,8 +14,8 @@ import pytest
 import torch as th
 from gymnasium import spaces
 
+from sb3_marl_gnn.common.layout import TeamLayout
 from sb3_marl_gnn.common.team_buffer import TeamReplayBuffer, TeamSamples
-from sb3_marl_gnn.vec.layout import TeamLayout
 
 OBS_DIM = 5
 ACT_DIM = 3

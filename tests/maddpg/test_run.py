@@ -52,9 +52,10 @@ def test_frozen_team_driven_by_saved_model(tmp_path):
     model, env = small_model(learning_teams=("blue",), opponent=str(tmp_path / "red_model.zip"))
     obs = env.reset()
     red_rows = env.team_layout.rows["red"].reshape(-1)
-    np.testing.assert_allclose(model.predict(obs)[0][red_rows], trained.predict(obs)[0][red_rows], atol=1e-6)
+    expected = trained.predict(obs, deterministic=True)[0][red_rows]
+    np.testing.assert_allclose(model.predict(obs, deterministic=True)[0][red_rows], expected, atol=1e-6)
     model2, _ = small_model(learning_teams=("blue",), opponent=trained)
-    np.testing.assert_allclose(model2.predict(obs)[0][red_rows], trained.predict(obs)[0][red_rows], atol=1e-6)
+    np.testing.assert_allclose(model2.predict(obs, deterministic=True)[0][red_rows], expected, atol=1e-6)
     model.learn(6 * env.num_envs)
 
 
@@ -62,7 +63,7 @@ def test_same_seed_same_actions_and_losses():
     def run():
         model, env = small_model(n_blue=2, n_red=2, seed=3)
         model.learn(10 * env.num_envs)
-        return model.predict(env.reset())[0], dict(model._last_losses)
+        return model.predict(env.reset(), deterministic=True)[0], dict(model._last_losses)
 
     (a1, l1), (a2, l2) = run(), run()
     np.testing.assert_array_equal(a1, a2)
@@ -73,15 +74,16 @@ def test_predict_pettingzoo_dict_and_rows():
     model, env = small_model(n_blue=2, n_red=1)
     pe = defence_v0.parallel_env(n_blue=2, n_red=1, max_cycles=10)
     obs, _ = pe.reset(seed=0)
-    actions, state = model.predict(obs)
+    actions, state = model.predict(obs, deterministic=True)
     assert state is None and set(actions) == set(pe.possible_agents)
     rows = np.stack([obs[a] for a in pe.possible_agents])
-    np.testing.assert_allclose(np.stack([actions[a] for a in pe.possible_agents]), model.predict(rows)[0])
+    np.testing.assert_allclose(np.stack([actions[a] for a in pe.possible_agents]),
+                               model.predict(rows, deterministic=True)[0])
     pe.step(actions)
     with pytest.raises(ValueError, match="rows of shape"):
         model.predict(rows[0])
-    noisy = model.predict(rows, deterministic=False)[0]
-    assert not np.allclose(noisy, model.predict(rows)[0]) and np.all(np.abs(noisy) <= 1)
+    noisy = model.predict(rows)[0]  # SB3's default deterministic=False: exploration noise
+    assert not np.allclose(noisy, model.predict(rows, deterministic=True)[0]) and np.all(np.abs(noisy) <= 1)
 
 
 def test_callbacks_logger_progress_bar(tmp_path):
@@ -109,9 +111,9 @@ def test_get_set_parameters_and_set_env():
     model, env = small_model()
     other, _ = small_model(seed=5)
     obs = env.reset()
-    assert not np.allclose(model.predict(obs)[0], other.predict(obs)[0])
+    assert not np.allclose(model.predict(obs, deterministic=True)[0], other.predict(obs, deterministic=True)[0])
     other.set_parameters(model.get_parameters())
-    np.testing.assert_allclose(model.predict(obs)[0], other.predict(obs)[0])
+    np.testing.assert_allclose(model.predict(obs, deterministic=True)[0], other.predict(obs, deterministic=True)[0])
     model.set_env(make_defence_vec_env(n_envs=2, n_blue=1, n_red=1, max_cycles=10))
     with pytest.raises(ValueError, match="teams"):
         model.set_env(make_defence_vec_env(n_envs=2, n_blue=2, n_red=1, max_cycles=10))
@@ -159,7 +161,7 @@ def test_passive_opponent():
     model, env = small_model(learning_teams=("red",), opponent="passive")
     obs = env.reset()
     blue_rows = env.team_layout.rows["blue"].reshape(-1)
-    actions = model.predict(obs)[0][blue_rows]
+    actions = model.predict(obs, deterministic=True)[0][blue_rows]
     assert (actions[:, :2] == 0).all() and (actions[:, 2] == -1).all()
 
 
@@ -176,10 +178,11 @@ def test_custom_opponent_object_drives_its_team(tmp_path):
     model, env = small_model(learning_teams=("red",), opponent=opponent)
     obs = env.reset()
     blue_rows = env.team_layout.rows["blue"].reshape(-1)
-    np.testing.assert_array_equal(model.predict(obs)[0][blue_rows],
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0][blue_rows],
                                   scripted_blue(obs[blue_rows], env.config, lead_steps=3.0))
     model.learn(8 * env.num_envs)
     assert opponent.calls > 8
     model.save(tmp_path / "m")  # the object is not stored, so load asks for the opponent again
     loaded = type(model).load(tmp_path / "m", env=env, opponent=opponent)
-    np.testing.assert_array_equal(loaded.predict(obs)[0][blue_rows], model.predict(obs)[0][blue_rows])
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0][blue_rows],
+                                  model.predict(obs, deterministic=True)[0][blue_rows])

@@ -23,7 +23,7 @@ def test_save_load_predict_and_continue(tmp_path, policy, share):
     model.save(path)
     loaded = MADDPG.load(path, env=env)
     obs = env.reset()
-    np.testing.assert_array_equal(model.predict(obs)[0], loaded.predict(obs)[0])
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
     assert loaded.num_timesteps == model.num_timesteps
     assert loaded.batch_size == model.batch_size and loaded.tau == model.tau
     for team in ("blue", "red"):
@@ -35,7 +35,7 @@ def test_save_load_predict_and_continue(tmp_path, policy, share):
     loaded.learn(4 * env.num_envs, reset_num_timesteps=False)
     assert loaded.num_timesteps == start + 4 * env.num_envs
     no_env = MADDPG.load(path)  # acting needs no env
-    np.testing.assert_array_equal(no_env.predict(obs)[0], model.predict(obs)[0])
+    np.testing.assert_array_equal(no_env.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
 
 
 def test_replay_buffer_round_trip(tmp_path):

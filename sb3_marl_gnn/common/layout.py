@@ -1,8 +1,9 @@
-"""The row layout shared by every vectorised env of the library (DESIGN.md contract 4).
+"""The row layout shared by every vectorised env of the library (``docs/design.md``, "Rows and teams").
 
 An SB3 ``VecEnv`` row is one drone. Rows are *copy-major*: row ``copy * n_agents + agent``, with agents
 in ``possible_agents`` order (all blue drones, then all red drones). :class:`TeamLayout` records which
-rows form which team of which copy, so algorithms can gather team graphs with one fancy-index.
+rows form which team of which copy, so algorithms can gather team graphs with one
+fancy-index (``x[layout.rows[team]]``).
 """
 
 from __future__ import annotations
@@ -10,8 +11,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-
-TEAMS: tuple[str, str] = ("blue", "red")
 
 
 @dataclass(frozen=True)
@@ -25,8 +24,8 @@ class TeamLayout:
             the VecEnv row of drone ``i`` of ``team`` in copy ``c``.
 
     Shapes:
-        - ``rows[team]``: ``(n_copies, team_sizes[team])``
-        - ``gather(x, team)`` with ``x`` of shape ``(n_rows, *feature)``: ``(n_copies, team_size, *feature)``
+        - ``rows[team]``: ``(n_copies, team_sizes[team])``; for ``x`` of shape ``(n_rows, *feature)``,
+          ``x[rows[team]]`` is ``(n_copies, team_size, *feature)``.
     """
 
     n_copies: int
@@ -35,7 +34,18 @@ class TeamLayout:
 
     @classmethod
     def copy_major(cls, n_copies: int, team_sizes: dict[str, int]) -> TeamLayout:
-        """The layout of DESIGN.md contract 4: row ``copy * n_agents + agent``."""
+        """The copy-major layout: row ``copy * n_agents + agent``.
+
+        Args:
+            n_copies: game copies, >= 1.
+            team_sizes: drones per team in agent order.
+
+        Returns:
+            The layout.
+
+        Raises:
+            ValueError: if ``n_copies`` or a team size is below 1.
+        """
         if n_copies < 1:
             raise ValueError(f"n_copies must be >= 1, got {n_copies}")
         n_agents = sum(team_sizes.values())
@@ -60,14 +70,13 @@ class TeamLayout:
 
     @property
     def teams(self) -> tuple[str, ...]:
+        """Team names in agent order."""
         return tuple(self.team_sizes)
 
-    def gather(self, x: np.ndarray, team: str) -> np.ndarray:
-        """Rows of ``x`` belonging to ``team``, shaped ``(n_copies, team_size, *x.shape[1:])``."""
-        if team not in self.rows:
-            raise ValueError(f"unknown team {team!r}; this layout has teams {list(self.rows)}")
-        return x[self.rows[team]]
-
     def to_dict(self) -> dict:
-        """Plain-data form (JSON-safe), e.g. for saving with a model."""
+        """Plain-data form (JSON-safe), e.g. for saving with a model.
+
+        Returns:
+            ``{"n_copies": int, "team_sizes": {team: int}}``.
+        """
         return {"n_copies": self.n_copies, "team_sizes": dict(self.team_sizes)}

@@ -1,0 +1,351 @@
+"""The multi-team base that every algorithm of the library mixes in (``docs/design.md``, "The multi-team
+base").
+
+It holds what does not depend on how a team learns: the row layout and team assembly, the drivers of
+the teams that do not learn and the override of their actions, ``predict`` for VecEnv rows, goal-mode
+Dict rows and PettingZoo agent dicts, per-team episode statistics and their logging, ``set_env``
+checks, and (through :class:`~sb3_marl_gnn.common.persistence.SafeSaveMixin`) safe save / load with the
+game in the file. ``common/`` never imports an algorithm folder: the algorithm supplies hooks.
+
+Hooks an algorithm defines:
+    - ``_learning_team_actions(obs, explore) -> np.ndarray``: actions ``(n_rows, action_dim)`` of the
+      rows of the learning teams (other rows are overwritten by the drivers).
+    - ``_on_env_layout(layout)``: build what depends on the env's copies (a replay or rollout buffer).
+    - ``_get_torch_save_params()`` and ``policy_aliases``, as in SB3.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from collections import deque
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.utils import safe_mean
+
+from ..envs.config import DefenceConfig
+from .layout import TeamLayout
+from .opponents import TeamDriver, make_driver, register_algorithm, resolve_opponent
+from .persistence import SafeSaveMixin
+
+GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
+
+
+def env_config(env: Any) -> DefenceConfig | None:
+    """The game of a VecEnv (``env.config`` or, through wrappers, ``get_attr("config")``), if it has one."""
+    config = getattr(env, "config", None)
+    if isinstance(config, DefenceConfig):
+        return config
+    try:
+        config = env.get_attr("config", indices=[0])[0]
+    except (AttributeError, TypeError, ValueError, IndexError):
+        return None
+    return config if isinstance(config, DefenceConfig) else None
+
+
+def game_differences(a: DefenceConfig, b: DefenceConfig) -> list[str]:
+    """Names of the fields where two games differ, as ``"field: a != b"``."""
+    return [f"{f.name}: {getattr(a, f.name)!r} != {getattr(b, f.name)!r}" for f in dataclasses.fields(a)
+            if getattr(a, f.name) != getattr(b, f.name)]
+
+
+def take_rows(obs: Any, rows: np.ndarray) -> Any:
+    """``obs[rows]`` for an array or each value of a dict of arrays."""
+    if isinstance(obs, dict):
+        return {k: v[rows] for k, v in obs.items()}
+    return obs[rows]
+
+
+def n_obs_rows(obs: Any) -> int:
+    """Number of rows of an array or of a dict of arrays."""
+    return len(next(iter(obs.values()))) if isinstance(obs, dict) else len(obs)
+
+
+class MultiTeamMixin(SafeSaveMixin):
+    """Teams of drones in one SB3 algorithm: put it before the SB3 base class,
+    ``class MADDPG(MultiTeamMixin, OffPolicyAlgorithm)``.
+
+    The algorithm's ``__init__`` calls :meth:`_init_teams` before SB3's ``__init__`` and its
+    ``_setup_model`` calls :meth:`_setup_teams` (after building the policy) and, when it has an env,
+    :meth:`_setup_env_parts`.
+    """
+
+    learning_teams: tuple[str, ...]
+    opponent: Any
+    _team_sizes: dict[str, int]
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        register_algorithm(cls)  # so a saved model of this class can be loaded as an opponent by path
+
+    # ------------------------------------------------------------------ construction
+    def _init_teams(self, env: Any, learning_teams: tuple[str, ...] | list[str], opponent: Any) -> None:
+        """Check the env and the team arguments; set ``learning_teams``, ``opponent`` and the team sizes.
+
+        Raises:
+            ValueError: if the env has no ``team_layout`` or ``learning_teams`` is empty or repeats a team.
+        """
+        if env is not None and getattr(env, "team_layout", None) is None:
+            raise ValueError(
+                f"{type(self).__name__} needs a VecEnv that says which rows form which team (team_layout): build "
+                "it with sb3_marl_gnn.make_defence_vec_env(...), or adapt a SuperSuit env with "
+                "sb3_marl_gnn.vec.from_supersuit(...)")
+        if isinstance(learning_teams, str):
+            raise TypeError(f"learning_teams must be a tuple of team names, e.g. ({learning_teams!r},), "
+                            f"not the string {learning_teams!r}")
+        learning_teams = tuple(learning_teams)
+        if not learning_teams or len(set(learning_teams)) != len(learning_teams):
+            raise ValueError(f"learning_teams must name at least one team, each once, got {learning_teams}")
+        self.learning_teams = learning_teams
+        self.opponent = resolve_opponent(opponent)
+        self._team_sizes = dict(env.team_layout.team_sizes) if env is not None else {}
+        self._drivers: dict[str, TeamDriver] = {}
+        self._config: DefenceConfig | None = env_config(env) if env is not None else None
+
+    def _check_teams(self) -> None:
+        unknown = [t for t in self.learning_teams if t not in self._team_sizes]
+        if unknown:
+            raise ValueError(f"learning_teams {unknown} do not exist; the env's teams are {list(self._team_sizes)}")
+
+    def _setup_teams(self) -> None:
+        """Per-team statistics (call from ``_setup_model``)."""
+        self._team_stats = {t: deque(maxlen=self._stats_window_size) for t in self._team_sizes}
+
+    def _setup_env_parts(self, env: Any) -> None:
+        """Layout, game, opponent drivers and the algorithm's env-sized parts (``_on_env_layout``)."""
+        layout: TeamLayout = env.team_layout
+        if dict(layout.team_sizes) != self._team_sizes:
+            raise ValueError(f"the model's teams are {self._team_sizes}, the env's {dict(layout.team_sizes)}")
+        self._layout = layout
+        config = env_config(env)
+        if config is not None:
+            self._config = config
+        self._on_env_layout(layout)
+        self._drivers = {}
+        for team in layout.teams:
+            if team not in self.learning_teams:
+                if self.opponent is None:
+                    raise ValueError(f"team {team!r} does not learn: pass opponent='heuristic' or a trained model")
+                self._drivers[team] = make_driver(team, self.opponent, self._game())
+        self._first_rows = {team: set(rows[:, 0].tolist()) for team, rows in layout.rows.items()}
+
+    def _on_env_layout(self, layout: TeamLayout) -> None:
+        """Hook: build the parts sized by the env's copies (the algorithm's buffer). Default: nothing."""
+
+    def _game(self) -> DefenceConfig:
+        """The game the model plays: its env's, the one saved in its file, or the default for its teams."""
+        if self._config is None:
+            self._config = DefenceConfig.from_kwargs(**{f"n_{t}": s for t, s in self._team_sizes.items()})
+        return self._config
+
+    def set_env(self, env: Any, force_reset: bool = True, allow_other_game: bool = False) -> None:
+        """Attach a new env (any number of copies) of the same teams, spaces and game.
+
+        Args:
+            env: a VecEnv with ``team_layout``.
+            force_reset: reset the env before the next ``learn`` (SB3's meaning).
+            allow_other_game: accept an env whose game parameters differ from the model's.
+
+        Raises:
+            ValueError: if the env has no ``team_layout``, other teams, other spaces, or (unless
+                ``allow_other_game``) another game; the message names what differs.
+        """
+        if getattr(env, "team_layout", None) is None:
+            raise ValueError("set_env needs a VecEnv with team_layout (make_defence_vec_env or from_supersuit)")
+        if dict(env.team_layout.team_sizes) != self._team_sizes:
+            raise ValueError(f"the model was built for teams {self._team_sizes}, the env has "
+                             f"{dict(env.team_layout.team_sizes)}")
+        if env.observation_space != self.observation_space or env.action_space != self.action_space:
+            raise ValueError(f"the model expects observation space {self.observation_space} and action space "
+                             f"{self.action_space}, the env has {env.observation_space} and {env.action_space}")
+        self.check_game(env, allow_other_game)
+        # SB3's set_env requires the old number of envs; a new number of copies is fine here because the
+        # env-sized parts are rebuilt by _setup_env_parts (a model loaded without env has no n_envs yet).
+        self.n_envs = env.num_envs
+        super().set_env(env, force_reset)
+        self._setup_env_parts(env)
+
+    def check_game(self, env: Any, allow_other_game: bool = False) -> None:
+        """Raise ``ValueError`` naming the differing fields if ``env``'s game differs from the model's."""
+        config = env_config(env)
+        if config is None or self._config is None or allow_other_game:
+            return
+        diff = game_differences(self._config, config)
+        if diff:
+            raise ValueError(f"the env's game differs from the model's in {'; '.join(diff)} (model != env); build "
+                             "the env with the model's parameters, or pass allow_other_game=True")
+
+    # ------------------------------------------------------------------ acting
+    def _learning_team_actions(self, obs: Any, explore: bool) -> np.ndarray:
+        """Hook: actions ``(n_rows, action_dim)`` for the learning teams' rows (other rows are ignored)."""
+        raise NotImplementedError
+
+    def _rows_layout(self, n_rows: int) -> tuple[TeamLayout, np.ndarray]:
+        """The copy-major layout of ``n_rows`` rows and each row's drone index within its team (cached)."""
+        n_agents = sum(self._team_sizes.values())
+        copies = n_rows // n_agents
+        cache = self.__dict__.setdefault("_layout_cache", {})
+        if copies not in cache:
+            layout = TeamLayout.copy_major(copies, self._team_sizes)
+            drone = np.tile(np.concatenate([np.arange(s) for s in self._team_sizes.values()]), copies)
+            cache[copies] = (layout, drone)
+        return cache[copies]
+
+    def _learning_rows(self, n_rows: int) -> np.ndarray:
+        """The rows of the learning teams, team by team in ``learning_teams`` order."""
+        layout, _ = self._rows_layout(n_rows)
+        return np.concatenate([layout.rows[t].reshape(-1) for t in self.learning_teams])
+
+    def _opponent_drivers(self) -> dict[str, TeamDriver]:
+        """Drivers of the teams that do not learn (built on first use when the model has no env)."""
+        if not self._drivers and len(self.learning_teams) < len(self._team_sizes):
+            self._drivers = {t: make_driver(t, self.opponent, self._game())
+                             for t in self._team_sizes if t not in self.learning_teams}
+        return self._drivers
+
+    def _override_opponents(self, actions: np.ndarray, raw_obs: Any) -> np.ndarray:
+        """Write the drivers' actions into the rows of the teams that do not learn (in place).
+
+        Args:
+            actions: ``(n_rows, action_dim)``.
+            raw_obs: the unnormalised observations ``(n_rows, D)`` (or a dict of such).
+
+        Returns:
+            ``actions``.
+        """
+        drivers = self._opponent_drivers()
+        if drivers:
+            layout, row_drone = self._rows_layout(len(actions))
+            for team, driver in drivers.items():
+                rows = layout.rows[team].reshape(-1)
+                actions[rows] = driver.act(take_rows(raw_obs, rows), row_drone[rows])
+        return actions
+
+    def _unnormalize(self, obs: Any) -> Any:
+        """``obs`` as the env gave it before ``VecNormalize`` (scripted drivers read raw positions)."""
+        vec_normalize = getattr(self, "_vec_normalize_env", None)
+        return obs if vec_normalize is None else vec_normalize.unnormalize_obs(obs)
+
+    def _agent_names(self) -> list[str]:
+        return [f"{t}_{i}" for t, size in self._team_sizes.items() for i in range(size)]
+
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = False) -> tuple[Any, None]:
+        """Actions for VecEnv rows or for one PettingZoo observation dict.
+
+        Teams that do not learn are driven by the opponent, which reads unnormalised observations
+        (under ``VecNormalize`` they are recovered with the training env's statistics).
+
+        Args:
+            observation: VecEnv rows ``(k * n_agents, D)`` (copy-major), goal-mode rows
+                ``{"observation": (k * n_agents, D), "achieved_goal": ..., "desired_goal": ...}``, or a
+                PettingZoo dict ``{agent_name: obs}`` holding every agent.
+            state: unused (no recurrent policies), as SB3.
+            episode_start: unused, as SB3.
+            deterministic: the learning teams' actors without exploration noise. With ``False`` (SB3's
+                default) the training-time exploration noise is added, as the model acts while learning.
+
+        Returns:
+            ``(actions, None)``: ``(k * n_agents, 3)`` for rows, ``{agent_name: (3,)}`` for a dict.
+
+        Raises:
+            ValueError: if the rows are not whole games, or a dict is neither an agent dict holding every
+                agent nor goal-mode rows.
+        """
+        agents = self._agent_names()
+        if isinstance(observation, dict) and any(k in agents for k in observation):
+            missing = [a for a in agents if a not in observation]
+            if missing:
+                raise ValueError(f"predict needs an observation for every agent; missing {missing}")
+            values = [observation[a] for a in agents]
+            if isinstance(values[0], dict):
+                rows: Any = {k: np.stack([np.asarray(v[k]) for v in values]) for k in values[0]}
+            else:
+                rows = np.stack([np.asarray(v, dtype=np.float32) for v in values])
+            actions = self._predict_rows(self._check_rows(rows), deterministic)
+            return {a: actions[i] for i, a in enumerate(agents)}, None
+        return self._predict_rows(self._check_rows(observation), deterministic), None
+
+    def _check_rows(self, observation: Any) -> Any:
+        """Validate VecEnv rows (an array or a goal-mode dict) against the model's observation space."""
+        n_agents = sum(self._team_sizes.values())
+        space = self.observation_space
+        if isinstance(observation, dict):
+            keys = list(getattr(space, "spaces", {}))
+            if sorted(observation) != sorted(keys):
+                raise ValueError(f"predict got a dict with keys {sorted(observation)}: give every agent "
+                                 f"{self._agent_names()} (a PettingZoo dict) or rows with keys {keys}")
+            obs = {k: np.asarray(v, dtype=np.float32) for k, v in observation.items()}
+            shapes = {k: v.shape for k, v in obs.items()}
+            n = n_obs_rows(obs)
+            if any(v.ndim != 2 or len(v) != n or v.shape[1:] != space[k].shape for k, v in obs.items()) or n % n_agents:
+                raise ValueError(f"predict takes rows of k * {n_agents} drones per key, got shapes {shapes}")
+            return obs
+        if hasattr(space, "spaces"):
+            raise ValueError("this model reads Dict observations: pass {'observation': ..., 'achieved_goal': ..., "
+                             "'desired_goal': ...} rows or a PettingZoo agent dict")
+        obs = np.asarray(observation, dtype=np.float32)
+        if obs.ndim != 2 or obs.shape[0] % n_agents or obs.shape[1:] != space.shape:
+            raise ValueError(f"predict takes VecEnv rows of shape (k * {n_agents}, {space.shape[0]}) "
+                             f"or a PettingZoo observation dict, got shape {obs.shape}")
+        return obs
+
+    def _predict_rows(self, obs: Any, deterministic: bool) -> np.ndarray:
+        self.policy.set_training_mode(False)
+        actions = self._learning_team_actions(obs, explore=not deterministic)
+        return self._override_opponents(actions, self._unnormalize(obs))
+
+    # ------------------------------------------------------------------ statistics and logging
+    def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
+        super()._update_info_buffer(infos, dones)
+        # SB3 counts is_success per done row (one per drone); success is counted per team and game below.
+        self.ep_success_buffer.clear()
+        if dones is None or not hasattr(self, "_first_rows"):
+            return
+        for row in np.flatnonzero(dones).tolist():
+            stats = infos[row].get("episode_team")
+            if stats is None:
+                continue
+            for team, firsts in self._first_rows.items():
+                if row in firsts:  # one record per team and game
+                    self._team_stats[team].append(stats)
+
+    def team_statistics(self) -> dict[str, dict[str, float]]:
+        """Per team over the last ``stats_window_size`` games.
+
+        Returns:
+            ``{team: {"win_rate", "exit_rate", "collisions_opponents" (per drone), "episodes"}}``.
+        """
+        out = {}
+        for team, records in self._team_stats.items():
+            out[team] = {
+                "win_rate": safe_mean([r["win"] for r in records]),
+                "exit_rate": safe_mean([r["exit"] for r in records]),
+                "collisions_opponents": safe_mean([r["collisions_opponents"] for r in records]),
+                "episodes": float(len(records)),
+            }
+        return out
+
+    def dump_logs(self, *args: Any, **kwargs: Any) -> None:
+        """SB3's logs, with ``rollout/<team>/success_rate`` per team and ``time/episodes`` counting games."""
+        for team, stats in self.team_statistics().items():
+            if stats["episodes"]:
+                self.logger.record(f"{team}/win_rate", stats["win_rate"])
+                self.logger.record(f"rollout/{team}/success_rate", stats["win_rate"])
+                self.logger.record(f"{team}/exit_rate", stats["exit_rate"])
+                self.logger.record(f"{team}/collisions_opponents_per_drone", stats["collisions_opponents"])
+        episode_rows = self._episode_num
+        # SB3 logs time/episodes from _episode_num, which counts done rows (drones): report games instead.
+        self._episode_num = episode_rows // max(sum(self._team_sizes.values()), 1)
+        try:
+            super().dump_logs(*args, **kwargs)
+        finally:
+            self._episode_num = episode_rows
+
+
+def warn_dropped_buffer(n_transitions: int) -> None:
+    """Warn that a replay buffer with data is replaced because the env's copies changed."""
+    if n_transitions:
+        warnings.warn(f"the env has another number of copies: the replay buffer ({n_transitions} team "
+                      "transitions) starts empty; save_replay_buffer before set_env to keep it", stacklevel=3)
