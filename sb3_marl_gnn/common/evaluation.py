@@ -1,4 +1,4 @@
-"""The study's evaluation: win rates, screen exits and collisions per team (SPEC §4)."""
+"""The study's evaluation: win rates, screen exits and collisions per team (``docs/design.md``, "Evaluation")."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from ..envs.heuristics import passive, scripted_actions
+from .multi_team import env_config, n_obs_rows, take_rows
+from .opponents import make_driver
 
 
 def _stderr(values: np.ndarray) -> float:
@@ -15,20 +16,18 @@ def _stderr(values: np.ndarray) -> float:
 
 
 def _team_policy(spec: Any, team: str, env: Any) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
-    """A callable ``(obs rows, drone index) -> actions`` for one team."""
-    if isinstance(spec, str):
-        if spec == "heuristic":
-            return lambda obs, drone: scripted_actions(team, obs, env.config)
-        if spec == "passive":
-            return lambda obs, drone: passive(obs, env.config)
-        raise ValueError(f"unknown team policy {spec!r}; use 'heuristic', 'passive', a model or a callable")
-    if hasattr(spec, "policy") and hasattr(spec.policy, "team_actions") and team in spec.policy.teams:
-        from .opponents import ModelDriver
-
-        return ModelDriver(team, spec).act
-    if callable(spec):
+    """A callable ``(obs rows, drone index) -> actions`` for one team, from any opponent spec the
+    algorithms accept (``"heuristic"``, ``"passive"``, a model, a model path, an ``act`` object) or a
+    callable ``obs -> actions``."""
+    if callable(spec) and not hasattr(spec, "act") and not hasattr(spec, "policy"):
         return lambda obs, drone: np.asarray(spec(obs), dtype=np.float32)
-    raise ValueError(f"cannot drive team {team!r} with {spec!r}")
+    config = env_config(env)
+    if config is None:
+        raise ValueError("evaluate_teams needs the env's game (env.config) to drive a team by spec")
+    try:
+        return make_driver(team, spec, config).act
+    except ValueError as err:
+        raise ValueError(f"cannot drive team {team!r} with {spec!r}: {err}") from err
 
 
 def evaluate_teams(model_or_policies: Any, env: Any, n_episodes: int = 1000, deterministic: bool = True,
@@ -38,12 +37,17 @@ def evaluate_teams(model_or_policies: Any, env: Any, n_episodes: int = 1000, det
     Args:
         model_or_policies: a trained model (its ``predict`` drives its learning teams and its opponent
             drives the others), or a dict ``{"blue": spec, "red": spec}`` where each spec is
-            ``"heuristic"``, ``"passive"``, a model holding actors for that team, or a callable
-            ``obs (N, D) -> actions (N, 3)``.
+            ``"heuristic"``, ``"passive"``, a model holding actors for that team, a saved model's path,
+            an object with ``act(obs, drone)``, or a callable ``obs (N, D) -> actions (N, 3)``. Under
+            ``VecNormalize`` these drivers read the unnormalised observations.
         env: a VecEnv of the game with ``team_layout`` (``make_defence_vec_env`` or ``from_supersuit``).
         n_episodes: games to count. Each copy plays ``ceil(n_episodes / n_copies)`` games and the first
             ``n_episodes`` in (round, copy) order are kept, so short games are not over-represented.
         deterministic: use the model's deterministic actions.
+
+    Raises:
+        ValueError: if ``env`` has no ``team_layout``, ``n_episodes`` is not a positive int, or a spec
+            cannot drive its team.
 
     Returns:
         ``{team: {"win_rate", "win_rate_se", "exit_rate", "exit_rate_se", "collisions_opponents",
@@ -64,11 +68,13 @@ def evaluate_teams(model_or_policies: Any, env: Any, n_episodes: int = 1000, det
         drivers = {t: _team_policy(s, t, env) for t, s in model_or_policies.items()}
 
         def act(obs: np.ndarray) -> np.ndarray:
-            out = np.zeros((len(obs), 3), dtype=np.float32)
+            if hasattr(env, "get_original_obs"):  # VecNormalize: drivers read the raw game
+                obs = env.get_original_obs()
+            out = np.zeros((n_obs_rows(obs), 3), dtype=np.float32)
             for team, rows in layout.rows.items():
                 flat = rows.reshape(-1)
                 drone = np.tile(np.arange(rows.shape[1]), n_copies)
-                out[flat] = drivers[team](obs[flat], drone)
+                out[flat] = drivers[team](take_rows(obs, flat), drone)
             return out
     else:
         def act(obs: np.ndarray) -> np.ndarray:

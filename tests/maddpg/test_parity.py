@@ -1,0 +1,193 @@
+"""SB3 parity of MADDPG through the multi-team base: predict, save / load, replay buffer files, set_env,
+VecNormalize, opponents and logging, and the game held in the model file."""
+
+from __future__ import annotations
+
+import inspect
+import json
+import os
+import pathlib
+import zipfile
+
+import numpy as np
+import pytest
+import torch as th
+from maddpg_utils import small_model
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_marl_gnn import MADDPG, evaluate_teams, make_defence_vec_env
+from sb3_marl_gnn.common.team_buffer import TeamReplayBuffer
+from sb3_marl_gnn.envs.heuristics import scripted_actions, scripted_red
+
+
+def test_predict_signature_is_sb3s():
+    sig = inspect.signature(MADDPG.predict)
+    assert list(sig.parameters)[1:] == ["observation", "state", "episode_start", "deterministic"]
+    assert sig.parameters["deterministic"].default is False
+
+
+def test_replay_buffer_path_without_extension(tmp_path):
+    model, env = small_model()
+    model.learn(8 * env.num_envs)
+    model.save_replay_buffer(tmp_path / "buf")
+    other, _ = small_model()
+    other.load_replay_buffer(tmp_path / "buf", truncate_last_traj=False)
+    assert other.replay_buffer.pos == model.replay_buffer.pos > 0
+    with pytest.raises(FileNotFoundError):
+        other.load_replay_buffer(tmp_path / "nothing")
+
+
+def test_load_kwargs_save_exclude_include_and_class_kwargs(tmp_path, capsys):
+    model, env = small_model(policy_kwargs={"net_arch": [8], "optimizer_class": th.optim.AdamW,
+                                            "critic_kwargs": {"gnn_hidden": 8, "pool_hidden": 8}})
+    model.marker = [1, 2]
+    model.save(tmp_path / "m", exclude=["batch_size"], include=["marker"])
+    loaded = MADDPG.load(tmp_path / "m", env=env, custom_objects={"learning_rate": 1e-3},
+                         print_system_info=True, force_reset=False)
+    assert "sb3_marl_gnn" in capsys.readouterr().out
+    assert loaded.learning_rate == 1e-3 and loaded.batch_size == 128 and loaded.marker == [1, 2]
+    assert isinstance(loaded.policy.teams["blue"].actor_optimizer, th.optim.AdamW)
+    with pytest.raises(ValueError, match="plain data"):
+        model.save(tmp_path / "bad", include=["env"])
+
+
+def test_class_paths_outside_the_allow_list_are_refused(tmp_path):
+    model, env = small_model()
+    model.save(tmp_path / "m")
+    raw = zipfile.ZipFile(tmp_path / "m.zip")
+    data = json.loads(raw.read("data"))
+    data["init_params"]["replay_buffer_class"] = {"__class_path__": "os.system"}
+    with zipfile.ZipFile(tmp_path / "evil.zip", "w") as dst:
+        for item in raw.infolist():
+            dst.writestr(item, json.dumps(data) if item.filename == "data" else raw.read(item.filename))
+    with pytest.raises(ValueError, match="outside the allowed"):
+        MADDPG.load(tmp_path / "evil.zip")
+
+
+def test_newer_format_is_refused(tmp_path):
+    model, _ = small_model()
+    model.save(tmp_path / "m")
+    raw = zipfile.ZipFile(tmp_path / "m.zip")
+    data = json.loads(raw.read("data"))
+    data["format_version"] = 99
+    with zipfile.ZipFile(tmp_path / "new.zip", "w") as dst:
+        for item in raw.infolist():
+            dst.writestr(item, json.dumps(data) if item.filename == "data" else raw.read(item.filename))
+    with pytest.raises(ValueError, match="newer"):
+        MADDPG.load(tmp_path / "new.zip")
+
+
+def test_model_file_holds_its_game(tmp_path):
+    game = dict(n_blue=1, n_red=1, max_cycles=10, n_landmarks=2, restricted_radius=0.3, intercept_radius=0.6)
+    env = make_defence_vec_env(n_envs=2, seed=0, **game)
+    model = MADDPG("MlpCriticPolicy", env, learning_teams=("blue",), seed=4, learning_starts=0, batch_size=8,
+                   policy_kwargs={"net_arch": [8]})
+    model.save(tmp_path / "m")
+    loaded = MADDPG.load(tmp_path / "m")  # no env: the exact game is rebuilt from the file
+    assert loaded._game() == env.config and loaded.seed == 4
+    obs = env.reset()
+    red = env.team_layout.rows["red"].reshape(-1)
+    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0][red], scripted_red(obs[red], env.config))
+    other = make_defence_vec_env(n_envs=2, seed=0, **{**game, "restricted_radius": 0.25})
+    with pytest.raises(ValueError, match="restricted_radius"):
+        MADDPG.load(tmp_path / "m", env=other)
+    with pytest.raises(ValueError, match="restricted_radius"):
+        loaded.set_env(other)
+    assert MADDPG.load(tmp_path / "m", env=other, allow_other_game=True)._game() == other.config
+
+
+def test_load_without_env_then_set_env_with_other_copies_and_learn(tmp_path):
+    model, env = small_model(n_envs=2)
+    model.learn(6 * env.num_envs)
+    model.save(tmp_path / "m")
+    loaded = MADDPG.load(tmp_path / "m")
+    bigger = make_defence_vec_env(n_envs=3, n_blue=1, n_red=1, seed=1, max_cycles=10)
+    loaded.set_env(bigger)
+    loaded.learn(5 * bigger.num_envs, reset_num_timesteps=False)
+    assert loaded.replay_buffer.team_layout.n_copies == 3 and loaded.num_timesteps == model.num_timesteps + 5 * bigger.num_envs
+    with pytest.raises(ValueError, match="observation space"):
+        loaded.set_env(make_defence_vec_env(n_envs=2, n_blue=1, n_red=1, max_cycles=10, n_landmarks=1))
+
+
+def test_relative_opponent_path_is_stored_resolved(tmp_path, monkeypatch):
+    red, _ = small_model(learning_teams=("red",))
+    red.save(tmp_path / "red")
+    monkeypatch.chdir(tmp_path)
+    model, _ = small_model(learning_teams=("blue",), opponent=pathlib.Path("red"))
+    assert model.opponent == str((tmp_path / "red.zip").resolve())
+    model.save(tmp_path / "blue")
+    monkeypatch.chdir(os.path.dirname(tmp_path))
+    assert MADDPG.load(tmp_path / "blue").opponent == model.opponent
+
+
+def test_vec_normalize_scripted_opponent_reads_raw_observations():
+    raw_env = make_defence_vec_env(n_envs=2, n_blue=1, n_red=1, seed=0, max_cycles=10)
+    env = VecNormalize(raw_env, norm_reward=False)
+    model, _ = small_model(learning_teams=("blue",))
+    model.set_env(env)
+    model.learn(6 * env.num_envs)
+    obs = env.reset()
+    raw = env.get_original_obs()
+    red = raw_env.team_layout.rows["red"].reshape(-1)
+    expected = scripted_red(raw[red], raw_env.config)
+    np.testing.assert_allclose(model.predict(obs, deterministic=True)[0][red], expected, atol=1e-4)
+    res = evaluate_teams({"blue": "heuristic", "red": "heuristic"}, env, n_episodes=20)
+    plain = evaluate_teams({"blue": "heuristic", "red": "heuristic"},
+                           make_defence_vec_env(n_envs=2, n_blue=1, n_red=1, seed=0, max_cycles=10), n_episodes=20)
+    assert res["blue"]["win_rate"] == plain["blue"]["win_rate"]
+
+
+def test_evaluate_teams_takes_the_algorithms_opponent_specs(tmp_path):
+    red, env = small_model(learning_teams=("red",))
+    red.save(tmp_path / "red")
+
+    class Blue:
+        def act(self, obs, drone):
+            return scripted_actions("blue", obs, env.config)
+
+    by_path = evaluate_teams({"blue": Blue(), "red": tmp_path / "red.zip"}, env, n_episodes=6)
+    by_model = evaluate_teams({"blue": "heuristic", "red": red}, env, n_episodes=6)
+    assert by_path["red"]["win_rate"] == by_model["red"]["win_rate"]
+    with pytest.raises(ValueError, match="cannot drive"):
+        evaluate_teams({"blue": "nobody", "red": red}, env, n_episodes=2)
+
+
+def test_logs_count_games_per_team(tmp_path):
+    model, env = small_model(n_blue=2, n_red=1, n_envs=2)
+    model.set_logger(configure(str(tmp_path), ["csv"]))
+    model.learn(40 * env.num_envs, log_interval=1)
+    import csv
+
+    rows = list(csv.DictReader(open(tmp_path / "progress.csv")))
+    last = rows[-1]
+    assert "rollout/success_rate" not in last or last["rollout/success_rate"] == ""
+    assert float(last["time/episodes"]) == model._episode_num // 3  # games, not drones
+    wins = float(last["rollout/blue/success_rate"]) + float(last["rollout/red/success_rate"])
+    assert 0 <= wins <= 1
+
+
+def test_replay_buffer_class_contract():
+    seen = {}
+
+    class EnvBuffer(TeamReplayBuffer):
+        needs_env = True
+
+        def __init__(self, *args, env=None, extra=0, **kwargs):
+            seen.update(env=env, extra=extra, kwargs=kwargs)
+            super().__init__(*args, **kwargs)
+
+    model, env = small_model(replay_buffer_class=EnvBuffer, replay_buffer_kwargs={"extra": 7})
+    assert isinstance(model.replay_buffer, EnvBuffer) and seen["env"] is env and seen["extra"] == 7
+    assert seen["kwargs"]["handle_timeout_termination"] is True and "team_layout" in seen["kwargs"]
+    model.learn(6 * env.num_envs)
+    with pytest.raises(TypeError, match="replay_buffer_class"):
+        small_model(replay_buffer_class="TeamReplayBuffer")
+
+
+def test_predict_dict_errors():
+    model, _ = small_model()
+    with pytest.raises(ValueError, match="missing"):
+        model.predict({"blue_0": np.zeros(model.observation_space.shape)})
+    with pytest.raises(ValueError, match="Dict|keys"):
+        model.predict({"observation": np.zeros((2, model.observation_space.shape[0]))})
