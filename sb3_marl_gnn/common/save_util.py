@@ -1,4 +1,4 @@
-"""Safe model files in Stable-Baselines3's zip layout (DESIGN.md contract 7).
+"""Safe model files in Stable-Baselines3's zip layout (docs/design.md, "Safe loading").
 
 A model file is a zip archive with the same members as SB3's ``save_to_zip_file``:
 

@@ -1,4 +1,4 @@
-"""Every parameter of the area-defence game, in one dataclass (SPEC.md §1)."""
+"""Every parameter of the area-defence game, in one dataclass (docs/design.md, "The game")."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ class DefenceConfig:
         max_cycles: episode time limit in steps; reaching it is a ``blue_win`` (a terminal outcome,
             not a truncation: the elapsed time is part of every observation).
         goal_conditioned: observations become ``Dict(observation, achieved_goal, desired_goal)``
-            and episodes end when a team meets its (possibly hindsight) goal (SPEC §3).
+            and episodes end when a team meets its (possibly hindsight) goal (docs/design.md, "Algorithms").
         restricted_radius: the restricted zone is ``|p| <= restricted_radius``.
         intercept_radius: the intercept zone is ``restricted_radius < |p| <= intercept_radius``.
         screen_radius: a drone with ``|p| > screen_radius`` has exited the screen.

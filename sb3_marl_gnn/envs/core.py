@@ -1,4 +1,4 @@
-"""The area-defence game (SPEC.md §1), batched over many independent copies.
+"""The area-defence game (docs/design.md, "The game"), batched over many independent copies.
 
 One implementation of the rules serves every front end: the PettingZoo ``ParallelEnv`` is this core
 with ``n_envs = 1`` and the SB3 ``VecEnv`` is the same core with many copies. Every array is shaped
@@ -356,7 +356,7 @@ class DefenceCore:
         return seen.sum(axis=2) * active
 
     def _outcome(self, radius: np.ndarray) -> np.ndarray:
-        """The first of SPEC §1's end conditions that holds, per copy (``(E,)`` codes).
+        """The first of docs/design.md's ("The game") end conditions that holds, per copy (``(E,)`` codes).
 
         ``radius``: ``(E, A)`` distances of the drones to the origin.
         """

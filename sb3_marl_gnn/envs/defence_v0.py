@@ -1,4 +1,4 @@
-"""Area defence and tag: blue drones guard a restricted zone against red drones (SPEC.md §1).
+"""Area defence and tag: blue drones guard a restricted zone against red drones (docs/design.md, "The game").
 
 This is the PettingZoo front end of the batched game core (:class:`~sb3_marl_gnn.envs.core.DefenceCore`
 with one copy). The vectorised SB3 env (:func:`sb3_marl_gnn.make_defence_vec_env`) runs the same core

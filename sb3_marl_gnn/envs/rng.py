@@ -1,7 +1,7 @@
 """A counter-based random number generator with one independent stream per env copy.
 
 Why not ``numpy.random.Generator``: the batched core must give each copy exactly the stream that a
-single env seeded with the same seed would see (DESIGN.md contract 3), and draw for all copies with
+single env seeded with the same seed would see (docs/design.md, "Rows and teams"), and draw for all copies with
 one array operation — a list of generators would need a Python loop over copies in every step.
 Here every draw is a pure function of ``(seed[copy], counter[copy], index)``, hashed with the
 SplitMix64 finaliser, so any subset of copies draws at once and a copy's stream does not depend on

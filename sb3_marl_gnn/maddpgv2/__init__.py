@@ -1,1 +1,1 @@
-"""Reserved for maddpgv2 (DESIGN.md layout); not implemented yet."""
+"""Reserved for maddpgv2 (docs/design.md, "Layout"); not implemented yet."""

@@ -1,1 +1,1 @@
-"""Reserved for mappo (DESIGN.md layout); not implemented yet."""
+"""Reserved for mappo (docs/design.md, "Layout"); not implemented yet."""

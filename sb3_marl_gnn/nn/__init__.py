@@ -1,4 +1,4 @@
-"""Graph layers and centralised critics (SPEC §2): GATv2, Graph Multiset Transformer pooling, Q/V critics.
+"""Graph layers and centralised critics (docs/design.md, "Models"): GATv2, GMT pooling, Q/V critics.
 
 Two implementations of the graph layers share one set of parameters: ``impl="dense"`` (default,
 batched ``(batch, n_nodes, features)`` tensors) and ``impl="pyg"`` (PyG's ``GATv2Conv`` on a batched

@@ -1,4 +1,4 @@
-r"""Centralised team critics of SPEC §2: graph critics (GATv2 + GMT) and feed-forward baselines.
+r"""Centralised team critics of docs/design.md, "Models": graph critics (GATv2 + GMT) and feed-forward baselines.
 
 =================  ==========================================================  =====================
 class              computes                                                    used by
@@ -55,7 +55,7 @@ def _node_inputs(obs: Tensor, actions: Tensor | None, goal: Tensor | None) -> Te
 
 class GraphEncoder(nn.Module):
     r"""Team graph -> one vector: :class:`~.gatv2.GATv2Stack` then
-    :class:`~.gmt.GraphMultisetTransformer` (SPEC §2 items 1-2).
+    :class:`~.gmt.GraphMultisetTransformer` (docs/design.md, "Models").
 
     Args:
         node_channels: node feature size.
@@ -97,7 +97,7 @@ class GraphEncoder(nn.Module):
 
 
 class JointActionHead(nn.Module):
-    r"""The Q head of SPEC §2 item 3: ``head([state ‖ MLP_f(forces) ‖ MLP_c(comms)]) -> 1``.
+    r"""The Q head of docs/design.md, "Models": ``head([state ‖ MLP_f(forces) ‖ MLP_c(comms)]) -> 1``.
 
     The joint force actions (``n * force_dims`` values, drone by drone) and the joint comm actions
     (``n * comm_dims`` values) each go through their own MLP (2 layers of 64 in the study); the
@@ -187,7 +187,7 @@ class _TeamCritic(nn.Module):
 
 
 class QCritic(_TeamCritic):
-    r"""Centralised graph Q critic :math:`Q(\mathbf{x}, a_1, \dots, a_n)` for MADDPG (SPEC §2 items 1-3).
+    r"""Centralised graph Q critic :math:`Q(\mathbf{x}, a_1, \dots, a_n)` for MADDPG (docs/design.md, "Models").
 
     Node :math:`i` of the team's complete graph has features :math:`[o_i \Vert a_i (\Vert g)]`;
     3 GATv2 layers (`GATv2 <https://arxiv.org/abs/2105.14491>`_) give node embeddings, the Graph
@@ -275,7 +275,7 @@ class QCritic(_TeamCritic):
 
 
 class VCritic(_TeamCritic):
-    r"""Centralised graph value critic :math:`V(\mathbf{x})` for MAPPO (SPEC §2 items 1, 2, 4).
+    r"""Centralised graph value critic :math:`V(\mathbf{x})` for MAPPO (docs/design.md, "Models").
 
     Node features are the drones' observations (plus the team goal when ``goal_dim > 0``); GATv2
     (`paper <https://arxiv.org/abs/2105.14491>`_) and GMT (`paper <https://arxiv.org/abs/2102.11533>`_)

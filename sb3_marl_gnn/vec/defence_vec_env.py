@@ -1,6 +1,6 @@
 """The fast vectorised env: the batched game core behind SB3's ``VecEnv`` interface.
 
-One VecEnv row is one drone; rows are copy-major (DESIGN.md contract 4, :class:`TeamLayout`).
+One VecEnv row is one drone; rows are copy-major (docs/design.md, "Rows and teams", :class:`TeamLayout`).
 """
 
 from __future__ import annotations

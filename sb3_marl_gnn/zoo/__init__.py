@@ -1,1 +1,1 @@
-"""Reserved for zoo (DESIGN.md layout); not implemented yet."""
+"""Reserved for zoo (docs/design.md, "Layout"); not implemented yet."""

@@ -105,7 +105,8 @@ def test_load_without_env_then_set_env_with_other_copies_and_learn(tmp_path):
     bigger = make_defence_vec_env(n_envs=3, n_blue=1, n_red=1, seed=1, max_cycles=10)
     loaded.set_env(bigger)
     loaded.learn(5 * bigger.num_envs, reset_num_timesteps=False)
-    assert loaded.replay_buffer.team_layout.n_copies == 3 and loaded.num_timesteps == model.num_timesteps + 5 * bigger.num_envs
+    assert loaded.replay_buffer.team_layout.n_copies == 3
+    assert loaded.num_timesteps == model.num_timesteps + 5 * bigger.num_envs
     with pytest.raises(ValueError, match="observation space"):
         loaded.set_env(make_defence_vec_env(n_envs=2, n_blue=1, n_red=1, max_cycles=10, n_landmarks=1))
 
