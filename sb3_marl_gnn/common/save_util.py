@@ -32,11 +32,14 @@ import json
 import math
 import os
 import pathlib
-import tempfile
+import pickletools
+import secrets
+import stat
 import warnings
 import zipfile
 import zlib
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
+from dataclasses import dataclass
 from pickle import UnpicklingError  # only the exception class: nothing here unpickles by default
 from typing import Any
 
@@ -48,6 +51,9 @@ from gymnasium import spaces
 from stable_baselines3.common.utils import ConstantSchedule, FloatSchedule, LinearSchedule, get_system_info
 
 __all__ = [
+    "DEFAULT_LOAD_LIMITS",
+    "LoadLimits",
+    "atomic_write",
     "load_zip",
     "save_zip",
     "schedule_from_data",
@@ -375,19 +381,84 @@ def _load_path(path: PathLike) -> pathlib.Path:
     return path
 
 
+def _umask() -> int:
+    """The process umask, read without changing it (``os.umask`` can only be read by setting it)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    # No /proc (macOS, old kernels): set and restore; a brief window other threads could observe.
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _remove_stale_temporaries(path: pathlib.Path) -> None:
+    """Remove the temporary files of earlier saves to ``path`` whose writing process no longer runs.
+
+    Temporary names are ``.<name>.<pid>.<random>.tmp``; a save killed mid-write (``SIGKILL``, power
+    loss) leaves its file behind, and the next save to the same path removes it. Files of a process
+    that still runs are kept: another process may be saving to the same path right now.
+    """
+    prefix = f".{path.name}."
+    try:
+        candidates = [p for p in path.parent.iterdir() if p.name.startswith(prefix) and p.name.endswith(".tmp")]
+    except OSError:
+        return
+    for candidate in candidates:
+        middle = candidate.name[len(prefix) : -len(".tmp")].split(".")
+        if len(middle) != 2 or not middle[0].isdigit():
+            continue  # not one of ours
+        pid = int(middle[0])
+        if pid == os.getpid():
+            continue  # a save of this process (another thread) may be running
+        try:
+            os.kill(pid, 0)
+            continue  # that process is alive
+        except ProcessLookupError:
+            pass
+        except (PermissionError, OverflowError, OSError):
+            continue  # alive under another user, or an impossible pid: leave it
+        try:
+            candidate.unlink()
+        except OSError:
+            pass
+
+
 def atomic_write(path: pathlib.Path, write: Callable[[io.BufferedWriter], None]) -> None:
     """Write a file through ``write(fileobj)`` so that ``path`` is either the old file or the new one.
 
     The bytes go to a temporary file in the same directory (``os.replace`` is atomic only within one
     file system), which is flushed to disk and then renamed over ``path``. If ``write`` raises, the
-    temporary file is removed and ``path`` is untouched.
+    temporary file is removed and ``path`` is untouched. The new file keeps the permission bits of
+    the file it replaces; a new file gets the umask's (``0o666 & ~umask``), as ``open(path, "wb")``
+    would, not the ``0o600`` of a private temporary file. Temporary files left by saves to the same
+    path that were killed mid-write are removed first (see docs/safe_loading.md).
+
+    Args:
+        path: the target file; missing parent folders are created.
+        write: called once with the open temporary file.
+
+    Raises:
+        OSError: if the folder cannot be written; whatever ``write`` raises is re-raised.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    _remove_stale_temporaries(path)
+    try:
+        mode = stat.S_IMODE(os.stat(path).st_mode)
+    except FileNotFoundError:
+        mode = 0o666 & ~_umask()
+    tmp_name = str(path.parent / f".{path.name}.{os.getpid()}.{secrets.token_hex(6)}.tmp")
+    fd = os.open(tmp_name, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o600)
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
+            # chmod after the write: the data is never readable by others before the file is complete.
+            os.chmod(f.fileno() if os.chmod in os.supports_fd else tmp_name, mode)
             os.fsync(f.fileno())
         os.replace(tmp_name, path)
     except BaseException:
@@ -407,17 +478,22 @@ def save_zip(
 ) -> pathlib.Path:
     """Save a model in SB3's zip layout, with plain-JSON ``data`` only.
 
-    :param path: target file (str or path-like); ``.zip`` is appended when it has no suffix, missing
-        parent folders are created. The write is atomic: a crash mid-save leaves a previous file at
-        ``path`` intact.
-    :param data: class parameters; must be plain data (see :func:`to_plain_data`): convert spaces with
-        :func:`space_to_data`, schedules with :func:`schedule_to_data`, classes to alias strings.
-    :param state_dicts: ``{name: state_dict}``, each written as member ``<name>.pth``
-        (e.g. ``"policy"``, ``"policy.optimizer"``).
-    :param pytorch_variables: optional dict of extra tensors, written as ``pytorch_variables.pth``.
-    :return: the path written.
-    :raises ValueError: if ``data`` holds something that is not plain data (naming the key), or a state
-        dict name is empty, contains ``/`` or collides with ``pytorch_variables``.
+    Args:
+        path: target file (str or path-like); ``.zip`` is appended when it has no suffix, missing
+            parent folders are created. The write is atomic (:func:`atomic_write`): a crash mid-save
+            leaves a previous file at ``path`` intact, and its permission bits are kept.
+        data: class parameters; must be plain data (see :func:`to_plain_data`): convert spaces with
+            :func:`space_to_data`, schedules with :func:`schedule_to_data`, classes to alias strings.
+        state_dicts: ``{name: state_dict}``, each written as member ``<name>.pth``
+            (e.g. ``"policy"``, ``"policy.optimizer"``).
+        pytorch_variables: optional dict of extra tensors, written as ``pytorch_variables.pth``.
+
+    Returns:
+        The path written.
+
+    Raises:
+        ValueError: if ``data`` holds something that is not plain data (naming the key), or a state
+            dict name is empty, contains ``/`` or collides with ``pytorch_variables``.
     """
     if not isinstance(data, Mapping):
         raise ValueError(f"data must be a dict, got {type(data).__name__}")
@@ -459,12 +535,63 @@ def _find_serialized(obj: Any, where: str) -> list[str]:
     return found
 
 
-def _read_member(archive: zipfile.ZipFile, name: str, path: pathlib.Path) -> bytes:
+@dataclass(frozen=True)
+class LoadLimits:
+    """Caps on what :func:`load_zip` reads, checked from the zip directories before anything is read.
+
+    A model file is compressed data chosen by whoever wrote it: a few megabytes can claim gigabytes
+    once inflated. Every size is checked against these caps before a byte is decompressed, so a
+    hostile file fails with a ``ValueError`` instead of filling memory. The defaults are far above
+    what the library's models need (a 3v3 GNN model file is a few megabytes); pass a larger
+    ``LoadLimits`` to ``load_zip(..., limits=...)`` to read a bigger file you trust (see
+    docs/safe_loading.md).
+
+    Args:
+        max_data_bytes: uncompressed size of the JSON ``data`` member. Parsed JSON takes up to ~20x
+            its text size in Python objects, hence a smaller cap than for tensors (default 4 MiB).
+        max_member_bytes: uncompressed size of one ``.pth`` member and of the tensor records inside it
+            (default 512 MiB).
+        max_total_bytes: uncompressed size of all members read, together (default 2 GiB).
+    """
+
+    max_data_bytes: int = 4 * 2**20
+    max_member_bytes: int = 512 * 2**20
+    max_total_bytes: int = 2 * 2**30
+
+    def __post_init__(self) -> None:
+        for name in ("max_data_bytes", "max_member_bytes", "max_total_bytes"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"LoadLimits.{name} must be a positive int (bytes), got {value!r}")
+
+
+#: The caps :func:`load_zip` applies when it is given no ``limits``.
+DEFAULT_LOAD_LIMITS = LoadLimits()
+
+#: Members of an SB3 zip that are written but never parsed; they are not read at all.
+_IGNORED_MEMBERS = frozenset({"_stable_baselines3_version", "system_info.txt"})
+
+
+def _mib(n: int) -> str:
+    return f"{n / 2**20:,.1f} MiB"
+
+
+def _read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, path: pathlib.Path) -> bytes:
+    """The member's bytes; never more than the size its directory entry declares (already capped)."""
     try:
-        return archive.read(name)
-    except (zipfile.BadZipFile, zlib.error, EOFError, OSError) as e:
-        # BadZipFile covers CRC mismatches; zlib/EOF errors come from truncated compressed data.
-        raise ValueError(f"{path}: member {name!r} is corrupt or truncated ({e})") from e
+        with archive.open(info) as member:
+            # zipfile stops decompressing at the declared file_size, so this is bounded by the cap.
+            raw = member.read(info.file_size + 1)
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, NotImplementedError, RuntimeError) as e:
+        # BadZipFile covers CRC mismatches; zlib/EOF errors come from truncated compressed data;
+        # NotImplementedError / RuntimeError from unsupported compression or encryption.
+        raise ValueError(f"{path}: member {info.filename!r} is corrupt or truncated ({e})") from e
+    if len(raw) != info.file_size:
+        raise ValueError(
+            f"{path}: member {info.filename!r} is corrupt or truncated (the zip directory declares "
+            f"{info.file_size} bytes, it holds {len(raw)})"
+        )
+    return raw
 
 
 def _load_data(raw: bytes, path: pathlib.Path, allow_pickle: bool, custom_objects: dict[str, Any]) -> dict:
@@ -475,6 +602,8 @@ def _load_data(raw: bytes, path: pathlib.Path, allow_pickle: bool, custom_object
         raise ValueError(f"{path}: member 'data' is not UTF-8 text ({e})") from e
     except json.JSONDecodeError as e:
         raise ValueError(f"{path}: member 'data' is not valid JSON ({e})") from e
+    except RecursionError as e:
+        raise ValueError(f"{path}: member 'data' nests JSON too deeply to be model data") from e
     if not isinstance(parsed, dict):
         raise ValueError(f"{path}: member 'data' must hold a JSON object, got {type(parsed).__name__}")
 
@@ -482,7 +611,10 @@ def _load_data(raw: bytes, path: pathlib.Path, allow_pickle: bool, custom_object
     # safe way to load an SB3 file whose pickled entries you can supply yourself.
     data = {key: custom_objects.get(key, value) for key, value in parsed.items()}
     plain = {key: value for key, value in data.items() if key not in custom_objects}
-    pickled = _find_serialized(plain, "data")
+    try:
+        pickled = _find_serialized(plain, "data")
+    except RecursionError as e:
+        raise ValueError(f"{path}: member 'data' nests JSON too deeply to be model data") from e
     if not pickled:
         return data
     if not allow_pickle:
@@ -497,21 +629,113 @@ def _load_data(raw: bytes, path: pathlib.Path, allow_pickle: bool, custom_object
     return json_to_data(json_string, custom_objects=custom_objects or None)
 
 
-def _load_pth(raw: bytes, name: str, path: pathlib.Path, allow_pickle: bool, device: th.device | str) -> Any:
+def _pickle_globals(raw: bytes) -> list[str] | None:
+    """The Python names a pickle asks for, or ``None`` when ``raw`` is not one well-formed pickle.
+
+    Reads the opcodes with :func:`pickletools.genops`, which decodes the stream without building
+    anything, so a damaged file (garbage, cut short) can be told apart from a well-formed pickle
+    that asks for objects the safe loader refuses.
+    """
+    names: list[str] = []
+    strings: list[str] = []
+    last = None
     try:
-        return th.load(io.BytesIO(raw), map_location=device, weights_only=True)
-    except UnpicklingError as e:
-        # The restricted unpickler met something other than tensors / plain containers.
-        if not allow_pickle:
-            first_line = str(e).strip().splitlines()[-1][:300] if str(e).strip() else type(e).__name__
+        for opcode, arg, _ in pickletools.genops(raw):
+            last = opcode.name
+            if last in ("GLOBAL", "INST"):
+                names.append(str(arg).replace(" ", "."))
+            elif last == "STACK_GLOBAL":
+                # module and name are the two strings pushed last (memo lookups make this approximate;
+                # the names only serve the error message)
+                names.append(".".join(strings[-2:]) if len(strings) >= 2 else "<unknown>")
+            elif "UNICODE" in last and isinstance(arg, str):
+                strings.append(arg)
+    except Exception:  # genops raises ValueError, struct.error, UnicodeDecodeError, ... on bad bytes
+        return None
+    return names if last == "STOP" else None
+
+
+def _torch_records(raw: bytes) -> tuple[zipfile.ZipFile | None, int]:
+    """``(archive, uncompressed bytes of its records)`` of a torch zip checkpoint, or ``(None, 0)``."""
+    try:
+        inner = zipfile.ZipFile(io.BytesIO(raw))
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError):
+        return None, 0
+    return inner, sum(info.file_size for info in inner.infolist())
+
+
+def _load_pth(
+    raw: bytes,
+    name: str,
+    path: pathlib.Path,
+    allow_pickle: bool,
+    device: th.device | str,
+    limits: LoadLimits,
+    budget: list[int],
+) -> Any:
+    """One ``.pth`` member, checked from its own zip directory before torch decodes it.
+
+    ``budget`` is a one-element list holding the bytes still allowed by ``limits.max_total_bytes``.
+    """
+    inner, record_bytes = _torch_records(raw)
+    if inner is None:
+        # Not torch's zip format: torch's legacy (< 1.6) format or a bare pickle. Their tensor sizes
+        # are read from the pickle and allocated before the data, so they cannot be bounded first.
+        if _pickle_globals(raw) is None:
             raise ValueError(
-                f"{path}: member {name!r} holds objects that torch.load(weights_only=True) refuses to "
-                f"build ({first_line}). {_PICKLE_RISK}."
-            ) from e
-    except Exception as e:
-        # torch raises RuntimeError (and others) for truncated or garbled checkpoints.
-        raise ValueError(f"{path}: member {name!r} is not a readable torch file ({e})") from e
+                f"{path}: member {name!r} is damaged or not a torch file (neither torch's zip format nor a "
+                "well-formed pickle); the model file is corrupt"
+            )
+        if not allow_pickle:
+            raise ValueError(
+                f"{path}: member {name!r} is a bare pickle or a legacy (torch < 1.6) checkpoint, which is "
+                "not read safely: its objects and tensor sizes are only known once unpickled. Re-save it "
+                f"with torch >= 1.6 (torch.save's default). {_PICKLE_RISK}."
+            )
+        return _load_pth_unsafe(raw, name, path, device)
+    with inner:
+        if record_bytes > limits.max_member_bytes:
+            raise ValueError(
+                f"{path}: member {name!r} holds {_mib(record_bytes)} of tensor records, over the "
+                f"per-member limit of {_mib(limits.max_member_bytes)}; refused before decoding. If you "
+                "trust the file, pass limits=LoadLimits(max_member_bytes=...) to raise it"
+            )
+        if record_bytes > budget[0]:
+            raise ValueError(
+                f"{path}: member {name!r} holds {_mib(record_bytes)} of tensor records, which passes the "
+                f"total limit of {_mib(limits.max_total_bytes)} for the whole file; refused before "
+                "decoding. If you trust the file, pass limits=LoadLimits(max_total_bytes=...) to raise it"
+            )
+        budget[0] -= record_bytes
+        pickles = [info for info in inner.infolist() if info.filename.endswith("data.pkl")]
+        try:
+            return th.load(io.BytesIO(raw), map_location=device, weights_only=True)
+        except UnpicklingError as e:
+            # torch's restricted unpickler raises UnpicklingError both for a forbidden object and for
+            # bytes that are no pickle at all: decode the opcodes to tell a damaged file from a refusal.
+            try:
+                wanted = _pickle_globals(inner.read(pickles[0])) if len(pickles) == 1 else None
+            except (zipfile.BadZipFile, zlib.error, EOFError, OSError):
+                wanted = None
+            if wanted is None:
+                raise ValueError(
+                    f"{path}: member {name!r} is damaged: its data.pkl is not a well-formed pickle; the "
+                    "model file is corrupt (allow_pickle would not help)"
+                ) from e
+            if not allow_pickle:
+                shown = ", ".join(sorted(set(wanted))[:8]) or "none named"
+                raise ValueError(
+                    f"{path}: member {name!r} holds objects that torch.load(weights_only=True) refuses to "
+                    f"build (it names: {shown}). {_PICKLE_RISK}."
+                ) from e
+        except Exception as e:
+            # torch raises RuntimeError (and others) for truncated or garbled checkpoints.
+            raise ValueError(f"{path}: member {name!r} is damaged, not a readable torch file ({e})") from e
     # Opted in: the full unpickler, as SB3 < 2.x used to. Only reached with allow_pickle=True.
+    return _load_pth_unsafe(raw, name, path, device)
+
+
+def _load_pth_unsafe(raw: bytes, name: str, path: pathlib.Path, device: th.device | str) -> Any:
     try:
         return th.load(io.BytesIO(raw), map_location=device, weights_only=False)
     except Exception as e:
@@ -520,35 +744,83 @@ def _load_pth(raw: bytes, name: str, path: pathlib.Path, allow_pickle: bool, dev
         ) from e
 
 
+def _members_to_read(
+    archive: zipfile.ZipFile, path: pathlib.Path, state_dict_names: Collection[str] | None
+) -> tuple[zipfile.ZipInfo, list[zipfile.ZipInfo]]:
+    """The ``data`` entry and the ``.pth`` entries to read; every other member is never read."""
+    infos = archive.infolist()
+    names = [info.filename for info in infos]
+    if len(set(names)) != len(names):
+        duplicated = sorted({n for n in names if names.count(n) > 1})
+        raise ValueError(f"{path}: the zip archive is damaged or forged: members {duplicated[:5]} appear twice")
+    by_name = {info.filename: info for info in infos}
+    if "data" not in by_name:
+        raise ValueError(
+            f"{path}: zip archive has no 'data' member, so it is not an SB3 / sb3_marl_gnn model file "
+            f"(members: {names[:10]})"
+        )
+    wanted = None if state_dict_names is None else {f"{n}.pth" for n in state_dict_names}
+    wanted_vars = {"pytorch_variables.pth", "tensors.pth"}  # "tensors.pth": pre-0.9 SB3's name
+    pth = [
+        info
+        for info in infos
+        if info.filename.endswith(".pth")
+        and "/" not in info.filename
+        and (wanted is None or info.filename in wanted or info.filename in wanted_vars)
+    ]
+    return by_name["data"], pth
+
+
 def load_zip(
     path: PathLike,
     allow_pickle: bool = False,
     device: th.device | str = "cpu",
     custom_objects: dict[str, Any] | None = None,
+    limits: LoadLimits | None = None,
+    state_dict_names: Collection[str] | None = None,
 ) -> tuple[dict[str, Any], dict[str, dict[str, Any]], dict[str, Any] | None]:
     """Load a model file written by :func:`save_zip` (or by SB3) without executing code from it.
 
-    :param path: the file; if it does not exist, ``path + ".zip"`` is tried (as SB3 does).
-    :param allow_pickle: opt-in for files **you trust**: unpickle SB3's ``':serialized:'`` data entries
-        (with SB3's ``json_to_data``) and load ``.pth`` members that ``weights_only`` loading refuses
-        with ``torch.load(weights_only=False)``. Default ``False``: nothing is unpickled.
-    :param device: ``map_location`` for the tensors.
-    :param custom_objects: ``{key: value}`` replacing top-level ``data`` entries without reading them
-        (as SB3's ``custom_objects``), e.g. to load an SB3 file's pickled entries safely.
-    :return: ``(data, state_dicts, pytorch_variables)``: the ``data`` dict, ``{name: state_dict}`` from
-        every ``<name>.pth`` member, and the ``pytorch_variables`` dict (``None`` if absent).
-    :raises FileNotFoundError: if neither ``path`` nor ``path.zip`` exists.
-    :raises ValueError: for a truncated or non-zip file, a missing or malformed ``data`` member, a
-        corrupt ``.pth`` member, or content that would need unpickling when ``allow_pickle`` is False.
+    Reading is bounded: the uncompressed sizes in the zip directory (and in each ``.pth`` member's own
+    zip directory) are checked against ``limits`` before anything is decompressed, and members that
+    are not read (anything other than ``data`` and top-level ``.pth`` members, or ``.pth`` members not
+    named in ``state_dict_names``) are never decompressed.
+
+    Args:
+        path: the file; if it does not exist, ``path + ".zip"`` is tried (as SB3 does).
+        allow_pickle: opt-in for files **you trust**: unpickle SB3's ``':serialized:'`` data entries
+            (with SB3's ``json_to_data``) and load ``.pth`` members that ``weights_only`` loading
+            refuses with ``torch.load(weights_only=False)``. Default ``False``: nothing is unpickled.
+            The size limits apply either way.
+        device: ``map_location`` for the tensors.
+        custom_objects: ``{key: value}`` replacing top-level ``data`` entries without reading them
+            (as SB3's ``custom_objects``), e.g. to load an SB3 file's pickled entries safely.
+        limits: size caps (:class:`LoadLimits`); ``None`` uses :data:`DEFAULT_LOAD_LIMITS`. Raise them
+            only for a large file you trust.
+        state_dict_names: if given, only ``<name>.pth`` for these names (and ``pytorch_variables.pth``)
+            are read; other ``.pth`` members are skipped without being decompressed.
+
+    Returns:
+        ``(data, state_dicts, pytorch_variables)``: the ``data`` dict, ``{name: state_dict}`` from the
+        ``<name>.pth`` members read, and the ``pytorch_variables`` dict (``None`` if absent).
+
+    Raises:
+        FileNotFoundError: if neither ``path`` nor ``path.zip`` exists.
+        ValueError: naming the file: for a truncated, damaged or non-zip file, a missing or malformed
+            ``data`` member, a member over a size limit (naming the limit), or content that would need
+            unpickling when ``allow_pickle`` is False. Damaged members and refused pickles have
+            different messages; only the latter mentions ``allow_pickle``.
     """
     path = _load_path(path)
+    limits = DEFAULT_LOAD_LIMITS if limits is None else limits
+    if not isinstance(limits, LoadLimits):
+        raise TypeError(f"limits must be a LoadLimits or None, got {type(limits).__name__}")
     custom_objects = dict(custom_objects or {})
     try:
         archive = zipfile.ZipFile(path)
-    except (zipfile.BadZipFile, EOFError, OSError) as e:
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as e:
         raise ValueError(f"{path}: not a valid zip archive (truncated, or not a model file): {e}") from e
     with archive:
-        names = archive.namelist()
         # .pth members are stored uncompressed and are zip files themselves, so a model file cut short
         # can look like the inner checkpoint's archive, starting part-way into the file. A real model
         # file's first member starts at offset 0.
@@ -558,22 +830,40 @@ def load_zip(
                 f"{path}: not a valid zip archive (truncated, or not a model file): the only zip directory "
                 f"found describes an archive starting at byte {first_offset}"
             )
-        if "data" not in names:
-            raise ValueError(
-                f"{path}: zip archive has no 'data' member, so it is not an SB3 / sb3_marl_gnn model file "
-                f"(members: {names[:10]})"
-            )
-        data = _load_data(_read_member(archive, "data", path), path, allow_pickle, custom_objects)
+        data_info, pth_infos = _members_to_read(archive, path, state_dict_names)
 
+        # Every size check happens here, from the directory, before any member is decompressed.
+        if data_info.file_size > limits.max_data_bytes:
+            raise ValueError(
+                f"{path}: member 'data' inflates to {_mib(data_info.file_size)}, over the limit of "
+                f"{_mib(limits.max_data_bytes)} for model data; refused before reading. If you trust the "
+                "file, pass limits=LoadLimits(max_data_bytes=...) to raise it"
+            )
+        for info in pth_infos:
+            if info.file_size > limits.max_member_bytes:
+                raise ValueError(
+                    f"{path}: member {info.filename!r} inflates to {_mib(info.file_size)}, over the per-member "
+                    f"limit of {_mib(limits.max_member_bytes)}; refused before reading. If you trust the "
+                    "file, pass limits=LoadLimits(max_member_bytes=...) to raise it"
+                )
+        total = data_info.file_size + sum(info.file_size for info in pth_infos)
+        if total > limits.max_total_bytes:
+            raise ValueError(
+                f"{path}: the members to read inflate to {_mib(total)}, over the total limit of "
+                f"{_mib(limits.max_total_bytes)}; refused before reading. If you trust the file, pass "
+                "limits=LoadLimits(max_total_bytes=...) to raise it"
+            )
+
+        data = _load_data(_read_member(archive, data_info, path), path, allow_pickle, custom_objects)
         state_dicts: dict[str, dict[str, Any]] = {}
         pytorch_variables = None
-        for name in names:
-            if not name.endswith(".pth"):
-                continue
-            obj = _load_pth(_read_member(archive, name, path), name, path, allow_pickle, device)
-            # "tensors.pth" is the pre-0.9 SB3 name of "pytorch_variables.pth".
-            if name in ("pytorch_variables.pth", "tensors.pth"):
+        budget = [limits.max_total_bytes - data_info.file_size]
+        for info in pth_infos:
+            raw = _read_member(archive, info, path)
+            obj = _load_pth(raw, info.filename, path, allow_pickle, device, limits, budget)
+            del raw
+            if info.filename in ("pytorch_variables.pth", "tensors.pth"):
                 pytorch_variables = obj
             else:
-                state_dicts[name[: -len(".pth")]] = obj
+                state_dicts[info.filename[: -len(".pth")]] = obj
     return data, state_dicts, pytorch_variables
