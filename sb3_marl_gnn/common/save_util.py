@@ -151,9 +151,12 @@ def to_plain_data(obj: Any, where: str = "data") -> Any:
     string keys (JSON would silently turn ``1`` into ``"1"``). Floats keep Python's JSON handling of
     inf/nan (written as ``Infinity``/``NaN``, which :func:`json.loads` reads back).
 
-    :param obj: the value to convert.
-    :param where: how to name ``obj`` in error messages (e.g. ``"data['policy_kwargs']"``).
-    :raises ValueError: naming the offending key when something is not plain data.
+    Args:
+        obj: the value to convert.
+        where: how to name ``obj`` in error messages (e.g. ``"data['policy_kwargs']"``).
+
+    Raises:
+        ValueError: naming the offending key when something is not plain data.
     """
     if obj is None or isinstance(obj, (bool, int, float, str)):
         return obj
@@ -196,7 +199,8 @@ def space_to_data(space: gym.Space) -> dict[str, Any]:
     ``dtype``), ``Discrete``, ``MultiDiscrete``, ``MultiBinary``, ``Dict`` (key order kept) and
     ``Tuple``. The space's random generator state is not saved.
 
-    :raises ValueError: for any other kind of space.
+    Raises:
+        ValueError: for any other kind of space.
     """
     if isinstance(space, spaces.Box):
         return {
@@ -232,9 +236,12 @@ def space_to_data(space: gym.Space) -> dict[str, Any]:
 def space_from_data(d: Any, where: str = "space") -> gym.Space:
     """Rebuild a gymnasium space from :func:`space_to_data` output.
 
-    :param d: the plain-data description.
-    :param where: how to name ``d`` in error messages.
-    :raises ValueError: if ``d`` is malformed or names an unknown kind of space.
+    Args:
+        d: the plain-data description.
+        where: how to name ``d`` in error messages.
+
+    Raises:
+        ValueError: if ``d`` is malformed or names an unknown kind of space.
     """
     if not isinstance(d, dict) or "type" not in d:
         raise ValueError(f"{where}: expected a dict with a 'type' key, got {type(d).__name__}")
@@ -295,7 +302,8 @@ def schedule_to_data(x: float | Callable[[float], float]) -> dict[str, Any]:
       with a ``UserWarning``, because code is never pickled. Use SB3's schedule classes to keep a
       schedule's shape across save/load.
 
-    :raises ValueError: if ``x`` is neither a number nor a callable returning a number.
+    Raises:
+        ValueError: if ``x`` is neither a number nor a callable returning a number.
     """
     if isinstance(x, (bool, np.bool_)):
         raise ValueError(f"a schedule must be a number or a callable, got the bool {x!r}")
@@ -330,7 +338,8 @@ def schedule_to_data(x: float | Callable[[float], float]) -> dict[str, Any]:
 def schedule_from_data(d: Any, where: str = "schedule") -> float | Callable[[float], float]:
     """Rebuild what :func:`schedule_to_data` saved (a float or an SB3 schedule object).
 
-    :raises ValueError: if ``d`` is malformed.
+    Raises:
+        ValueError: if ``d`` is malformed.
     """
     if isinstance(d, (int, float)) and not isinstance(d, bool):
         return float(d)  # tolerate a bare number (e.g. hand-written configs)

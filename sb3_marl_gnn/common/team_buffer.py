@@ -8,7 +8,8 @@ are one contiguous slice. Sampling draws (step, copy) indices once and cuts ever
 transitions, so the critics of both teams see the same joint situations.
 
 Files are written with :meth:`TeamReplayBuffer.save` as a plain ``.npz`` (no pickle) holding the arrays
-and a JSON metadata string; :meth:`TeamReplayBuffer.load` reads them with ``allow_pickle=False``.
+and a JSON metadata string; :meth:`TeamReplayBuffer.load` reads them member by member, checking every
+size and ``.npy`` header against the metadata and a cap before it allocates (docs/replay_buffer.md).
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ import pathlib
 import warnings
 import zipfile
 import zlib
-from typing import Any, NamedTuple
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import BaseBuffer
+from stable_baselines3.common.preprocessing import get_action_dim, get_obs_shape
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_marl_gnn.common.save_util import atomic_write, space_from_data, space_to_data
@@ -35,7 +37,7 @@ try:  # optional, as in SB3: only used to warn when the buffer will not fit in m
 except ImportError:  # pragma: no cover
     psutil = None
 
-__all__ = ["TeamReplayBuffer", "TeamSamples"]
+__all__ = ["DEFAULT_MAX_LOAD_BYTES", "TeamReplayBuffer", "TeamSamples"]
 
 ObsArray = np.ndarray | dict[str, np.ndarray]
 TensorObs = th.Tensor | dict[str, th.Tensor]
@@ -44,6 +46,15 @@ _FORMAT = "sb3_marl_gnn.TeamReplayBuffer"
 _FORMAT_VERSION = 1
 _META_KEY = "__metadata__"
 _SUPPORTED_OBS = (spaces.Box, spaces.Discrete, spaces.MultiDiscrete, spaces.MultiBinary)
+
+#: Default cap of :meth:`TeamReplayBuffer.load` on the storage a file may ask for (4 GiB).
+DEFAULT_MAX_LOAD_BYTES = 4 * 2**30
+
+#: Cap on the JSON metadata member of a buffer file (16 MiB: a layout of thousands of copies fits).
+_MAX_METADATA_BYTES = 16 * 2**20
+
+#: Room for the ``.npy`` header on top of an array's data in its zip member.
+_NPY_HEADER_SLACK = 2**16
 
 
 class TeamSamples(NamedTuple):
@@ -92,24 +103,32 @@ def _check_layout(layout: TeamLayout) -> np.ndarray:
 class TeamReplayBuffer(BaseBuffer):
     """Replay buffer of joint team transitions, one per env copy and step.
 
-    :param buffer_size: maximum number of team transitions (copy-steps) in total, as SB3's
-        ``ReplayBuffer`` counts ``n_envs`` transitions: each copy keeps ``max(buffer_size // n_copies, 1)``
-        steps, the oldest overwritten first.
-    :param observation_space: the VecEnv's per-row observation space: a ``Box`` (or another
-        fixed-shape space) or a ``Dict`` of them (goal mode: ``observation`` / ``achieved_goal`` /
-        ``desired_goal``).
-    :param action_space: the per-row action space, e.g. ``Box(-1, 1, (3,))``.
-    :param team_layout: which VecEnv rows form which team of which copy.
-    :param device: torch device of the sampled tensors.
-    :param handle_timeout_termination: store ``infos[row]["TimeLimit.truncated"]`` and report a
-        truncated episode end as not done, so the critic bootstraps through time limits (as SB3).
+    Args:
+        buffer_size: maximum number of team transitions (copy-steps) in total, as SB3's
+            ``ReplayBuffer`` counts ``n_envs`` transitions: each copy keeps ``max(buffer_size // n_copies, 1)``
+            steps, the oldest overwritten first.
+        observation_space: the VecEnv's per-row observation space: a ``Box`` (or another
+            fixed-shape space) or a ``Dict`` of them (goal mode: ``observation`` / ``achieved_goal`` /
+            ``desired_goal``).
+        action_space: the per-row action space, e.g. ``Box(-1, 1, (3,))``.
+        team_layout: which VecEnv rows form which team of which copy.
+        device: torch device of the sampled tensors.
+        handle_timeout_termination: store ``infos[row]["TimeLimit.truncated"]`` and report a
+            truncated episode end as not done, so the critic bootstraps through time limits (as SB3).
 
-    Storage (``S = buffer_size // n_copies``, ``C`` copies, ``N`` drones per copy, ``T`` teams):
+    Shapes:
+        Storage, with ``S = buffer_size // n_copies`` steps, ``C`` copies, ``N`` drones per copy,
+        ``T`` teams:
+
         - observations, next_observations: ``(S, C, N, *obs_shape)`` (per key for Dict spaces), the
           ``N`` drones team by team in layout order
         - actions: ``(S, C, N, act_dim)``
         - rewards, dones, timeouts: ``(S, C, T)``
     """
+
+    #: Whether ``sample`` must be given the env (a HER buffer relabelling goals would need it); the
+    #: training loop reads this class flag. This buffer samples without the env.
+    needs_env: ClassVar[bool] = False
 
     observations: ObsArray
     next_observations: ObsArray
@@ -255,16 +274,19 @@ class TeamReplayBuffer(BaseBuffer):
 
         Same arguments as SB3's ``ReplayBuffer.add``, on VecEnv rows:
 
-        :param obs: ``(n_rows, *obs_shape)``, or a dict of such.
-        :param next_obs: as ``obs``. For done rows, ``infos[row]["terminal_observation"]`` (when
-            present) is stored instead, so passing the VecEnv's post-reset observation is also correct
-            (SB3's off-policy loop already makes this substitution; doing it again is harmless).
-        :param action: ``(n_rows, act_dim)`` (or ``(n_rows, *action_shape)``).
-        :param reward: ``(n_rows,)``; every drone of a team must carry the same shared team reward.
-        :param done: ``(n_rows,)``; the drones of a team must end their episode together.
-        :param infos: ``n_rows`` info dicts; ``"TimeLimit.truncated"`` marks time-limit ends.
-        :raises ValueError: on wrong shapes (naming expected and received), a reward that differs
-            inside a team, or a done flag that differs inside a team.
+        Args:
+            obs: ``(n_rows, *obs_shape)``, or a dict of such.
+            next_obs: as ``obs``. For done rows, ``infos[row]["terminal_observation"]`` (when
+                present) is stored instead, so passing the VecEnv's post-reset observation is also correct
+                (SB3's off-policy loop already makes this substitution; doing it again is harmless).
+            action: ``(n_rows, act_dim)`` (or ``(n_rows, *action_shape)``).
+            reward: ``(n_rows,)``; every drone of a team must carry the same shared team reward.
+            done: ``(n_rows,)``; the drones of a team must end their episode together.
+            infos: ``n_rows`` info dicts; ``"TimeLimit.truncated"`` marks time-limit ends.
+
+        Raises:
+            ValueError: on wrong shapes (naming expected and received), a reward that differs
+                inside a team, or a done flag that differs inside a team.
         """
         n = self.n_rows
         action = np.asarray(action)
@@ -364,10 +386,15 @@ class TeamReplayBuffer(BaseBuffer):
         batch position ``b`` come from the same copy at the same step. Uses numpy's global random
         state, as SB3's buffers do.
 
-        :param batch_size: ``B``.
-        :param env: optional ``VecNormalize`` to normalise observations and rewards.
-        :return: ``{team: TeamSamples}`` in layout team order.
-        :raises ValueError: if the buffer is empty.
+        Args:
+            batch_size: ``B``.
+            env: optional ``VecNormalize`` to normalise observations and rewards.
+
+        Returns:
+            ``{team: TeamSamples}`` in layout team order.
+
+        Raises:
+            ValueError: if the buffer is empty.
         """
         upper_bound = self.buffer_size if self.full else self.pos
         if upper_bound == 0:
@@ -438,9 +465,14 @@ class TeamReplayBuffer(BaseBuffer):
 
         The file is a numpy ``.npz`` holding the filled steps of every storage array plus a JSON
         metadata string (member ``__metadata__``: layout, spaces, position). The write is atomic
-        (temporary file + ``os.replace``): a crash mid-save leaves a previous file intact.
+        (temporary file + ``os.replace``, see ``save_util.atomic_write``): a crash mid-save leaves a
+        previous file intact, and the file keeps its permission bits.
 
-        :return: the path written.
+        Args:
+            path: target file; ``.npz`` is appended when the suffix is not ``.npz``.
+
+        Returns:
+            The path written.
         """
         path = pathlib.Path(path)
         if path.suffix != ".npz":
@@ -457,40 +489,70 @@ class TeamReplayBuffer(BaseBuffer):
         path: str | os.PathLike,
         device: th.device | str = "auto",
         team_layout: TeamLayout | None = None,
+        max_bytes: int = DEFAULT_MAX_LOAD_BYTES,
     ) -> TeamReplayBuffer:
-        """Read a buffer written by :meth:`save` (``np.load(allow_pickle=False)``: no code runs).
+        """Read a buffer written by :meth:`save`, bounded and without pickle.
 
-        :param path: the ``.npz`` file.
-        :param device: torch device of the sampled tensors.
-        :param team_layout: if given, the saved layout must equal it (e.g. the current VecEnv's).
-        :raises ValueError: if the file is not a TeamReplayBuffer file, is truncated, or its arrays do
-            not match its metadata (or ``team_layout``).
+        The file is read member by member with :mod:`zipfile`, never with ``np.load``: the metadata's
+        size is capped, the storage it describes must fit ``max_bytes``, and every array's ``.npy``
+        header (shape, dtype) and zip directory size are checked against the metadata before the
+        buffer is allocated; array data is then copied straight into the buffer in chunks. A small
+        file therefore cannot make this allocate more than the ``max_bytes`` of storage it states,
+        and not at all when its arrays disagree with it (see docs/replay_buffer.md).
+
+        Args:
+            path: the ``.npz`` file.
+            device: torch device of the sampled tensors.
+            team_layout: if given, the saved layout must equal it (e.g. the current VecEnv's).
+            max_bytes: most bytes of storage the file may ask for (the buffer's full capacity, filled
+                or not); default :data:`DEFAULT_MAX_LOAD_BYTES` (4 GiB). Raise it for a larger buffer
+                you trust.
+
+        Returns:
+            The buffer, with the saved position and contents.
+
+        Raises:
+            FileNotFoundError: if ``path`` does not exist.
+            ValueError: naming the file, if it is not a TeamReplayBuffer file, is truncated or
+                corrupt, its arrays do not match its metadata (or ``team_layout``), or the storage it
+                describes exceeds ``max_bytes`` (naming the limit).
         """
+        if isinstance(max_bytes, bool) or not isinstance(max_bytes, (int, np.integer)) or max_bytes < 1:
+            raise ValueError(f"max_bytes must be a positive int (bytes), got {max_bytes!r}")
         path = pathlib.Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"no replay buffer file at {path}")
         try:
-            npz = np.load(path, allow_pickle=False)
-        except FileNotFoundError:
-            raise
-        except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
-            raise ValueError(f"{path}: not a TeamReplayBuffer .npz file ({e})") from e
-        if not isinstance(npz, np.lib.npyio.NpzFile):
-            raise ValueError(f"{path}: holds a single .npy array, not a TeamReplayBuffer .npz file")
+            archive = zipfile.ZipFile(path)
+        except (zipfile.BadZipFile, OSError, EOFError, ValueError) as e:
+            with open(path, "rb") as f:
+                single = f.read(6) == b"\x93NUMPY"
+            if single:
+                raise ValueError(f"{path}: holds a single .npy array, not a TeamReplayBuffer .npz file") from e
+            raise ValueError(f"{path}: not a TeamReplayBuffer .npz file, or truncated ({e})") from e
         try:
-            with npz:
-                return cls._from_npz(npz, path, device, team_layout)
-        except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+            with archive:
+                return cls._from_archive(archive, path, device, team_layout, int(max_bytes))
+        except (OSError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError) as e:
             raise ValueError(f"{path}: TeamReplayBuffer file is corrupt or truncated ({e})") from e
 
     @classmethod
-    def _from_npz(
-        cls, npz: Any, path: pathlib.Path, device: th.device | str, team_layout: TeamLayout | None
+    def _from_archive(
+        cls,
+        archive: zipfile.ZipFile,
+        path: pathlib.Path,
+        device: th.device | str,
+        team_layout: TeamLayout | None,
+        max_bytes: int,
     ) -> TeamReplayBuffer:
-        if _META_KEY not in npz.files:
+        infos = archive.infolist()
+        names = [info.filename for info in infos]
+        if len(set(names)) != len(names) or not all(n.endswith(".npy") for n in names):
+            raise ValueError(f"{path}: not a TeamReplayBuffer file (members {names[:10]})")
+        members = {info.filename[: -len(".npy")]: info for info in infos}
+        if _META_KEY not in members:
             raise ValueError(f"{path}: no {_META_KEY!r} entry, so not a TeamReplayBuffer file")
-        try:
-            meta = json.loads(str(npz[_META_KEY][()]))
-        except (json.JSONDecodeError, ValueError, IndexError) as e:
-            raise ValueError(f"{path}: metadata is not valid JSON ({e})") from e
+        meta = _read_metadata(archive, members[_META_KEY], path)
         if not isinstance(meta, dict) or meta.get("format") != _FORMAT:
             raise ValueError(f"{path}: metadata does not describe a {_FORMAT} file")
         if meta.get("version") != _FORMAT_VERSION:
@@ -500,17 +562,19 @@ class TeamReplayBuffer(BaseBuffer):
         try:
             lay = meta["team_layout"]
             rows = {str(t): np.asarray(r, dtype=np.int64) for t, r in lay["rows"].items()}
-            sizes = {str(t): int(s) for t, s in lay["team_sizes"].items()}
-            saved_layout = TeamLayout(n_copies=int(lay["n_copies"]), team_sizes=sizes, rows=rows)
-            buffer = cls(
-                int(meta["buffer_size"]) * saved_layout.n_copies,
-                space_from_data(meta["observation_space"], "observation_space"),
-                space_from_data(meta["action_space"], "action_space"),
-                saved_layout,
-                device=device,
-                handle_timeout_termination=bool(meta["handle_timeout_termination"]),
-            )
-            pos, full = int(meta["pos"]), bool(meta["full"])
+            sizes = {str(t): _meta_int(s, f"team size of {t!r}") for t, s in lay["team_sizes"].items()}
+            saved_layout = TeamLayout(n_copies=_meta_int(lay["n_copies"], "n_copies"), team_sizes=sizes, rows=rows)
+            _check_layout(saved_layout)
+            obs_space = space_from_data(meta["observation_space"], "observation_space")
+            act_space = space_from_data(meta["action_space"], "action_space")
+            steps = _meta_int(meta["buffer_size"], "buffer_size")
+            pos, full = _meta_int(meta["pos"], "pos", minimum=0), bool(meta["full"])
+            handle_timeouts = bool(meta["handle_timeout_termination"])
+            cls._check_obs_space(obs_space)
+            if not isinstance(act_space, _SUPPORTED_OBS):
+                raise ValueError(f"unsupported action space {act_space}")
+            # What the constructor would allocate, from the metadata alone: refuse before allocating.
+            shapes = _storage_shapes(steps, obs_space, act_space, saved_layout)
         except (KeyError, TypeError, AttributeError) as e:
             raise ValueError(f"{path}: metadata is incomplete or malformed ({type(e).__name__}: {e})") from e
         except ValueError as e:
@@ -520,28 +584,136 @@ class TeamReplayBuffer(BaseBuffer):
                 f"{path}: saved for layout {saved_layout.to_dict()}, "
                 f"which differs from the given {team_layout.to_dict()}"
             )
-        if buffer.buffer_size != int(meta["buffer_size"]) or not 0 <= pos < buffer.buffer_size:
+        if not 0 <= pos < steps:
+            raise ValueError(f"{path}: metadata position {pos} does not fit buffer_size {steps}")
+        total = sum(int(np.prod(shape, dtype=np.float64)) * dtype.itemsize for shape, dtype in shapes.values())
+        if total > max_bytes:
             raise ValueError(
-                f"{path}: metadata position {pos} does not fit buffer_size {meta['buffer_size']}"
+                f"{path}: the buffer it describes needs {total / 2**30:,.2f} GiB of storage, over the limit of "
+                f"{max_bytes / 2**30:,.2f} GiB; refused before allocating. If you trust the file, pass "
+                "TeamReplayBuffer.load(..., max_bytes=...) to raise it"
             )
-        n = buffer.buffer_size if full else pos
+        expected_names = set(shapes) | {_META_KEY}
+        if set(members) != expected_names:
+            raise ValueError(
+                f"{path}: arrays {sorted(members)} do not match the metadata's {sorted(expected_names)}"
+            )
+        n = steps if full else pos
+        # Check every header against the metadata before the buffer (the big allocation) exists.
+        offsets = {}
+        for name, (shape, dtype) in shapes.items():
+            offsets[name] = _check_array_member(archive, members[name], path, name, (n, *shape[1:]), dtype)
+        buffer = cls(
+            steps * saved_layout.n_copies, obs_space, act_space, saved_layout,
+            device=device, handle_timeout_termination=handle_timeouts,
+        )
         arrays = buffer._arrays()
-        expected_names = set(arrays) | {_META_KEY}
-        if set(npz.files) != expected_names:
-            raise ValueError(
-                f"{path}: arrays {sorted(npz.files)} do not match the metadata's {sorted(expected_names)}"
-            )
+        if buffer.buffer_size != steps or {k: (a.shape, a.dtype) for k, a in arrays.items()} != shapes:
+            raise ValueError(f"{path}: metadata is inconsistent: the buffer it describes has other shapes")
         for name, target in arrays.items():
-            stored = npz[name]
-            expected = (n, *target.shape[1:])
-            if stored.shape != expected or stored.dtype != target.dtype:
-                raise ValueError(
-                    f"{path}: array {name!r} is {stored.dtype} {stored.shape}, "
-                    f"expected {target.dtype} {expected}"
-                )
-            target[:n] = stored
+            _read_array_into(archive, members[name], path, name, offsets[name], target[:n])
         buffer.pos, buffer.full = pos, full
         return buffer
+
+
+def _meta_int(value: Any, label: str, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{label} must be an int >= {minimum}, got {value!r}")
+    return value
+
+
+def _storage_shapes(
+    steps: int, obs_space: spaces.Space, act_space: spaces.Space, layout: TeamLayout
+) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """``{array name: (shape, dtype)}`` of the storage :class:`TeamReplayBuffer` allocates (as ``_arrays``)."""
+    lead = (steps, layout.n_copies, layout.n_agents)
+    out: dict[str, tuple[tuple[int, ...], np.dtype]] = {}
+    obs_shape = get_obs_shape(obs_space)
+    for name in ("observations", "next_observations"):
+        if isinstance(obs_space, spaces.Dict):
+            for i, key in enumerate(obs_space.spaces):
+                out[f"{name}.{i}"] = ((*lead, *obs_shape[key]), np.dtype(obs_space[key].dtype))
+        else:
+            out[name] = ((*lead, *obs_shape), np.dtype(obs_space.dtype))
+    action_dtype = np.dtype(np.float32 if act_space.dtype == np.float64 else act_space.dtype)
+    out["actions"] = ((*lead, get_action_dim(act_space)), action_dtype)
+    for name in ("rewards", "dones", "timeouts"):
+        out[name] = ((steps, layout.n_copies, len(layout.teams)), np.dtype(np.float32))
+    return out
+
+
+def _npy_header(member: Any, path: pathlib.Path, name: str) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """``(shape, fortran_order, dtype)`` from a ``.npy`` header (bounded by numpy's header size cap)."""
+    try:
+        version = np.lib.format.read_magic(member)
+        if version == (1, 0):
+            return np.lib.format.read_array_header_1_0(member)
+        if version == (2, 0):
+            return np.lib.format.read_array_header_2_0(member)
+    except ValueError as e:
+        raise ValueError(f"{path}: array {name!r} has no valid .npy header ({e})") from e
+    raise ValueError(f"{path}: array {name!r} uses .npy format version {version}, which this loader does not read")
+
+
+def _read_metadata(archive: zipfile.ZipFile, info: zipfile.ZipInfo, path: pathlib.Path) -> Any:
+    if info.file_size > _MAX_METADATA_BYTES:
+        raise ValueError(
+            f"{path}: metadata member inflates to {info.file_size / 2**20:,.1f} MiB, over the limit of "
+            f"{_MAX_METADATA_BYTES / 2**20:,.0f} MiB; refused before reading"
+        )
+    with archive.open(info) as member:
+        shape, fortran, dtype = _npy_header(member, path, _META_KEY)
+        rest = member.read(info.file_size + 1)
+    if shape != () or dtype.kind != "U" or dtype.itemsize > len(rest):
+        raise ValueError(f"{path}: metadata is not valid JSON (a {dtype} array of shape {shape})")
+    try:
+        text = str(np.frombuffer(rest, dtype=dtype, count=1)[0])
+        return json.loads(text)
+    except (json.JSONDecodeError, ValueError, RecursionError) as e:
+        raise ValueError(f"{path}: metadata is not valid JSON ({e})") from e
+
+
+def _check_array_member(
+    archive: zipfile.ZipFile,
+    info: zipfile.ZipInfo,
+    path: pathlib.Path,
+    name: str,
+    shape: tuple[int, ...],
+    dtype: np.dtype,
+) -> int:
+    """Check one array's zip size and ``.npy`` header against the metadata; return its data offset."""
+    nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if not nbytes <= info.file_size <= nbytes + _NPY_HEADER_SLACK:
+        raise ValueError(
+            f"{path}: array {name!r} takes {info.file_size:,} bytes in the file, but the metadata's "
+            f"{dtype} {shape} needs {nbytes:,} (plus a small header): the file is truncated or forged"
+        )
+    with archive.open(info) as member:
+        stored_shape, fortran, stored_dtype = _npy_header(member, path, name)
+        offset = member.tell()
+    if stored_shape != shape or stored_dtype != dtype or (fortran and len(shape) > 1):
+        raise ValueError(f"{path}: array {name!r} is {stored_dtype} {stored_shape}, expected {dtype} {shape}")
+    if info.file_size - offset != nbytes:
+        raise ValueError(f"{path}: array {name!r} holds {info.file_size - offset:,} data bytes, expected {nbytes:,}")
+    return offset
+
+
+def _read_array_into(
+    archive: zipfile.ZipFile, info: zipfile.ZipInfo, path: pathlib.Path, name: str, offset: int, target: np.ndarray
+) -> None:
+    """Copy an array's data straight into ``target`` (C-contiguous), 1 MiB at a time: no second copy."""
+    view = memoryview(target.reshape(-1).view(np.uint8))
+    with archive.open(info) as member:
+        member.read(offset)
+        done = 0
+        while done < len(view):
+            chunk = member.read(min(2**20, len(view) - done))
+            if not chunk:
+                raise ValueError(f"{path}: array {name!r} is truncated")
+            view[done : done + len(chunk)] = chunk
+            done += len(chunk)
+        if member.read(1):  # also reaches the end of the member, where zipfile checks the CRC
+            raise ValueError(f"{path}: array {name!r} has data past its end")
 
 
 def _same_layout(a: TeamLayout, b: TeamLayout) -> bool:
