@@ -131,6 +131,14 @@ def _accepts(value: Any, hint: Any) -> bool:
     return False
 
 
+def _wants_tuple(hint: Any) -> bool:
+    """Whether the annotation allows a tuple but no list, so a list read from JSON becomes a tuple
+    (SB3 checks ``train_freq`` with ``isinstance(..., tuple)``)."""
+    members = typing.get_args(hint) if typing.get_origin(hint) in (typing.Union, types.UnionType) else (hint,)
+    kinds = {typing.get_origin(m) or m for m in members}
+    return tuple in kinds and not kinds & {list, Sequence, typing.Sequence}
+
+
 def _describe(hint: Any) -> str:
     """A short human name of an annotation, e.g. ``int | tuple[int, str]``."""
     if hint is type(None) or hint is None:
@@ -260,7 +268,8 @@ def validate_init_params(
 
     Returns:
         A new dict: the file's entries minus the machine-specific ones (``tensorboard_log``,
-        ``device``; dropped with a ``UserWarning``), updated with ``overrides``.
+        ``device``; dropped with a ``UserWarning``), updated with ``overrides``. A list whose
+        annotation allows a tuple but not a list (``train_freq``) is returned as a tuple.
 
     Raises:
         ValueError: naming the file, if ``params`` is not a dict, names an argument the constructor
@@ -302,6 +311,8 @@ def validate_init_params(
             _check_count(value, f"init_params[{name!r}]", where, getattr(limits, field), field)
         if name == "policy_kwargs" and isinstance(value, dict):
             _check_policy_kwargs(value, where, limits)
+        if isinstance(value, list) and _wants_tuple(hint):
+            value = tuple(value)  # JSON has no tuple: give back what the annotation asks for
         out[name] = value
     if dropped:
         warnings.warn(f"{where}: ignoring the machine-specific init_params {sorted(dropped)} stored in the file; "

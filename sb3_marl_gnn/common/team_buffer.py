@@ -589,8 +589,8 @@ class TeamReplayBuffer(BaseBuffer):
         total = sum(int(np.prod(shape, dtype=np.float64)) * dtype.itemsize for shape, dtype in shapes.values())
         if total > max_bytes:
             raise ValueError(
-                f"{path}: the buffer it describes needs {total / 2**30:,.2f} GiB of storage, over the limit of "
-                f"{max_bytes / 2**30:,.2f} GiB; refused before allocating. If you trust the file, pass "
+                f"{path}: the buffer it describes needs {total:,} bytes ({total / 2**30:,.2f} GiB) of storage, "
+                f"over the limit of {max_bytes:,} bytes; refused before allocating. If you trust the file, pass "
                 "TeamReplayBuffer.load(..., max_bytes=...) to raise it"
             )
         expected_names = set(shapes) | {_META_KEY}

@@ -370,7 +370,7 @@ def test_buffer_array_header_claiming_a_huge_array_is_refused(results) -> None:
 
 def test_buffer_metadata_claiming_a_huge_capacity_is_refused(results) -> None:
     error = refused(results["buffer_capacity"])
-    assert "GiB of storage, over the limit" in error and "max_bytes" in error
+    assert "GiB) of storage, over the limit of 4,294,967,296 bytes" in error and "max_bytes" in error
 
 
 @pytest.mark.parametrize("name", list(INIT_PARAM_BOMBS))

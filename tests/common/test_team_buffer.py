@@ -450,3 +450,36 @@ def test_crash_mid_save_keeps_previous_file(tmp_path, monkeypatch) -> None:
     assert TeamReplayBuffer.load(path).size() == 2
     assert [p.name for p in tmp_path.iterdir()] == ["b.npz"]  # no temporary file left behind
     assert zipfile.is_zipfile(path)
+
+
+def test_needs_env_is_false() -> None:
+    assert TeamReplayBuffer.needs_env is False
+
+
+def test_load_caps_the_storage_a_file_asks_for(tmp_path) -> None:
+    layout = layout_for(2, 1, 1)
+    path = filled_buffer(layout, n_steps=3, capacity_steps=500).save(tmp_path / "cap.npz")
+    # 500 steps x 2 copies x (2 drones x (5 + 5 + 3) + 3 team flags) float32 = 128,000 bytes
+    with pytest.raises(ValueError, match=r"cap\.npz: the buffer it describes needs 128,000 bytes .* of storage, "
+                                         r"over the limit of 127,999 bytes.*max_bytes=\.\.\."):
+        TeamReplayBuffer.load(path, max_bytes=127_999)
+    assert TeamReplayBuffer.load(path, max_bytes=128_000).size() == 3
+    with pytest.raises(ValueError, match="max_bytes must be a positive int"):
+        TeamReplayBuffer.load(path, max_bytes=0)
+
+
+def test_bad_headers_are_refused_before_the_buffer_is_allocated(tmp_path, monkeypatch) -> None:
+    layout = layout_for(2, 1, 1)
+    good = filled_buffer(layout, n_steps=4, capacity_steps=6).save(tmp_path / "good.npz")
+    bad = tmp_path / "bad.npz"
+    # same number of bytes, other shape: only the .npy header can tell
+    rewrite_npz(good, bad, lambda arrays: arrays.update(actions=arrays["actions"].reshape(4, 2, 3, 2)))
+    allocations = []
+    monkeypatch.setattr(TeamReplayBuffer, "_allocate", lambda self: allocations.append(self))
+    with pytest.raises(ValueError, match=r"bad\.npz: array 'actions' is float32 \(4, 2, 3, 2\), expected float32 "
+                                         r"\(4, 2, 2, 3\)"):
+        TeamReplayBuffer.load(bad)
+    assert allocations == []
+    with pytest.raises(ValueError, match=r"bad\.npz: array 'actions' is .*\(4, 2, 3, 2\)"):
+        monkeypatch.undo()
+        TeamReplayBuffer.load(bad)
