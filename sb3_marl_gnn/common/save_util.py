@@ -1,4 +1,4 @@
-"""Safe model files in Stable-Baselines3's zip layout (DESIGN.md contract 7).
+"""Safe model files in Stable-Baselines3's zip layout (docs/design.md, safe loading; docs/safe_loading.md).
 
 A model file is a zip archive with the same members as SB3's ``save_to_zip_file``:
 
@@ -19,6 +19,11 @@ Unlike SB3, :func:`load_zip` never runs code from the file unless the caller opt
   cloudpickled base64 blobs (dicts with a ``":serialized:"`` key); those are refused.
 - ``.pth`` members are read with ``torch.load(..., weights_only=True)``, whose restricted unpickler
   only rebuilds tensors and plain containers; a member it refuses is refused here too.
+
+Reading is bounded (:class:`LoadLimits`): sizes are checked from the zip directory, and from each
+``.pth`` member's own zip directory, before anything is decompressed; members that are not read are
+never decompressed. A damaged ``.pth`` member is told apart from a refused pickle. Writes go through
+:func:`atomic_write` (atomic, keeping the target's permissions).
 
 So everything a model needs must be stored as plain data: the policy class as its alias string
 (``"GnnCriticPolicy"``; the algorithm maps it back), gymnasium spaces with :func:`space_to_data`,

@@ -1,6 +1,6 @@
 """Replay memory of joint team transitions for centralised critics (MADDPG / MADDPGv2).
 
-A VecEnv row is one drone (DESIGN.md contract 4); a *team transition* is one step of one env copy:
+A VecEnv row is one drone (docs/design.md, vectorised rows); a *team transition* is one step of one env copy:
 every drone's observation, action and next observation, plus each team's shared reward and done.
 :class:`TeamReplayBuffer` stores each step once per copy, with the copy's rows reordered team by team
 through a :class:`~sb3_marl_gnn.vec.layout.TeamLayout`, so no row is stored twice and a team's drones
