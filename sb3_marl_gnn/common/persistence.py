@@ -20,6 +20,7 @@ import torch as th
 from ..envs.config import DefenceConfig
 from ..version import __version__
 from .class_paths import decode_classes, encode_classes
+from .init_params import validate_init_params
 from .save_util import (
     PathLike,
     load_zip,
@@ -150,7 +151,8 @@ class SafeSaveMixin:
             except (TypeError, ValueError) as err:
                 raise ValueError(f"{where}: the saved game is invalid ({err})") from err
         params = decode_classes(dict(data["init_params"]), f"{where}: init_params")
-        params.update(kwargs)
+        # Names, types and sizes checked before anything is built; machine paths never come from a file.
+        params = validate_init_params(cls, params, where, overrides=kwargs)
         params["learning_rate"] = kwargs.get("learning_rate", schedule_from_data(data.get("learning_rate", 5e-4)))
         if params.get("opponent", "heuristic") is None:
             raise ValueError(f"{where} was trained against an opponent model that was not saved with it; pass "

@@ -192,3 +192,30 @@ def test_predict_dict_errors():
         model.predict({"blue_0": np.zeros(model.observation_space.shape)})
     with pytest.raises(ValueError, match="Dict|keys"):
         model.predict({"observation": np.zeros((2, model.observation_space.shape[0]))})
+
+
+def _rewrite_init_params(src: pathlib.Path, dst: pathlib.Path, **changes) -> None:
+    """Copy a model file, changing entries of its ``init_params`` (as a hostile file would)."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            raw = zin.read(item.filename)
+            if item.filename == "data":
+                data = json.loads(raw)
+                data["init_params"].update(changes)
+                raw = json.dumps(data).encode()
+            zout.writestr(item, raw)
+
+
+def test_load_validates_the_files_init_params(tmp_path):
+    model, env = small_model()
+    model.save(tmp_path / "m")
+    _rewrite_init_params(tmp_path / "m.zip", tmp_path / "huge.zip", buffer_size=10**11)
+    with pytest.raises(ValueError, match=r"huge\.zip.*buffer_size"):
+        MADDPG.load(tmp_path / "huge.zip", env=env)
+    _rewrite_init_params(tmp_path / "m.zip", tmp_path / "typo.zip", bufer_size=10)
+    with pytest.raises(ValueError, match="bufer_size"):
+        MADDPG.load(tmp_path / "typo.zip", env=env)
+    _rewrite_init_params(tmp_path / "m.zip", tmp_path / "tb.zip", tensorboard_log=str(tmp_path / "elsewhere"))
+    with pytest.warns(UserWarning, match="tensorboard_log"):
+        loaded = MADDPG.load(tmp_path / "tb.zip", env=env)
+    assert loaded.tensorboard_log is None  # a file never decides where learn() writes
