@@ -27,9 +27,9 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_marl_gnn.common.curriculum import HARDER_IS_LARGER, goal_lists
+from sb3_marl_gnn.common.layout import TeamLayout
 from sb3_marl_gnn.common.team_buffer import TeamReplayBuffer, TeamSamples
 from sb3_marl_gnn.envs.config import DefenceConfig
-from sb3_marl_gnn.vec.layout import TeamLayout
 
 __all__ = ["GOAL_SELECTION_STRATEGIES", "MultiAgentHerReplayBuffer"]
 

@@ -30,9 +30,9 @@ import pytest
 import torch as th
 from gymnasium import spaces
 
+from sb3_marl_gnn.common.layout import TeamLayout
 from sb3_marl_gnn.common.save_util import save_zip
 from sb3_marl_gnn.common.team_buffer import TeamReplayBuffer
-from sb3_marl_gnn.common.layout import TeamLayout
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 MIB = 2**20

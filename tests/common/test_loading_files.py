@@ -17,9 +17,9 @@ import torch as th
 from gymnasium import spaces
 
 from sb3_marl_gnn.common import save_util
+from sb3_marl_gnn.common.layout import TeamLayout
 from sb3_marl_gnn.common.save_util import atomic_write, load_zip, save_zip
 from sb3_marl_gnn.common.team_buffer import TeamReplayBuffer
-from sb3_marl_gnn.common.layout import TeamLayout
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
 
