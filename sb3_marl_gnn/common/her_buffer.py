@@ -15,7 +15,6 @@ blue's reward depends on red's distances to the origin).
 
 from __future__ import annotations
 
-import json
 import os
 import pathlib
 from collections.abc import Mapping, Sequence
@@ -173,6 +172,12 @@ class MultiAgentHerReplayBuffer(TeamReplayBuffer):
         arrays["ep_start"] = self.ep_start
         arrays["ep_length"] = self.ep_length
         return arrays
+
+    @classmethod
+    def _extra_storage_shapes(cls, steps: int, layout: TeamLayout) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+        lead = (steps, layout.n_copies)
+        return {"goal_free_rewards": ((*lead, len(layout.teams)), np.dtype(np.float32)),
+                "ep_start": (lead, np.dtype(np.int64)), "ep_length": (lead, np.dtype(np.int64))}
 
     def set_env(self, env: VecEnv) -> None:
         """Attach the goal-mode VecEnv whose ``compute_reward`` recomputes relabelled rewards.
@@ -466,8 +471,7 @@ class MultiAgentHerReplayBuffer(TeamReplayBuffer):
 
     def _restore_her(self, path: pathlib.Path) -> None:
         """Apply the ``her`` section of the saved metadata (the base load already filled the arrays)."""
-        with np.load(path, allow_pickle=False) as npz:
-            meta = json.loads(str(npz["__metadata__"][()]))
+        meta = self.__dict__.pop("_loaded_metadata", None) or {}
         her = meta.get("her")
         if not isinstance(her, dict) or her.get("format") != _HER_FORMAT or her.get("version") != _HER_VERSION:
             raise ValueError(f"{path}: not a {_HER_FORMAT} file (version {_HER_VERSION}); a plain TeamReplayBuffer "

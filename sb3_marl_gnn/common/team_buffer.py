@@ -537,6 +537,14 @@ class TeamReplayBuffer(BaseBuffer):
             raise ValueError(f"{path}: TeamReplayBuffer file is corrupt or truncated ({e})") from e
 
     @classmethod
+    def _extra_storage_shapes(cls, steps: int, layout: TeamLayout) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+        """Arrays a subclass stores beyond the base's, ``{name: (full shape, dtype)}`` as in ``_arrays``.
+
+        ``load`` checks them against the file before allocating, as it does the base's.
+        """
+        return {}
+
+    @classmethod
     def _from_archive(
         cls,
         archive: zipfile.ZipFile,
@@ -575,6 +583,7 @@ class TeamReplayBuffer(BaseBuffer):
                 raise ValueError(f"unsupported action space {act_space}")
             # What the constructor would allocate, from the metadata alone: refuse before allocating.
             shapes = _storage_shapes(steps, obs_space, act_space, saved_layout)
+            shapes.update(cls._extra_storage_shapes(steps, saved_layout))
         except (KeyError, TypeError, AttributeError) as e:
             raise ValueError(f"{path}: metadata is incomplete or malformed ({type(e).__name__}: {e})") from e
         except ValueError as e:
@@ -613,6 +622,7 @@ class TeamReplayBuffer(BaseBuffer):
         for name, target in arrays.items():
             _read_array_into(archive, members[name], path, name, offsets[name], target[:n])
         buffer.pos, buffer.full = pos, full
+        buffer._loaded_metadata = meta  # for subclasses that keep more state in the metadata
         return buffer
 
 
