@@ -1,1 +1,6 @@
-"""Reserved for mappo (DESIGN.md layout); not implemented yet."""
+"""MAPPO: PPO with decentralised Gaussian actors and a centralised (graph) value per team."""
+
+from .algo import MAPPO
+from .policies import GnnCriticPolicy, MAPPOPolicy, MlpCriticPolicy, ValueNorm
+
+__all__ = ["MAPPO", "GnnCriticPolicy", "MAPPOPolicy", "MlpCriticPolicy", "ValueNorm"]

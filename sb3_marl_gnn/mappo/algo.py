@@ -1,0 +1,426 @@
+"""MAPPO (Yu et al., 2022, https://arxiv.org/abs/2103.01955) for teams of drones, on SB3's ``PPO``:
+decentralised Gaussian actors per drone, one centralised (graph) value per team (docs/mappo.md).
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, ClassVar
+
+import numpy as np
+import torch as th
+import torch.nn.functional as F
+from gymnasium import spaces
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import FloatSchedule, explained_variance
+from stable_baselines3.common.vec_env import VecEnv
+
+from ..common.persistence import SafeSaveMixin, plain_init_params
+from ..common.save_util import schedule_from_data, schedule_to_data
+from ..common.team_rollout_buffer import TeamRolloutBuffer
+from ..envs.core import ObservationLayout
+from ._team_glue import TeamGlue, check_team_env
+from .policies import GnnCriticPolicy, MAPPOPolicy, MlpCriticPolicy, rows_status
+
+STATUS_IN_OWN = 4  # own features: position (2), velocity (2), status, comm state (envs/core.py)
+
+
+def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+    return int(value)
+
+
+class MAPPO(TeamGlue, SafeSaveMixin, PPO):
+    """Multi-Agent PPO with a centralised value per team (SPEC §3 as in docs/design.md).
+
+    A timestep is one VecEnv row step (one drone step), as in SB3. A rollout is ``n_steps`` VecEnv
+    steps of every copy; minibatches are drawn over (step, copy) pairs, each a whole team graph
+    (:class:`~sb3_marl_gnn.common.team_rollout_buffer.TeamRolloutBuffer`).
+
+    Losses per learning team (summed over teams, one Adam step per minibatch): the clipped surrogate
+    over the team's *active* drones (death masking), minus ``ent_coef`` times their entropy, plus
+    ``vf_coef`` times the clipped value loss ``max(l(V, R), l(V_old + clip(V - V_old, ±ε_v), R))`` with
+    ``l`` Huber (δ = ``huber_delta``) or squared error, in normalised units when ``normalize_value``.
+
+    Args:
+        policy: ``"GnnCriticPolicy"`` (GATv2 + GMT value) or ``"MlpCriticPolicy"`` (MLP value).
+        env: a VecEnv of the game with ``team_layout`` (``make_defence_vec_env`` or ``from_supersuit``).
+        learning_rate: Adam learning rate of actors and values (5e-4, the study's), or a schedule.
+        n_steps: VecEnv steps per copy per rollout (128).
+        batch_size: (step, copy) pairs per minibatch; ``None`` (default): a quarter of the rollout, i.e.
+            4 large minibatches (Yu et al.: large batches, few minibatches).
+        n_epochs: passes over each rollout (5, SPEC §3).
+        gamma: discount factor (0.99).
+        gae_lambda: GAE λ (0.99, SPEC §3).
+        clip_range: PPO's ratio clip ε (0.2), or a schedule.
+        clip_range_vf: value clip ε_v (0.2; in normalised units when ``normalize_value``), ``None``
+            for no value clipping.
+        normalize_advantage: standardise each team's advantages per minibatch (True).
+        normalize_value: learn values normalised by running statistics of the returns (True); the
+            statistics are saved with the weights.
+        value_loss: ``"huber"`` (the study's code, δ = ``huber_delta``) or ``"mse"``.
+        huber_delta: Huber threshold (10).
+        ent_coef: entropy bonus coefficient (0.01).
+        vf_coef: value loss coefficient (1.0; actors and values share no parameters, so with Adam it
+            mostly matters through gradient clipping).
+        max_grad_norm: gradient-norm clip, applied to each team's actors and each team's value
+            separately (10, Yu et al.).
+        target_kl: stop an update's epochs when a team's approximate KL exceeds 1.5x this (None: off).
+        death_masking: rows of disabled drones carry no policy gradient or entropy (True).
+        learning_teams: the teams that learn, ``("blue", "red")`` by default.
+        opponent: drives every team that does not learn: ``"heuristic"``, ``"passive"``, a saved MADDPG
+            or MAPPO model's path, or a loaded model holding actors for that team.
+        share_parameters: one actor per team (True) or one per drone (False).
+        policy_kwargs: extra policy arguments (``net_arch``, ``critic_kwargs``, ``log_std_init``,
+            ``value_norm_beta``, ...; see :class:`~sb3_marl_gnn.mappo.policies.MAPPOPolicy`).
+        stats_window_size: episodes averaged in the logged team statistics.
+        tensorboard_log, verbose, seed, device: as in SB3.
+
+    Raises:
+        ValueError: for an unknown policy, an env without ``team_layout``, a non-``Box`` action space,
+            non-flat observations, ``n_steps * n_copies`` smaller than one minibatch, or bad numbers.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "GnnCriticPolicy": GnnCriticPolicy,
+        "MlpCriticPolicy": MlpCriticPolicy,
+    }
+    policy: MAPPOPolicy
+    rollout_buffer: TeamRolloutBuffer
+
+    def __init__(
+        self,
+        policy: str | type[MAPPOPolicy],
+        env: GymEnv | None,
+        learning_rate: float | Schedule = 5e-4,
+        n_steps: int = 128,
+        batch_size: int | None = None,
+        n_epochs: int = 5,
+        gamma: float = 0.99,
+        gae_lambda: float = 0.99,
+        clip_range: float | Schedule = 0.2,
+        clip_range_vf: float | Schedule | None = 0.2,
+        normalize_advantage: bool = True,
+        normalize_value: bool = True,
+        value_loss: str = "huber",
+        huber_delta: float = 10.0,
+        ent_coef: float = 0.01,
+        vf_coef: float = 1.0,
+        max_grad_norm: float = 10.0,
+        target_kl: float | None = None,
+        death_masking: bool = True,
+        learning_teams: tuple[str, ...] | list[str] = ("blue", "red"),
+        opponent: Any = "heuristic",
+        share_parameters: bool = True,
+        policy_kwargs: dict[str, Any] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if isinstance(policy, str) and policy not in self.policy_aliases:
+            raise ValueError(f"unknown policy {policy!r}; {type(self).__name__} offers {sorted(self.policy_aliases)}")
+        check_team_env(env, type(self).__name__)
+        if env is not None:
+            if not isinstance(env.action_space, spaces.Box):
+                raise ValueError(f"MAPPO needs a Box action space (continuous Gaussian actions), got "
+                                 f"{env.action_space}; use the game's VecEnv (actions Box(-1, 1, (3,)))")
+            if not isinstance(env.observation_space, spaces.Box) or len(env.observation_space.shape) != 1:
+                raise ValueError(f"MAPPO needs flat Box observations, got {env.observation_space}; build the env "
+                                 "with goal_conditioned=False")
+        n_steps = _positive_int("n_steps", n_steps)
+        n_epochs = _positive_int("n_epochs", n_epochs)
+        if batch_size is not None:
+            batch_size = _positive_int("batch_size", batch_size, minimum=2 if normalize_advantage else 1)
+            if env is not None and n_steps * env.team_layout.n_copies < batch_size:
+                pairs = n_steps * env.team_layout.n_copies
+                raise ValueError(
+                    f"n_steps * n_copies = {n_steps} * {env.team_layout.n_copies} = {pairs} (step, copy) pairs per "
+                    f"rollout is smaller than one minibatch (batch_size={batch_size}); lower batch_size to at most "
+                    f"{pairs}, raise n_steps, use more env copies, or pass batch_size=None")
+        if value_loss not in ("huber", "mse"):
+            raise ValueError(f"value_loss must be 'huber' or 'mse', got {value_loss!r}")
+        if huber_delta <= 0 or max_grad_norm <= 0 or ent_coef < 0 or vf_coef < 0:
+            raise ValueError("need huber_delta > 0, max_grad_norm > 0, ent_coef >= 0 and vf_coef >= 0")
+        if not 0 <= gamma <= 1 or not 0 <= gae_lambda <= 1:
+            raise ValueError(f"need 0 <= gamma <= 1 and 0 <= gae_lambda <= 1, got {gamma}, {gae_lambda}")
+        if isinstance(clip_range, dict):  # as saved by save()
+            clip_range = schedule_from_data(clip_range, "clip_range")
+        if isinstance(clip_range_vf, dict):
+            clip_range_vf = schedule_from_data(clip_range_vf, "clip_range_vf")
+        for name, value in (("clip_range", clip_range), ("clip_range_vf", clip_range_vf)):
+            if isinstance(value, (int, float)) and value <= 0:
+                raise ValueError(f"{name} must be > 0 (pass clip_range_vf=None for no value clipping), got {value}")
+        learning_teams = tuple(learning_teams)
+        if not learning_teams or len(set(learning_teams)) != len(learning_teams):
+            raise ValueError(f"learning_teams must name at least one team, each once, got {learning_teams}")
+        self.learning_teams = learning_teams
+        self.opponent = opponent
+        self.share_parameters = share_parameters
+        self.normalize_value = normalize_value
+        self.value_loss = value_loss
+        self.huber_delta = float(huber_delta)
+        self.death_masking = death_masking
+        self._init_params = plain_init_params({
+            "n_steps": n_steps, "batch_size": batch_size, "n_epochs": n_epochs, "gamma": gamma,
+            "gae_lambda": gae_lambda, "clip_range": schedule_to_data(clip_range),
+            "clip_range_vf": None if clip_range_vf is None else schedule_to_data(clip_range_vf),
+            "normalize_advantage": normalize_advantage, "normalize_value": normalize_value,
+            "value_loss": value_loss, "huber_delta": huber_delta, "ent_coef": ent_coef, "vf_coef": vf_coef,
+            "max_grad_norm": max_grad_norm, "target_kl": target_kl, "death_masking": death_masking,
+            "learning_teams": learning_teams, "opponent": opponent if isinstance(opponent, str) else None,
+            "share_parameters": share_parameters, "policy_kwargs": policy_kwargs,
+            "stats_window_size": stats_window_size,
+        })
+        self._team_sizes: dict[str, int] = dict(env.team_layout.team_sizes) if env is not None else {}
+        rows = env.num_envs * n_steps if env is not None else 2
+        with warnings.catch_warnings():
+            # PPO checks its batch size against rows; MAPPO's batches count (step, copy) pairs (checked above).
+            warnings.filterwarnings("ignore", message="You have specified a mini-batch size")
+            super().__init__(
+                policy, env, learning_rate=learning_rate, n_steps=n_steps, batch_size=rows, n_epochs=n_epochs,
+                gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, clip_range_vf=clip_range_vf,
+                normalize_advantage=normalize_advantage, ent_coef=ent_coef, vf_coef=vf_coef,
+                max_grad_norm=max_grad_norm, target_kl=target_kl, stats_window_size=stats_window_size,
+                tensorboard_log=tensorboard_log, policy_kwargs=policy_kwargs, verbose=verbose, seed=seed,
+                device=device, _init_setup_model=False,
+            )
+        self.batch_size = batch_size
+        if _init_setup_model:
+            self._setup_model()
+
+    # ------------------------------------------------------------------ setup
+    def _setup_model(self) -> None:
+        unknown = [t for t in self.learning_teams if t not in self._team_sizes]
+        if unknown:
+            raise ValueError(f"learning_teams {unknown} do not exist; the env's teams are {list(self._team_sizes)}")
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(
+            self.observation_space, self.action_space, self.lr_schedule, team_sizes=self._team_sizes,
+            learning_teams=self.learning_teams, share_parameters=self.share_parameters,
+            normalize_value=self.normalize_value, **self.policy_kwargs,
+        ).to(self.device)
+        if not isinstance(self.clip_range, FloatSchedule):
+            self.clip_range = FloatSchedule(self.clip_range)
+        if self.clip_range_vf is not None and not isinstance(self.clip_range_vf, FloatSchedule):
+            self.clip_range_vf = FloatSchedule(self.clip_range_vf)
+        self._reset_team_stats()
+        self._last_losses: dict[str, float] = {}
+        if self.env is not None:
+            self._setup_env_parts(self.env)
+
+    def _setup_env_parts(self, env: Any) -> None:
+        """Team parts (glue) and the rollout buffer, which depends on the env's number of copies."""
+        self._setup_team_parts(env)
+        layout = env.team_layout
+        lay = ObservationLayout(self._config.n_landmarks, max(self._config.n_blue, self._config.n_red))
+        self._status_index = lay.own.start + STATUS_IN_OWN
+        self.rollout_buffer = TeamRolloutBuffer(
+            self.n_steps, self.observation_space, self.action_space, layout, self.policy.learning_teams,
+            gamma=self.gamma, gae_lambda=self.gae_lambda, device=self.device)
+        pairs = self.n_steps * layout.n_copies
+        if self.batch_size is not None and pairs < self.batch_size:
+            raise ValueError(f"n_steps * n_copies = {pairs} is smaller than one minibatch (batch_size="
+                             f"{self.batch_size}); lower batch_size, raise n_steps or use more env copies")
+        self._minibatch = self.batch_size if self.batch_size is not None else max(pairs // 4, 1)
+        self._team_order = self.rollout_buffer.order  # (C, n) rows of the learning teams' drones
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "policy.optimizer"], []
+
+    # ------------------------------------------------------------------ acting
+    def _learning_actions(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
+        with th.no_grad():
+            return self.policy._predict(th.as_tensor(obs, device=self.device), deterministic).cpu().numpy()
+
+    def _raw_obs(self) -> np.ndarray:
+        """The unnormalised observation (scripted drivers and death masking read raw values)."""
+        if self._vec_normalize_env is not None:
+            return self._vec_normalize_env.get_original_obs()
+        return self._last_obs
+
+    def _truncation_values(self, new_obs: np.ndarray, copy_dones: np.ndarray, infos: list[dict[str, Any]],
+                           ) -> np.ndarray | None:
+        """``γ V(terminal observation)`` ``(C, K)`` for copies whose episode hit a time limit (as SB3 does),
+        or ``None`` when none did. Reads the info dicts of ended copies only."""
+        buf = self.rollout_buffer
+        first = buf.order[:, 0]
+        ended = np.flatnonzero(copy_dones)
+        truncated = [c for c in ended.tolist() if infos[first[c]].get("TimeLimit.truncated", False)]
+        if not truncated:
+            return None
+        rows = buf.order[truncated].reshape(-1)
+        terminal = new_obs[rows].copy()
+        for i, row in enumerate(rows.tolist()):
+            if infos[row].get("terminal_observation") is not None:
+                terminal[i] = infos[row]["terminal_observation"]
+        if self._vec_normalize_env is not None:
+            terminal = self._vec_normalize_env.normalize_obs(terminal)
+        with th.no_grad():
+            grouped = th.as_tensor(terminal.reshape(len(truncated), buf.n_drones, -1), device=self.device)
+            values = self.policy.predict_values(grouped).cpu().numpy()
+        out = np.zeros((buf.n_copies, buf.n_teams), dtype=np.float32)
+        out[truncated] = self.gamma * values
+        return out
+
+    def collect_rollouts(self, env: VecEnv, callback: BaseCallback, rollout_buffer: TeamRolloutBuffer,
+                         n_rollout_steps: int) -> bool:
+        """Fill the team rollout buffer with ``n_rollout_steps`` VecEnv steps (SB3's loop, per team)."""
+        if self._last_obs is None:
+            raise ValueError("no previous observation: call learn() (it resets the env) rather than this method")
+        self.policy.set_training_mode(False)
+        rollout_buffer.reset()
+        callback.on_rollout_start()
+        buf = rollout_buffer
+        layout, row_drone = self._layout, self._row_drone
+        n_steps = 0
+        while n_steps < n_rollout_steps:
+            raw = self._raw_obs()
+            obs_g = buf.group(self._last_obs)
+            with th.no_grad():
+                actions_t, values_t, log_probs_t = self.policy(th.as_tensor(obs_g, device=self.device))
+            actions = actions_t.cpu().numpy()
+            env_actions = np.zeros((env.num_envs, self.action_space.shape[0]), dtype=np.float32)
+            env_actions[self._team_order] = np.clip(actions, self.action_space.low, self.action_space.high)
+            self._drive_opponents(env_actions, raw, layout, row_drone)
+            active = rows_status(buf.group(raw), self._status_index)
+
+            new_obs, rewards, dones, infos = env.step(env_actions)
+            self.num_timesteps += env.num_envs
+            callback.update_locals(locals())
+            if not callback.on_step():
+                return False
+            self._update_info_buffer(infos, dones)
+            n_steps += 1
+
+            team_rewards = buf.team_rewards(rewards)
+            copy_dones = buf.copy_flags(dones)
+            if copy_dones.any():
+                bootstrap = self._truncation_values(new_obs, copy_dones, infos)
+                if bootstrap is not None:
+                    team_rewards = team_rewards + bootstrap
+            buf.add(obs_g, actions, log_probs_t.cpu().numpy(), active, team_rewards,
+                    buf.copy_flags(self._last_episode_starts), values_t.cpu().numpy())
+            self._last_obs = new_obs
+            self._last_episode_starts = dones
+
+        with th.no_grad():
+            last_values = self.policy.predict_values(th.as_tensor(buf.group(new_obs), device=self.device))
+        buf.compute_returns_and_advantage(last_values.cpu().numpy(), buf.copy_flags(dones))
+        callback.update_locals(locals())
+        callback.on_rollout_end()
+        return True
+
+    # ------------------------------------------------------------------ training
+    def _value_error(self, pred: th.Tensor, target: th.Tensor) -> th.Tensor:
+        if self.value_loss == "huber":
+            return F.huber_loss(pred, target, reduction="none", delta=self.huber_delta)
+        return (pred - target) ** 2
+
+    def train(self) -> None:
+        """``n_epochs`` passes of minibatch updates over the rollout, every learning team at once."""
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.policy.optimizer)
+        clip_range = self.clip_range(self._current_progress_remaining)
+        clip_vf = None if self.clip_range_vf is None else self.clip_range_vf(self._current_progress_remaining)
+        buf = self.rollout_buffer
+        teams = list(buf.team_slices.items())
+        team_active = buf.team_active()
+        for k, (team, _) in enumerate(teams):  # once per rollout, before the epochs (docs/mappo.md §3)
+            value_norm = self.policy.teams[team].value_norm
+            if value_norm is not None:
+                value_norm.update(th.as_tensor(buf.returns[..., k][team_active[..., k]], device=self.device))
+        groups = self.policy.parameter_groups()
+        logs: dict[str, list[th.Tensor]] = {}
+
+        def log(key: str, value: th.Tensor) -> None:
+            logs.setdefault(key, []).append(value.detach())
+
+        continue_training = True
+        for epoch in range(self.n_epochs):
+            for batch in buf.get(self._minibatch):
+                loss = th.zeros((), device=self.device)
+                kls = []
+                for k, (team, sl) in enumerate(teams):
+                    tp = self.policy.teams[team]
+                    values, log_prob, entropy = self.policy.evaluate_actions(
+                        team, batch.observations[:, sl], batch.actions[:, sl])
+                    mask = batch.active[:, sl] if self.death_masking else th.ones_like(log_prob)
+                    n_active = mask.sum().clamp(min=1.0)
+                    adv = batch.advantages[:, k]
+                    if self.normalize_advantage and len(adv) > 1:
+                        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                    log_ratio = log_prob - batch.old_log_prob[:, sl]
+                    ratio = log_ratio.exp()
+                    surrogate = th.min(adv[:, None] * ratio, adv[:, None] * ratio.clamp(1 - clip_range, 1 + clip_range))
+                    policy_loss = -(surrogate * mask).sum() / n_active
+                    entropy_mean = (entropy * mask).sum() / n_active
+
+                    returns, old_values = batch.returns[:, k], batch.old_values[:, k]
+                    if tp.value_norm is not None:
+                        returns, old_values = tp.value_norm.normalize(returns), tp.value_norm.normalize(old_values)
+                    error = self._value_error(values, returns)
+                    if clip_vf is not None:
+                        clipped = old_values + (values - old_values).clamp(-clip_vf, clip_vf)
+                        error = th.max(error, self._value_error(clipped, returns))
+                    vmask = batch.team_active[:, k]
+                    value_loss = (error * vmask).sum() / vmask.sum().clamp(min=1.0)
+                    loss = loss + policy_loss - self.ent_coef * entropy_mean + self.vf_coef * value_loss
+
+                    with th.no_grad():
+                        kl = ((ratio - 1 - log_ratio) * mask).sum() / n_active
+                        clip_fraction = (((ratio - 1).abs() > clip_range).float() * mask).sum() / n_active
+                    kls.append(kl)
+                    log(f"{team}/policy_gradient_loss", policy_loss)
+                    log(f"{team}/value_loss", value_loss)
+                    log(f"{team}/entropy_loss", -entropy_mean)
+                    log(f"{team}/approx_kl", kl)
+                    log(f"{team}/clip_fraction", clip_fraction)
+                if self.target_kl is not None and max(float(kl) for kl in kls) > 1.5 * self.target_kl:
+                    continue_training = False
+                    if self.verbose >= 1:
+                        print(f"Early stopping at epoch {epoch}: a team's approximate KL passed 1.5 x target_kl")
+                    break
+                self.policy.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                for params in groups.values():
+                    th.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+                self.policy.optimizer.step()
+            self._n_updates += 1
+            if not continue_training:
+                break
+
+        for key, values in logs.items():
+            self._last_losses[key] = float(th.stack(values).mean())
+            self.logger.record(f"train/{key}", self._last_losses[key])
+        for k, (team, _) in enumerate(teams):
+            ev = explained_variance(buf.values[..., k].reshape(-1), buf.returns[..., k].reshape(-1))
+            self._last_losses[f"{team}/explained_variance"] = float(ev)
+            self.logger.record(f"train/{team}/explained_variance", float(ev))
+            self.logger.record(f"train/{team}/std", float(self.policy.teams[team].actors.std().detach().mean()))
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/clip_range", clip_range)
+        if clip_vf is not None:
+            self.logger.record("train/clip_range_vf", clip_vf)
+
+    # ------------------------------------------------------------------ logging / learn
+    def dump_logs(self, iteration: int = 0) -> None:
+        self._record_team_statistics()
+        super().dump_logs(iteration)
+
+    def learn(self, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 1,
+              tb_log_name: str = "MAPPO", reset_num_timesteps: bool = True, progress_bar: bool = False,
+              ) -> MAPPO:
+        """Train for ``total_timesteps`` drone steps; ``log_interval`` counts rollouts (as PPO)."""
+        if self.env is None:
+            raise ValueError("this model has no env: pass env= to MAPPO(...) / MAPPO.load(...), or call set_env")
+        return super().learn(total_timesteps=total_timesteps, callback=callback, log_interval=log_interval,
+                             tb_log_name=tb_log_name, reset_num_timesteps=reset_num_timesteps,
+                             progress_bar=progress_bar)

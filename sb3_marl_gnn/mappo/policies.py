@@ -1,0 +1,386 @@
+"""MAPPO team policies: decentralised Gaussian actors per drone, one centralised value per team.
+
+``"GnnCriticPolicy"`` reads the team as a complete graph (GATv2 + GMT, :class:`sb3_marl_gnn.nn.VCritic`);
+``"MlpCriticPolicy"`` reads the concatenated team observation (:class:`sb3_marl_gnn.nn.MlpVCritic`),
+the ablation baseline. See docs/mappo.md and docs/design.md.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch as th
+import torch.nn.functional as F
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import Schedule
+from torch import nn
+
+from ..nn import make_critic
+
+LOG_2PI_E = math.log(2 * math.pi * math.e)
+
+
+class ValueNorm(nn.Module):
+    """Running mean / variance of the value targets (Yu et al. 2022's ValueNorm, PopArt without the
+    weight correction): the value net learns ``(R - mean) / std`` and its output is de-normalised.
+
+    The statistics are exponential moving averages with a debiasing term (as Adam's), updated once
+    per rollout; they are buffers, so they are saved and loaded with the weights.
+
+    Args:
+        beta: EMA decay per update (0.99: about the last 100 rollouts).
+        epsilon: floor of the debiasing term.
+        min_var: floor of the variance (targets that never vary are not blown up).
+
+    Shapes:
+        - ``update(x)``, ``normalize(x)``, ``denormalize(x)``: any shape, returns ``x``'s shape.
+    """
+
+    def __init__(self, beta: float = 0.99, epsilon: float = 1e-5, min_var: float = 1e-2) -> None:
+        super().__init__()
+        if not 0.0 <= beta < 1.0:
+            raise ValueError(f"value_norm_beta must be in [0, 1), got {beta}")
+        self.beta, self.epsilon, self.min_var = float(beta), float(epsilon), float(min_var)
+        self.register_buffer("running_mean", th.zeros(()))
+        self.register_buffer("running_mean_sq", th.zeros(()))
+        self.register_buffer("debiasing_term", th.zeros(()))
+
+    @th.no_grad()
+    def update(self, x: th.Tensor) -> None:
+        x = x.detach().float()
+        self.running_mean.mul_(self.beta).add_((1 - self.beta) * x.mean())
+        self.running_mean_sq.mul_(self.beta).add_((1 - self.beta) * (x * x).mean())
+        self.debiasing_term.mul_(self.beta).add_(1 - self.beta)
+
+    def mean_std(self) -> tuple[th.Tensor, th.Tensor]:
+        """The debiased mean and std; ``(0, 1)`` before the first update."""
+        seen = self.debiasing_term > self.epsilon
+        debias = self.debiasing_term.clamp(min=self.epsilon)
+        mean = self.running_mean / debias
+        var = (self.running_mean_sq / debias - mean * mean).clamp(min=self.min_var)
+        return th.where(seen, mean, th.zeros_like(mean)), th.where(seen, var.sqrt(), th.ones_like(var))
+
+    def normalize(self, x: th.Tensor) -> th.Tensor:
+        mean, std = self.mean_std()
+        return (x - mean) / std
+
+    def denormalize(self, x: th.Tensor) -> th.Tensor:
+        mean, std = self.mean_std()
+        return x * std + mean
+
+    def _load_from_state_dict(self, state_dict: dict[str, Any], prefix: str, *args: Any) -> None:
+        # A clear error instead of torch's generic one: a file from a model without value
+        # normalisation, or a corrupted one, cannot silently leave the statistics at zero.
+        for name in ("running_mean", "running_mean_sq", "debiasing_term"):
+            value = state_dict.get(prefix + name)
+            if value is None:
+                raise ValueError(f"the value-normalisation state lacks {prefix + name!r}: the weights come from a "
+                                 "model built with normalize_value=False; load them with normalize_value=False")
+            if not isinstance(value, th.Tensor) or value.numel() != 1 or not th.isfinite(value).all():
+                raise ValueError(f"the value-normalisation state {prefix + name!r} must be one finite number, got "
+                                 f"{value!r}; the file is corrupt or from another model")
+            if value.dim() != 0:
+                state_dict[prefix + name] = value.reshape(())
+        super()._load_from_state_dict(state_dict, prefix, *args)
+
+    def extra_repr(self) -> str:
+        return f"beta={self.beta}, epsilon={self.epsilon}"
+
+
+class GaussianTeamActors(nn.Module):
+    """The Gaussian actors of one team: one MLP shared by its drones, or one per drone, batched.
+
+    Each actor maps the drone's own observation to the mean of a diagonal Gaussian over the action;
+    the log std is a learned vector per actor (state-independent, as SB3's PPO). Samples are *clipped*
+    into ``[-1, 1]`` by the algorithm before the env sees them, and the buffer keeps the unclipped
+    sample: the log-probability and entropy stay exact Gaussian ones (a tanh squash would need a
+    Jacobian term and has no closed-form entropy), and it is what SB3's ``PPO`` does, so the two are
+    compared like for like. The deterministic action is ``clip(mean, -1, 1)``.
+
+    Per-drone actors (``share_parameters=False``) keep their weights stacked, ``(n_actors, out, in)``,
+    and run as one batched matrix product over the drone axis: no Python loop over drones.
+
+    Args:
+        n_drones: drones in the team.
+        obs_dim, action_dim: sizes of a drone's observation and action.
+        share_parameters: one actor for the team (True) or one per drone.
+        net_arch: hidden sizes (3 x 128, SPEC §2), ReLU.
+        log_std_init: initial log std of every action value.
+
+    Shapes:
+        - ``mean(obs)``: ``(*, n, obs_dim) -> (*, n, action_dim)`` (``n = n_drones``; any ``n`` when shared)
+        - ``std()``: ``(n_actors, action_dim)``
+    """
+
+    def __init__(self, n_drones: int, obs_dim: int, action_dim: int, share_parameters: bool,
+                 net_arch: tuple[int, ...], log_std_init: float) -> None:
+        super().__init__()
+        self.n_drones, self.share_parameters = n_drones, share_parameters
+        self.n_actors = 1 if share_parameters else n_drones
+        self.action_dim = action_dim
+        sizes = [obs_dim, *net_arch, action_dim]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for size_in, size_out in zip(sizes[:-1], sizes[1:]):
+            self.weights.append(nn.Parameter(th.empty(self.n_actors, size_out, size_in)))
+            self.biases.append(nn.Parameter(th.zeros(self.n_actors, size_out)))
+        self.log_std = nn.Parameter(th.full((self.n_actors, action_dim), float(log_std_init)))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Orthogonal weights as in SB3's PPO: gain sqrt(2) on hidden layers, 0.01 on the mean layer
+        (the first policy is nearly the same Gaussian everywhere)."""
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            gain = 0.01 if i == last else math.sqrt(2)
+            for a in range(self.n_actors):
+                nn.init.orthogonal_(w.data[a], gain=gain)
+            nn.init.zeros_(b)
+
+    def mean(self, obs: th.Tensor) -> th.Tensor:
+        h = obs
+        last = len(self.weights) - 1
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            if self.share_parameters:
+                h = F.linear(h, w[0], b[0])
+            else:
+                h = th.einsum("...ni,noi->...no", h, w) + b
+            if i != last:
+                h = F.relu(h)
+        return h
+
+    def std(self) -> th.Tensor:
+        return self.log_std.exp()
+
+    def log_prob_entropy(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """Log-probability ``(*, n)`` of ``actions`` ``(*, n, A)`` and the entropy ``(*, n)``."""
+        mean = self.mean(obs)
+        log_std = self.log_std
+        z = (actions - mean) / log_std.exp()
+        log_prob = (-0.5 * z * z - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        entropy = (log_std + 0.5 * LOG_2PI_E).sum(-1).expand(log_prob.shape)
+        return log_prob, entropy
+
+    def sample(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
+        """Unclipped actions ``(*, n, A)`` and their log-probabilities ``(*, n)``."""
+        mean = self.mean(obs)
+        if deterministic:
+            actions = mean
+        else:
+            actions = mean + th.randn_like(mean) * self.log_std.exp()
+        log_prob, _ = self.log_prob_entropy(obs, actions)
+        return actions, log_prob
+
+    def act_rows(self, obs: th.Tensor, drone: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        """Clipped actions ``(N, A)`` of rows ``obs`` ``(N, D)`` of the team's drones ``drone`` ``(N,)``."""
+        if self.share_parameters:
+            out, _ = self.sample(obs, deterministic)
+            return out.clamp(-1.0, 1.0)
+        n, total = self.n_drones, obs.shape[0]
+        tiled = total % n == 0 and bool((drone.reshape(-1, n) == th.arange(n, device=drone.device)).all())
+        if tiled:  # whole teams in drone order (the VecEnv case): one batched product
+            out, _ = self.sample(obs.reshape(-1, n, obs.shape[-1]), deterministic)
+            return out.reshape(total, -1).clamp(-1.0, 1.0)
+        # Arbitrary drone indices (a hand-built batch): route each row through its own actor.
+        out = obs.new_zeros((total, self.action_dim))
+        for i in range(n):
+            mask = drone == i
+            if mask.any():
+                single = obs[mask].unsqueeze(-2).expand(-1, n, -1)
+                a, _ = self.sample(single, deterministic)
+                out[mask] = a[:, i]
+        return out.clamp(-1.0, 1.0)
+
+
+class TeamActorCritic(nn.Module):
+    """One team's actors, centralised value and value normaliser.
+
+    Args:
+        n_drones, obs_dim, action_dim, share_parameters, net_arch, log_std_init: see
+            :class:`GaussianTeamActors`.
+        critic: ``"gnn_v"`` or ``"mlp_v"`` (see :func:`sb3_marl_gnn.nn.make_critic`).
+        critic_kwargs: critic sizes.
+        normalize_value: keep a :class:`ValueNorm` (the critic then predicts normalised values).
+        value_norm_beta: its EMA decay.
+
+    Shapes:
+        - ``value(obs)``: ``(B, n, obs_dim) -> (B,)`` in the critic's (normalised) units
+    """
+
+    def __init__(self, n_drones: int, obs_dim: int, action_dim: int, share_parameters: bool,
+                 net_arch: tuple[int, ...], log_std_init: float, critic: str, critic_kwargs: dict[str, Any],
+                 normalize_value: bool, value_norm_beta: float) -> None:
+        super().__init__()
+        self.n_drones = n_drones
+        self.actors = GaussianTeamActors(n_drones, obs_dim, action_dim, share_parameters, net_arch, log_std_init)
+        self.critic = make_critic(critic, obs_dim=obs_dim, n_nodes=n_drones, **critic_kwargs)
+        self.value_norm = ValueNorm(value_norm_beta) if normalize_value else None
+
+    def value(self, obs: th.Tensor) -> th.Tensor:
+        return self.critic(obs).squeeze(-1)
+
+    def value_raw(self, obs: th.Tensor) -> th.Tensor:
+        """The value in reward units ``(B,)``."""
+        v = self.value(obs)
+        return v if self.value_norm is None else self.value_norm.denormalize(v)
+
+
+class MAPPOPolicy(BasePolicy):
+    """One :class:`TeamActorCritic` per learning team, and one Adam over all of them.
+
+    The teams' parameters are disjoint, so one Adam is the same as one per team; gradients are
+    clipped per team and per part (actors, critic) by the algorithm.
+
+    Args:
+        observation_space, action_space: a drone's spaces.
+        lr_schedule: learning rate schedule.
+        team_sizes: drones per team in agent order, e.g. ``{"blue": 1, "red": 1}``.
+        learning_teams: the teams this policy holds networks for.
+        share_parameters: one actor per team (True) or one per drone (False).
+        net_arch: hidden sizes of each actor (3 x 128).
+        critic_kwargs: keyword arguments of the value critic (sizes, ``impl``), see ``sb3_marl_gnn.nn``.
+        log_std_init: initial log std of the Gaussian actions (-0.5: std 0.61 for actions in [-1, 1]).
+        normalize_value: value normalisation by running statistics (:class:`ValueNorm`).
+        value_norm_beta: the running statistics' decay per rollout.
+        optimizer_class, optimizer_kwargs: the optimiser (Adam, eps 1e-5 as SB3's PPO, fused on CPU).
+
+    Raises:
+        ValueError: for observations that are not a flat ``Box``, or an unknown team.
+    """
+
+    critic_kind = "gnn_v"
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        team_sizes: dict[str, int],
+        learning_teams: tuple[str, ...] = ("blue", "red"),
+        share_parameters: bool = True,
+        net_arch: tuple[int, ...] | list[int] = (128, 128, 128),
+        critic_kwargs: dict[str, Any] | None = None,
+        log_std_init: float = -0.5,
+        normalize_value: bool = True,
+        value_norm_beta: float = 0.99,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        optimizer_kwargs = dict(optimizer_kwargs or {})
+        if optimizer_class in (th.optim.Adam, th.optim.AdamW):
+            optimizer_kwargs.setdefault("eps", 1e-5)
+            if not {"fused", "foreach"} & set(optimizer_kwargs):
+                optimizer_kwargs["fused"] = True  # one kernel for all small tensors (as common/policies.py)
+        super().__init__(observation_space, action_space, optimizer_class=optimizer_class,
+                         optimizer_kwargs=optimizer_kwargs, squash_output=False)
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise ValueError(f"MAPPO needs flat Box observations (goal_conditioned=False), got {observation_space}")
+        unknown = [t for t in learning_teams if t not in team_sizes]
+        if unknown:
+            raise ValueError(f"learning_teams {unknown} are not teams of {dict(team_sizes)}")
+        self.team_sizes = dict(team_sizes)
+        self.learning_teams = tuple(t for t in self.team_sizes if t in learning_teams)
+        self.share_parameters = share_parameters
+        self.net_arch = tuple(net_arch)
+        self.critic_kwargs = dict(critic_kwargs or {})
+        self.normalize_value = normalize_value
+        self.obs_dim = int(observation_space.shape[0])
+        self.action_dim = int(action_space.shape[0])
+        self.n_agents = sum(self.team_sizes.values())
+        self.team_slices: dict[str, slice] = {}
+        start = 0
+        for team in self.learning_teams:
+            self.team_slices[team] = slice(start, start + self.team_sizes[team])
+            start += self.team_sizes[team]
+        self.teams = nn.ModuleDict({
+            team: TeamActorCritic(self.team_sizes[team], self.obs_dim, self.action_dim, share_parameters,
+                                  self.net_arch, log_std_init, self.critic_kind, self.critic_kwargs,
+                                  normalize_value, value_norm_beta)
+            for team in self.learning_teams
+        })
+        self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+
+    def set_training_mode(self, mode: bool) -> None:
+        # No dropout or batch norm in these networks: flip the flag without walking every module
+        # (SB3 switches at every rollout and training round).
+        self.training = mode
+
+    # ------------------------------------------------------------ rollouts (grouped teams)
+    def forward(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Actions, team values and log-probabilities of grouped observations.
+
+        Shapes:
+            - **input:** ``obs`` ``(C, n, obs_dim)``, drones of the learning teams team by team
+            - **output:** unclipped actions ``(C, n, A)``, values in reward units ``(C, K)``,
+              log-probabilities ``(C, n)``
+        """
+        actions, log_probs, values = [], [], []
+        for team, sl in self.team_slices.items():
+            tp = self.teams[team]
+            a, lp = tp.actors.sample(obs[:, sl], deterministic)
+            actions.append(a)
+            log_probs.append(lp)
+            values.append(tp.value_raw(obs[:, sl]))
+        return th.cat(actions, dim=1), th.stack(values, dim=1), th.cat(log_probs, dim=1)
+
+    def predict_values(self, obs: th.Tensor) -> th.Tensor:
+        """Team values in reward units ``(C, K)`` of grouped observations ``(C, n, obs_dim)``."""
+        return th.stack([self.teams[t].value_raw(obs[:, sl]) for t, sl in self.team_slices.items()], dim=1)
+
+    def evaluate_actions(self, team: str, obs: th.Tensor, actions: th.Tensor,
+                         ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """Normalised values ``(B,)``, log-probabilities and entropies ``(B, n)`` of one team's
+        observations ``(B, n, D)`` and unclipped actions ``(B, n, A)``."""
+        tp = self.teams[team]
+        log_prob, entropy = tp.actors.log_prob_entropy(obs, actions)
+        return tp.value(obs), log_prob, entropy
+
+    def parameter_groups(self) -> dict[str, list[nn.Parameter]]:
+        """``{"<team>/actors": [...], "<team>/critic": [...]}``: the groups clipped separately."""
+        out = {}
+        for team, tp in self.teams.items():
+            out[f"{team}/actors"] = list(tp.actors.parameters())
+            out[f"{team}/critic"] = list(tp.critic.parameters())
+        return out
+
+    # ------------------------------------------------------------ acting on VecEnv rows
+    def team_actions(self, team: str, obs: th.Tensor, drone: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        """Clipped actions ``(N, A)`` of ``team``'s drones ``drone`` ``(N,)`` for rows ``obs`` ``(N, D)``
+        (the interface of ``common.opponents.ModelDriver``)."""
+        return self.teams[team].actors.act_rows(obs, drone, deterministic)
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        """Clipped actions of all rows ``(N, D) -> (N, A)``, rows copy-major; rows of teams without
+        actors get zeros."""
+        n = observation.shape[0]
+        if n % self.n_agents:
+            raise ValueError(f"expected whole games of {self.n_agents} drones (rows copy-major), got {n} rows")
+        games = observation.reshape(n // self.n_agents, self.n_agents, self.obs_dim)
+        actions = observation.new_zeros((n // self.n_agents, self.n_agents, self.action_dim))
+        offset = 0
+        for team, size in self.team_sizes.items():
+            if team in self.teams:
+                a, _ = self.teams[team].actors.sample(games[:, offset:offset + size], deterministic)
+                actions[:, offset:offset + size] = a.clamp(-1.0, 1.0)
+            offset += size
+        return actions.reshape(n, self.action_dim)
+
+
+class GnnCriticPolicy(MAPPOPolicy):
+    """MAPPO team policies whose values read the team graph (GATv2 + GMT, SPEC §2 item 4)."""
+
+    critic_kind = "gnn_v"
+
+
+class MlpCriticPolicy(MAPPOPolicy):
+    """Ablation baseline: each team's value is an MLP on the concatenated team observation."""
+
+    critic_kind = "mlp_v"
+
+
+def rows_status(obs: np.ndarray, status_index: int) -> np.ndarray:
+    """Whether each row's drone is active, from its own status entry (1 active, 0 disabled)."""
+    return obs[..., status_index] > 0.5
