@@ -333,9 +333,15 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
         buf = self.rollout_buffer
         teams = list(buf.team_slices.items())
         team_active = buf.team_active()
-        for k, (team, _) in enumerate(teams):  # once per rollout, before the epochs (docs/mappo.md §3)
+        # The value statistics are updated once per rollout, before the epochs. The value clip limits how
+        # far the network's *output* moves, so the old outputs are recovered with the statistics the
+        # rollout was collected under (as Yu et al.'s code, which stores the outputs), while the
+        # targets use the updated ones (docs/mappo.md §3).
+        old_stats: dict[str, tuple[th.Tensor, th.Tensor]] = {}
+        for k, (team, _) in enumerate(teams):
             value_norm = self.policy.teams[team].value_norm
             if value_norm is not None:
+                old_stats[team] = tuple(x.clone() for x in value_norm.mean_std())
                 value_norm.update(th.as_tensor(buf.returns[..., k][team_active[..., k]], device=self.device))
         groups = self.policy.parameter_groups()
         logs: dict[str, list[th.Tensor]] = {}
@@ -365,7 +371,8 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
 
                     returns, old_values = batch.returns[:, k], batch.old_values[:, k]
                     if tp.value_norm is not None:
-                        returns, old_values = tp.value_norm.normalize(returns), tp.value_norm.normalize(old_values)
+                        old_mean, old_std = old_stats[team]
+                        returns, old_values = tp.value_norm.normalize(returns), (old_values - old_mean) / old_std
                     error = self._value_error(values, returns)
                     if clip_vf is not None:
                         clipped = old_values + (values - old_values).clamp(-clip_vf, clip_vf)

@@ -349,8 +349,9 @@ class MAPPOPolicy(BasePolicy):
     # ------------------------------------------------------------ acting on VecEnv rows
     def team_actions(self, team: str, obs: th.Tensor, drone: th.Tensor, deterministic: bool = True) -> th.Tensor:
         """Clipped actions ``(N, A)`` of ``team``'s drones ``drone`` ``(N,)`` for rows ``obs`` ``(N, D)``
-        (the interface of ``common.opponents.ModelDriver``)."""
-        return self.teams[team].actors.act_rows(obs, drone, deterministic)
+        (the interface of ``common.opponents.ModelDriver``); no gradients."""
+        with th.no_grad():
+            return self.teams[team].actors.act_rows(obs, drone, deterministic)
 
     def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
         """Clipped actions of all rows ``(N, D) -> (N, A)``, rows copy-major; rows of teams without
