@@ -151,7 +151,7 @@ class TeamRolloutBuffer:
         active: np.ndarray,
         rewards: np.ndarray,
         episode_starts: np.ndarray,
-        values: np.ndarray,
+        values: np.ndarray | None = None,
     ) -> None:
         """Store one VecEnv step of every copy.
 
@@ -162,7 +162,8 @@ class TeamRolloutBuffer:
             active: whether each drone could act ``(n_copies, n)``.
             rewards: team rewards ``(n_copies, K)``, time-limit bootstraps already added.
             episode_starts: whether ``obs`` starts an episode ``(n_copies,)``.
-            values: team values of ``obs`` in reward units ``(n_copies, K)``.
+            values: team values of ``obs`` in reward units ``(n_copies, K)``; may be left out and set
+                for the whole rollout with :meth:`set_values` before computing advantages.
 
         Raises:
             ValueError: when the buffer is full (call :meth:`reset`).
@@ -176,10 +177,16 @@ class TeamRolloutBuffer:
         self.active[p] = active
         self.rewards[p] = rewards
         self.episode_starts[p] = episode_starts
-        self.values[p] = values
+        if values is not None:
+            self.values[p] = values
         self.pos += 1
         self.full = self.pos == self.buffer_size
         self._tensors: dict[str, th.Tensor] | None = None
+
+    def set_values(self, values: np.ndarray) -> None:
+        """Team values of every stored observation, ``(n_steps, n_copies, K)`` in reward units."""
+        self.values[:] = values
+        self._tensors = None
 
     def compute_returns_and_advantage(self, last_values: np.ndarray, dones: np.ndarray) -> None:
         """GAE per team (Schulman et al., 2016), as SB3's ``RolloutBuffer`` but per (copy, team).

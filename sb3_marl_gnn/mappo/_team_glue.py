@@ -27,7 +27,8 @@ from ..envs.config import DefenceConfig
 from ..vec.layout import TeamLayout
 
 NO_LAYOUT = ("{who} needs a VecEnv that says which rows form which team (team_layout): build it with "
-             "sb3_marl_gnn.make_defence_vec_env(...), or adapt a SuperSuit env with sb3_marl_gnn.vec.from_supersuit(...)")
+             "sb3_marl_gnn.make_defence_vec_env(...), or adapt a SuperSuit env with "
+             "sb3_marl_gnn.vec.from_supersuit(...)")
 
 
 def check_team_env(env: Any, who: str) -> None:

@@ -270,6 +270,15 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
         out[truncated] = self.gamma * values
         return out
 
+    def _batched_values(self, grouped: np.ndarray, chunk: int = 8192) -> np.ndarray:
+        """Team values in reward units ``(N, K)`` of grouped observations ``(N, n, D)``, in chunks."""
+        out = np.empty((len(grouped), self.rollout_buffer.n_teams), dtype=np.float32)
+        with th.no_grad():
+            for start in range(0, len(grouped), chunk):
+                obs = th.as_tensor(grouped[start:start + chunk], device=self.device)
+                out[start:start + chunk] = self.policy.predict_values(obs).cpu().numpy()
+        return out
+
     def collect_rollouts(self, env: VecEnv, callback: BaseCallback, rollout_buffer: TeamRolloutBuffer,
                          n_rollout_steps: int) -> bool:
         """Fill the team rollout buffer with ``n_rollout_steps`` VecEnv steps (SB3's loop, per team)."""
@@ -284,8 +293,8 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
         while n_steps < n_rollout_steps:
             raw = self._raw_obs()
             obs_g = buf.group(self._last_obs)
-            with th.no_grad():
-                actions_t, values_t, log_probs_t = self.policy(th.as_tensor(obs_g, device=self.device))
+            with th.no_grad():  # values come after the loop, for all steps at once
+                actions_t, log_probs_t = self.policy.sample_actions(th.as_tensor(obs_g, device=self.device))
             actions = actions_t.cpu().numpy()
             env_actions = np.zeros((env.num_envs, self.action_space.shape[0]), dtype=np.float32)
             env_actions[self._team_order] = np.clip(actions, self.action_space.low, self.action_space.high)
@@ -307,13 +316,17 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
                 if bootstrap is not None:
                     team_rewards = team_rewards + bootstrap
             buf.add(obs_g, actions, log_probs_t.cpu().numpy(), active, team_rewards,
-                    buf.copy_flags(self._last_episode_starts), values_t.cpu().numpy())
+                    buf.copy_flags(self._last_episode_starts))
             self._last_obs = new_obs
             self._last_episode_starts = dones
 
-        with th.no_grad():
-            last_values = self.policy.predict_values(th.as_tensor(buf.group(new_obs), device=self.device))
-        buf.compute_returns_and_advantage(last_values.cpu().numpy(), buf.copy_flags(dones))
+        # The policy does not change during a rollout, so V(x_t) of every step can be computed after it,
+        # as one batched pass: a graph critic costs about as much for a few graphs as for thousands,
+        # so this is far cheaper than one pass per step (docs/mappo.md §4).
+        buf.set_values(self._batched_values(buf.observations.reshape(-1, buf.n_drones, buf.obs_dim)
+                                            ).reshape(buf.buffer_size, buf.n_copies, buf.n_teams))
+        last_values = self._batched_values(buf.group(new_obs))
+        buf.compute_returns_and_advantage(last_values, buf.copy_flags(dones))
         callback.update_locals(locals())
         callback.on_rollout_end()
         return True

@@ -326,6 +326,16 @@ class MAPPOPolicy(BasePolicy):
             values.append(tp.value_raw(obs[:, sl]))
         return th.cat(actions, dim=1), th.stack(values, dim=1), th.cat(log_probs, dim=1)
 
+    def sample_actions(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor]:
+        """Unclipped actions ``(C, n, A)`` and log-probabilities ``(C, n)`` of grouped observations
+        ``(C, n, obs_dim)``, without the values (the rollout computes those in one pass afterwards)."""
+        actions, log_probs = [], []
+        for team, sl in self.team_slices.items():
+            a, lp = self.teams[team].actors.sample(obs[:, sl], deterministic)
+            actions.append(a)
+            log_probs.append(lp)
+        return th.cat(actions, dim=1), th.cat(log_probs, dim=1)
+
     def predict_values(self, obs: th.Tensor) -> th.Tensor:
         """Team values in reward units ``(C, K)`` of grouped observations ``(C, n, obs_dim)``."""
         return th.stack([self.teams[t].value_raw(obs[:, sl]) for t, sl in self.team_slices.items()], dim=1)

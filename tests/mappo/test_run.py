@@ -33,7 +33,8 @@ def test_learn_updates_every_learning_team(policy, share, n_blue, n_red, teams):
     assert set(model.policy.teams) == set(teams)
     for team in teams:
         for part in ("actors", "critic"):
-            changed = [k for k in after if k.startswith(f"teams.{team}.{part}.") and not torch.equal(before[k], after[k])]
+            prefix = f"teams.{team}.{part}."
+            changed = [k for k in after if k.startswith(prefix) and not torch.equal(before[k], after[k])]
             assert changed, f"{team}'s {part} were not updated"
         assert float(model.policy.teams[team].value_norm.debiasing_term) > 0  # value statistics were updated
         actors = model.policy.teams[team].actors

@@ -1,0 +1,98 @@
+"""PPO training throughput: env-steps/s during ``learn``, one thread, 3v3.
+
+Compares, in one run and on the same vectorised env (both teams learning):
+- MAPPO with ``GnnCriticPolicy`` (a GATv2 + GMT value per team);
+- MAPPO with ``MlpCriticPolicy`` (an MLP value on the concatenated team observation);
+- SB3's ``PPO`` with an ``MlpPolicy`` whose actor has the same size (3 x 128) and a 3 x 128 value, every
+  drone an independent row (the independent-learner baseline, one network for all drones),
+with the same rollout (``n_steps`` per copy), 5 epochs and 4 minibatches per rollout. An env-step is one
+step of one game copy. The number of the whole ``learn`` (collection and training) is reported, and the
+share of it spent in ``train``.
+
+    python benchmarks/ppo_throughput.py [--quick] [--copies 64] [--rollouts 4] [--markdown out.md]
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+
+import torch  # noqa: E402
+from _machine import cpu_model  # noqa: E402
+from stable_baselines3 import PPO  # noqa: E402
+
+from sb3_marl_gnn import make_defence_vec_env  # noqa: E402
+from sb3_marl_gnn.mappo import MAPPO  # noqa: E402
+
+N_BLUE, N_RED, N_STEPS, N_EPOCHS, N_MINIBATCHES = 3, 3, 64, 5, 4
+KINDS = {"mappo_gnn": "MAPPO, graph value", "mappo_mlp": "MAPPO, MLP value", "ppo": "SB3 PPO, rows"}
+
+
+def build(kind: str, copies: int):
+    env = make_defence_vec_env(n_envs=copies, n_blue=N_BLUE, n_red=N_RED, seed=0)
+    if kind == "ppo":
+        batch = N_STEPS * env.num_envs // N_MINIBATCHES
+        model = PPO("MlpPolicy", env, n_steps=N_STEPS, batch_size=batch, n_epochs=N_EPOCHS, seed=0,
+                    policy_kwargs={"net_arch": {"pi": [128, 128, 128], "vf": [128, 128, 128]}}, device="cpu")
+    else:
+        policy = "GnnCriticPolicy" if kind == "mappo_gnn" else "MlpCriticPolicy"
+        model = MAPPO(policy, env, n_steps=N_STEPS, batch_size=N_STEPS * copies // N_MINIBATCHES,
+                      n_epochs=N_EPOCHS, seed=0, device="cpu")
+    return model, env
+
+
+def measure(kind: str, copies: int, rollouts: int) -> tuple[float, float]:
+    """Env-steps per second of ``learn`` over ``rollouts`` rollouts (after one warm-up rollout), and
+    the fraction of that time spent in ``train``."""
+    model, env = build(kind, copies)
+    model.learn(N_STEPS * env.num_envs)  # warm-up: first allocations, one training round
+    train_time = [0.0]
+    original_train = model.train
+
+    def timed_train() -> None:
+        t = time.perf_counter()
+        original_train()
+        train_time[0] += time.perf_counter() - t
+
+    model.train = timed_train
+    t0 = time.perf_counter()
+    model.learn(rollouts * N_STEPS * env.num_envs, reset_num_timesteps=False)
+    seconds = time.perf_counter() - t0
+    return rollouts * N_STEPS * copies / seconds, train_time[0] / seconds
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="16 copies, 2 rollouts (about a minute)")
+    parser.add_argument("--copies", type=int, default=64)
+    parser.add_argument("--rollouts", type=int, default=4)
+    parser.add_argument("--markdown", default=None, help="also write the table to this file")
+    args = parser.parse_args()
+    copies, rollouts = (16, 2) if args.quick else (args.copies, args.rollouts)
+    torch.set_num_threads(1)
+    results = {kind: measure(kind, copies, rollouts) for kind in KINDS}
+    base = results["ppo"][0]
+    lines = [
+        f"{N_BLUE}v{N_RED}, {copies} copies, n_steps {N_STEPS}, {N_EPOCHS} epochs x {N_MINIBATCHES} minibatches, "
+        f"{rollouts} rollouts, 1 thread, torch {torch.__version__}, {cpu_model()} ({platform.machine()})",
+        "",
+        "| algorithm | env-steps/s | x SB3 PPO | share of time in train |",
+        "|---|---|---|---|",
+    ]
+    for kind, (rate, share) in results.items():
+        lines.append(f"| {KINDS[kind]} | {rate:,.0f} | {rate / base:.2f} | {share:.0%} |")
+    text = "\n".join(lines)
+    print(text)
+    if args.markdown:
+        with open(args.markdown, "w", encoding="utf-8") as f:
+            f.write(text + "\n")
+
+
+if __name__ == "__main__":
+    main()
