@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
-from mappo_utils import small_model
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper
@@ -15,6 +14,8 @@ from sb3_marl_gnn import MADDPG, evaluate_teams, make_defence_vec_env
 from sb3_marl_gnn.envs import defence_v0
 from sb3_marl_gnn.envs.heuristics import scripted_red
 from sb3_marl_gnn.mappo import MAPPO
+
+from .mappo_utils import small_model
 
 
 @pytest.mark.parametrize("policy", ["GnnCriticPolicy", "MlpCriticPolicy"])

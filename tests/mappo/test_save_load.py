@@ -5,11 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from mappo_utils import small_model
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_marl_gnn import MADDPG, make_defence_vec_env
 from sb3_marl_gnn.mappo import MAPPO, ValueNorm
+
+from .mappo_utils import small_model
 
 
 @pytest.mark.parametrize("policy", ["GnnCriticPolicy", "MlpCriticPolicy"])
