@@ -37,7 +37,7 @@ from .vec import make_defence_vec_env
 Policy = Callable[[np.ndarray, DefenceConfig], np.ndarray]
 
 END_OUTCOMES: tuple[str, ...] = OUTCOMES[1:]
-"""The four episode outcomes, in SPEC order: red_win, blue_exit, red_exit, blue_win."""
+"""The four episode outcomes, in the order of docs/game.md §1: red_win, blue_exit, red_exit, blue_win."""
 
 POLICIES: dict[str, dict[str, Policy]] = {
     "blue": {"scripted": scripted_blue, "passive": passive},

@@ -1,4 +1,4 @@
-"""Every parameter of the area-defence game, in one dataclass (SPEC.md §1)."""
+"""Every parameter of the area-defence game, in one dataclass (docs/design.md, the game)."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ class DefenceConfig:
         max_cycles: episode time limit in steps; reaching it is a ``blue_win`` (a terminal outcome,
             not a truncation: the elapsed time is part of every observation).
         goal_conditioned: observations become ``Dict(observation, achieved_goal, desired_goal)``
-            and episodes end when a team meets its (possibly hindsight) goal (SPEC §3).
+            and episodes end when a team meets its (possibly hindsight) goal (docs/design.md, MADDPGv2).
         restricted_radius: the restricted zone is ``|p| <= restricted_radius``.
         intercept_radius: the intercept zone is ``restricted_radius < |p| <= intercept_radius``.
         screen_radius: a drone with ``|p| > screen_radius`` has exited the screen.
@@ -101,6 +101,10 @@ class DefenceConfig:
         if self.max_cycles < 1:
             raise ValueError(f"max_cycles must be >= 1, got {self.max_cycles}")
         for f in fields(self):
+            if f.type == "bool" and not isinstance(getattr(self, f.name), bool):
+                # "False" is truthy: a string here would silently switch the mode on.
+                value = getattr(self, f.name)
+                raise TypeError(f"{f.name} must be a bool (True or False), got {value!r} ({type(value).__name__})")
             if f.type == "float":
                 value = getattr(self, f.name)
                 if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):

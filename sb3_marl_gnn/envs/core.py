@@ -1,4 +1,4 @@
-"""The area-defence game (SPEC.md §1), batched over many independent copies.
+"""The area-defence game (docs/design.md, the game), batched over many independent copies.
 
 One implementation of the rules serves every front end: the PettingZoo ``ParallelEnv`` is this core
 with ``n_envs = 1`` and the SB3 ``VecEnv`` is the same core with many copies. Every array is shaped
@@ -15,11 +15,15 @@ import numpy as np
 
 from .config import DefenceConfig
 from .physics import as_complex, contact_forces, integrate
-from .rng import BatchedRandom
+from .rng import BatchedRandom, seed_to_key
 
 OUTCOMES: tuple[str, ...] = ("none", "red_win", "blue_exit", "red_exit", "blue_win")
 """Outcome codes: index in this tuple. ``none`` = the episode goes on."""
 NONE, RED_WIN, BLUE_EXIT, RED_EXIT, BLUE_WIN = range(5)
+
+WORLD_BOX = 10.0
+"""Reset options must place entities in ``|x|, |y| <= WORLD_BOX * screen_radius`` (finite but absurd
+positions would overflow the observations)."""
 
 OTHER_FEATURES = 6  # per other drone: rel. position (2), rel. velocity (2), status, comm value
 OWN_FEATURES = 6  # own position (2), velocity (2), status, comm state
@@ -141,6 +145,8 @@ class DefenceCore:
         self.goals = np.zeros((E, 2))  # desired goal per copy: (blue steps to hold, red radius)
         self.goals[:] = self.true_goals
         self.outcome = np.zeros(E, dtype=np.int8)
+        self._started = np.zeros(E, dtype=bool)  # step() refuses to play a copy that was never reset
+        self._all_started = False
         # Episode accumulators for the study's metrics.
         self.ep_length = np.zeros(E, dtype=np.int64)
         self.ep_tags = np.zeros(E, dtype=np.int64)
@@ -171,23 +177,75 @@ class DefenceCore:
         """The goals of the real game: hold out for T steps, reach the restricted radius."""
         return np.array([float(self.config.max_cycles), self.config.restricted_radius])
 
-    def _rows(self, rows: np.ndarray | None) -> np.ndarray:
-        return np.arange(self.n_envs) if rows is None else np.asarray(rows, dtype=np.int64)
-
     # ------------------------------------------------------------------ reset
     def reset(self, rows: np.ndarray | None = None, seeds: list[int] | None = None,
               options: dict[str, Any] | None = None) -> np.ndarray:
-        """Start new episodes in copies ``rows`` (all if None); returns their observations ``(R, A, D)``.
+        """Start new episodes in copies ``rows`` (all if None) and return their first observations.
 
-        ``options`` may hold ``positions`` / ``velocities`` (``(A, 2)`` or ``(R, A, 2)``, or a dict
-        agent -> (x, y)), ``landmarks`` (``(L, 2)`` or ``(R, L, 2)``), ``active`` (``(A,)`` bools or a
-        dict agent -> bool) and ``goals`` (``{"blue": steps, "red": radius}``, goal mode).
+        Everything (rows, seeds, options) is validated before any state changes, so a call that raises
+        leaves every copy — random streams included — as it was.
+
+        Args:
+            rows: copy indices to reset (all copies if None).
+            seeds: one integer seed per reset copy (restarts those copies' random streams), or None
+                to continue the streams.
+            options: constructed situation applied after the random spawn (docs/game.md §5):
+                ``positions`` / ``velocities`` (``(A, 2)`` or ``(R, A, 2)``, or a dict agent -> (x, y)),
+                ``landmarks`` (``(L, 2)`` or ``(R, L, 2)``), ``active`` (``(A,)`` bools or a dict
+                agent -> bool) and ``goals`` (``{"blue": steps, "red": radius}``, goal mode only).
+
+        Returns:
+            The observations of the reset copies.
+
+        Raises:
+            ValueError: bad rows, seeds or options (nothing was changed).
+
+        Shapes:
+            - returns: ``(R, A, D)`` float32, ``R = len(rows)``.
         """
-        cfg = self.config
-        rows = self._rows(rows)
+        rows = self._check_rows(rows)
         R = len(rows)
-        if seeds is not None:
-            self.rng.seed(seeds, rows)
+        parsed = self._parse_options(R, options) if options else {}
+        keys = None if seeds is None else self._check_seeds(seeds, R)
+        # Validated: from here on nothing raises for a user input.
+        if keys is not None:
+            self.rng.keys[rows] = keys
+            self.rng.counters[rows] = 0
+        self._spawn(rows)
+        self.vel[rows] = 0.0
+        self.active[rows] = True
+        self.t[rows] = 0
+        self.comm_claim[rows] = 0.0
+        self.goals[rows] = self.true_goals
+        self.outcome[rows] = NONE
+        self.ep_length[rows] = 0
+        self.ep_tags[rows] = 0
+        self.ep_collisions_opp[rows] = 0
+        self.ep_collisions_team[rows] = 0
+        for key, (values, mask) in parsed.items():
+            if key == "landmarks":
+                self.landmarks[rows] = values
+            elif key == "goals":
+                self.goals[rows] = values
+            else:
+                target = {"positions": self.pos, "velocities": self.vel, "active": self.active}[key]
+                target[rows] = np.where(mask.reshape((1, -1) + (1,) * (values.ndim - 2)), values, target[rows])
+        if "active" in parsed:
+            self.vel[rows] *= self.active[rows][..., None]  # a disabled drone does not move
+        self._started[rows] = True
+        self._all_started = bool(self._started.all())
+        pair = self._pairwise(rows)
+        self.comm_state[rows] = self._comm_state(rows, pair[1])
+        if self._goal_mode:  # achieved goals are only observed (and paid for) in goal mode
+            self._achieved[rows] = self._achieved_goals(rows, np.full(R, NONE, dtype=np.int8))
+        # A fresh array: observations handed out earlier (views of the old one) must not change.
+        self._obs = self._obs.copy()
+        self._obs[rows] = self._observe(rows, *pair)
+        return self._obs[rows]
+
+    def _spawn(self, rows: np.ndarray) -> None:
+        """Random positions of drones and landmarks in copies ``rows`` (docs/game.md §1, Spawning)."""
+        cfg = self.config
         u = self.rng.uniform((self.n_agents + self.n_landmarks, 2), rows)
         radius = np.empty(u.shape[:2])
         nb = self.n_blue
@@ -201,79 +259,146 @@ class DefenceCore:
         points = radius[..., None] * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
         self.pos[rows] = points[:, : self.n_agents]
         self.landmarks[rows] = points[:, self.n_agents:]
-        self.vel[rows] = 0.0
-        self.active[rows] = True
-        self.t[rows] = 0
-        self.comm_claim[rows] = 0.0
-        self.goals[rows] = self.true_goals
-        self.outcome[rows] = NONE
-        self.ep_length[rows] = 0
-        self.ep_tags[rows] = 0
-        self.ep_collisions_opp[rows] = 0
-        self.ep_collisions_team[rows] = 0
-        if options:
-            self._apply_options(rows, R, options)
-        pair = self._pairwise(rows)
-        self.comm_state[rows] = self._comm_state(rows, pair[1])
-        if self._goal_mode:  # achieved goals are only observed (and paid for) in goal mode
-            self._achieved[rows] = self._achieved_goals(rows, np.full(R, NONE, dtype=np.int8))
-        # A fresh array: observations handed out earlier (views of the old one) must not change.
-        self._obs = self._obs.copy()
-        self._obs[rows] = self._observe(rows, *pair)
-        return self._obs[rows]
 
-    def _apply_options(self, rows: np.ndarray, R: int, options: dict[str, Any]) -> None:
+    def _check_rows(self, rows: Any) -> np.ndarray:
+        if rows is None:
+            return np.arange(self.n_envs)
+        arr = np.asarray(rows)
+        if arr.ndim != 1 or not (arr.size == 0 or np.issubdtype(arr.dtype, np.integer)):
+            raise ValueError(f"rows must be a 1-D array of copy indices, got {rows!r}")
+        arr = arr.astype(np.int64)
+        if arr.size and (arr.min() < 0 or arr.max() >= self.n_envs):
+            raise ValueError(f"rows must be copy indices in [0, {self.n_envs}), got {arr.tolist()}")
+        return arr
+
+    @staticmethod
+    def _check_seeds(seeds: Any, R: int) -> np.ndarray:
+        """Stream keys of one integer seed per reset copy."""
+        flat = list(np.asarray(seeds, dtype=object).reshape(-1))
+        if len(flat) != R:
+            raise ValueError(f"need one seed per reset copy ({R}), got {len(flat)}")
+        for s in flat:
+            if isinstance(s, (bool, np.bool_)) or not isinstance(s, (int, np.integer)):
+                raise ValueError(f"seeds must be integers, got {s!r} ({type(s).__name__})")
+        return np.array([seed_to_key(int(s)) for s in flat], dtype=np.uint64)
+
+    def _parse_options(self, R: int, options: Any) -> dict[str, tuple[np.ndarray, np.ndarray | None]]:
+        """Validate reset options into ``key -> (values (R, ...), agent mask (A,) or None)``; mutates nothing."""
+        if not isinstance(options, dict):
+            raise ValueError(f"reset options must be a dict (see docs/game.md §5), got {type(options).__name__}")
+        cfg = self.config
         valid = {"positions", "velocities", "landmarks", "active", "goals"}
         unknown = sorted(set(options) - valid)
         if unknown:
             # Not an error: wrappers and PettingZoo's API test pass options meant for others.
             warnings.warn(f"ignoring unknown reset option(s) {unknown}; this env reads {sorted(valid)}",
                           stacklevel=3)
-        for key, target in (("positions", self.pos), ("velocities", self.vel)):
+        box = WORLD_BOX * cfg.screen_radius
+        out: dict[str, tuple[np.ndarray, np.ndarray | None]] = {}
+        for key in ("positions", "velocities"):
             if key in options:
-                target[rows] = self._agent_array(options[key], key, R, (2,), target[rows])
+                values, mask = self._agent_array(options[key], key, R, (2,))
+                if not np.all(np.isfinite(values)):
+                    raise ValueError(f"reset option {key} must be finite, got NaN or inf")
+                if key == "positions" and np.abs(values).max(initial=0.0) > box:
+                    raise ValueError(f"reset option positions must lie in the world box |x|, |y| <= {box:g} "
+                                     f"({WORLD_BOX:g} x screen_radius), got {np.abs(values).max():g}")
+                if key == "velocities":
+                    speed = np.linalg.norm(values, axis=-1) * mask
+                    if np.any(speed > self.max_speed * (1 + 1e-9)):
+                        raise ValueError("reset option velocities: a drone's speed cannot exceed its team's "
+                                         f"max_speed ({cfg.blue_max_speed} blue, {cfg.red_max_speed} red), "
+                                         f"got {speed.max():g}")
+                out[key] = (values, mask)
         if "landmarks" in options:
             lm = np.asarray(options["landmarks"], dtype=np.float64)
             if lm.shape not in ((self.n_landmarks, 2), (R, self.n_landmarks, 2)):
                 raise ValueError(f"landmarks must have shape ({self.n_landmarks}, 2), got {lm.shape}")
-            self.landmarks[rows] = lm
+            if not np.all(np.isfinite(lm)) or np.abs(lm).max(initial=0.0) > box:
+                raise ValueError(f"reset option landmarks must be finite and lie in |x|, |y| <= {box:g}")
+            out["landmarks"] = (np.broadcast_to(lm, (R, self.n_landmarks, 2)), None)
         if "active" in options:
-            self.active[rows] = self._agent_array(options["active"], "active", R, (), self.active[rows]).astype(bool)
-            self.vel[rows] *= self.active[rows][..., None]
+            values, mask = self._agent_array(options["active"], "active", R, (), boolean=True)
+            out["active"] = (values.astype(bool), mask)
         if "goals" in options:
-            self.goals[rows] = self._check_goals(options["goals"])
-        if not np.all(np.isfinite(self.pos[rows])) or not np.all(np.isfinite(self.vel[rows])):
-            raise ValueError("reset options must give finite positions and velocities")
+            if not self._goal_mode:
+                raise ValueError("the goals option only exists in goal mode: build the env with "
+                                 "goal_conditioned=True, or drop 'goals' from the options")
+            out["goals"] = (np.broadcast_to(self.check_goal_pairs(self._goal_dict(options["goals"])), (R, 2)), None)
+        return out
 
-    def _agent_array(self, value: Any, key: str, R: int, tail: tuple[int, ...], current: np.ndarray) -> np.ndarray:
-        """Accept an array over agents or a dict agent -> value (unlisted agents keep ``current``)."""
+    def _agent_array(self, value: Any, key: str, R: int, tail: tuple[int, ...],
+                     boolean: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """An array over agents or a dict agent -> value, as ``(values (R, A, *tail), set-agents mask (A,))``."""
+        def check(v: Any, where: str) -> np.ndarray:
+            arr = np.asarray(v)
+            if boolean:
+                if not (arr.dtype == bool or (np.issubdtype(arr.dtype, np.integer) and np.isin(arr, (0, 1)).all())):
+                    raise ValueError(f"{where} must be booleans (True = active), got {v!r}")
+                return arr.astype(np.float64)
+            if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
+                raise ValueError(f"{where} must be real numbers, got {v!r}")
+            return arr.astype(np.float64)
+
         if isinstance(value, dict):
-            out = current.astype(np.float64).copy()
+            out = np.zeros((R, self.n_agents, *tail))
+            mask = np.zeros(self.n_agents, dtype=bool)
             for agent, v in value.items():
                 if agent not in self.agents:
                     raise ValueError(f"{key}: unknown agent {agent!r}; agents are {self.agents}")
-                v = np.asarray(v, dtype=np.float64)
-                if v.shape != tail:
-                    raise ValueError(f"{key}[{agent!r}] must have shape {tail}, got {v.shape}")
-                out[:, self.agents.index(agent)] = v
-            return out
-        arr = np.asarray(value, dtype=np.float64)
+                arr = check(v, f"{key}[{agent!r}]")
+                if arr.shape != tail:
+                    raise ValueError(f"{key}[{agent!r}] must have shape {tail}, got {arr.shape}")
+                i = self.agents.index(agent)
+                out[:, i] = arr
+                mask[i] = True
+            return out, mask
+        arr = check(value, key)
         if arr.shape not in ((self.n_agents, *tail), (R, self.n_agents, *tail)):
             raise ValueError(f"{key} must have shape {(self.n_agents, *tail)} (agents in possible_agents "
                              f"order) or be a dict agent -> value, got shape {arr.shape}")
-        return np.broadcast_to(arr, (R, self.n_agents, *tail))
+        return np.broadcast_to(arr, (R, self.n_agents, *tail)), np.ones(self.n_agents, dtype=bool)
 
-    def _check_goals(self, goals: Any) -> np.ndarray:
+    def _goal_dict(self, goals: Any) -> np.ndarray:
+        """``{"blue": steps, "red": radius}`` (either key; the other is the true goal) -> ``(2,)``."""
         cfg = self.config
         if not isinstance(goals, dict) or not set(goals) <= {"blue", "red"}:
             raise ValueError(f"goals must be a dict with keys 'blue' and/or 'red', got {goals!r}")
-        blue = float(goals.get("blue", cfg.max_cycles))
-        red = float(goals.get("red", cfg.restricted_radius))
-        if not (1 <= blue <= cfg.max_cycles) or blue != int(blue):
-            raise ValueError(f"blue's goal is a whole number of steps in [1, max_cycles={cfg.max_cycles}], got {blue}")
-        if not (0 < red <= cfg.screen_radius):
-            raise ValueError(f"red's goal is a radius in (0, screen_radius={cfg.screen_radius}], got {red}")
+        try:
+            blue = float(goals.get("blue", cfg.max_cycles))
+            red = float(goals.get("red", cfg.restricted_radius))
+        except (TypeError, ValueError):
+            raise ValueError(f"goals must hold numbers, got {goals!r}") from None
         return np.array([blue, red])
+
+    def check_goal_pairs(self, goals: Any) -> np.ndarray:
+        """Validate desired goals: blue a whole number of steps in ``[1, max_cycles]``, red a radius in
+        ``(0, screen_radius]``.
+
+        Args:
+            goals: ``(2,)`` or ``(N, 2)`` pairs ``(blue steps, red radius)``.
+
+        Returns:
+            The goals as float64, same shape.
+
+        Raises:
+            ValueError: a goal out of range, not finite, or a wrong shape.
+        """
+        cfg = self.config
+        arr = np.asarray(goals)
+        if arr.shape[-1:] != (2,) or arr.ndim > 2 or not np.issubdtype(arr.dtype, np.number):
+            raise ValueError(f"goals must be numeric pairs (blue steps, red radius) of shape (2,) or (N, 2), "
+                             f"got shape {arr.shape} dtype {arr.dtype}")
+        arr = arr.astype(np.float64)
+        blue, red = arr[..., 0], arr[..., 1]
+        if not np.all(np.isfinite(arr)):
+            raise ValueError("goals must be finite")
+        if np.any((blue < 1) | (blue > cfg.max_cycles) | (blue != np.round(blue))):
+            raise ValueError(f"blue's goal is a whole number of steps in [1, max_cycles={cfg.max_cycles}], "
+                             f"got {blue.tolist()}")
+        if np.any((red <= 0) | (red > cfg.screen_radius)):
+            raise ValueError(f"red's goal is a radius in (0, screen_radius={cfg.screen_radius}], got {red.tolist()}")
+        return arr
 
     # ------------------------------------------------------------------ step
     def check_actions(self, actions: np.ndarray) -> np.ndarray:
@@ -295,7 +420,14 @@ class DefenceCore:
         return np.clip(actions, -1.0, 1.0, dtype=np.float64)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
-        """Advance every copy one step. Copies already ended must be reset first (not checked here)."""
+        """Advance every copy one step. Copies already ended must be reset first (not checked here).
+
+        Raises:
+            RuntimeError: some copy was never reset.
+        """
+        if not self._all_started:
+            raise RuntimeError("call reset() before step(): copies "
+                               f"{np.flatnonzero(~self._started).tolist()[:10]} have never been reset")
         cfg = self.config
         a = self.check_actions(actions)
         active = self.active
@@ -356,7 +488,7 @@ class DefenceCore:
         return seen.sum(axis=2) * active
 
     def _outcome(self, radius: np.ndarray) -> np.ndarray:
-        """The first of SPEC §1's end conditions that holds, per copy (``(E,)`` codes).
+        """The first of the end conditions (docs/game.md §1) that holds, per copy (``(E,)`` codes).
 
         ``radius``: ``(E, A)`` distances of the drones to the origin.
         """

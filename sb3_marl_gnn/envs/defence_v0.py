@@ -1,4 +1,4 @@
-"""Area defence and tag: blue drones guard a restricted zone against red drones (SPEC.md §1).
+"""Area defence and tag: blue drones guard a restricted zone against red drones (docs/design.md, the game).
 
 This is the PettingZoo front end of the batched game core (:class:`~sb3_marl_gnn.envs.core.DefenceCore`
 with one copy). The vectorised SB3 env (:func:`sb3_marl_gnn.make_defence_vec_env`) runs the same core
@@ -130,11 +130,14 @@ class DefenceParallelEnv(ParallelEnv):
         return {a: obs[0, i] for i, a in enumerate(self.possible_agents)}
 
     def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None and (isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer))):
+            raise ValueError(f"seed must be an int or None, got {seed!r} ({type(seed).__name__})")
         if seed is None and not self._seeded:
             seed = int(np.random.SeedSequence().generate_state(1)[0])
         seeds = None if seed is None else [seed]
-        self._seeded = True
+        # The core validates everything before it changes anything: a failed reset leaves the game as it was.
         obs = self.core.reset(seeds=seeds, options=options)
+        self._seeded = True
         self.agents = list(self.possible_agents)
         infos = {a: {"team": a.split("_")[0]} for a in self.agents}
         if self.render_mode == "human":

@@ -1,7 +1,7 @@
 """A counter-based random number generator with one independent stream per env copy.
 
 Why not ``numpy.random.Generator``: the batched core must give each copy exactly the stream that a
-single env seeded with the same seed would see (DESIGN.md contract 3), and draw for all copies with
+single env seeded with the same seed would see (docs/design.md, the game contract), and draw for all copies with
 one array operation — a list of generators would need a Python loop over copies in every step.
 Here every draw is a pure function of ``(seed[copy], counter[copy], index)``, hashed with the
 SplitMix64 finaliser, so any subset of copies draws at once and a copy's stream does not depend on
@@ -25,6 +25,7 @@ _TWO_PI = 2.0 * np.pi
 _INV_2_32 = 1.0 / 4294967296.0
 _TABLE_SIZE = 1 << 21
 _NOISE_TABLE: np.ndarray | None = None
+_MAX_BLOCK = _TABLE_SIZE // 4
 
 
 def _noise_table() -> np.ndarray:
@@ -95,15 +96,20 @@ class BatchedRandom:
 
     def normal(self, shape: tuple[int, ...], rows: np.ndarray | None = None) -> np.ndarray:
         size = int(np.prod(shape))
-        if size > _TABLE_SIZE // 4:
-            raise ValueError(f"normal block of {size} values is too large for the noise table")
-        windows = self._windows.get(size)
+        # Blocks larger than a quarter of the table (huge teams) are read as several chunks, each at its
+        # own hashed offset; smaller blocks, every game size in practice, are one chunk.
+        n_chunks = -(-size // _MAX_BLOCK)
+        width = size if n_chunks == 1 else _MAX_BLOCK
+        windows = self._windows.get(width)
         if windows is None:
             # Rows of a sliding-window view are contiguous table slices: gathering them copies whole
             # blocks, far cheaper than an element-wise fancy index.
-            windows = self._windows[size] = np.lib.stride_tricks.sliding_window_view(_noise_table(), size)
-        start = self._bits(1, rows)[:, 0] % np.uint64(len(windows))
-        return windows[start.astype(np.intp)].reshape((len(start), *shape))
+            windows = self._windows[width] = np.lib.stride_tricks.sliding_window_view(_noise_table(), width)
+        start = self._bits(n_chunks, rows) % np.uint64(len(windows))
+        if n_chunks == 1:
+            return windows[start[:, 0].astype(np.intp)].reshape((len(start), *shape))
+        blocks = windows[start.astype(np.intp)].reshape(len(start), -1)[:, :size]
+        return blocks.reshape((len(start), *shape))
 
     def __getstate__(self) -> dict:
         # The window views alias the shared noise table; pickled, each would expand to gigabytes.

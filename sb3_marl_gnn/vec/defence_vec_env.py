@@ -1,6 +1,6 @@
 """The fast vectorised env: the batched game core behind SB3's ``VecEnv`` interface.
 
-One VecEnv row is one drone; rows are copy-major (DESIGN.md contract 4, :class:`TeamLayout`).
+One VecEnv row is one drone; rows are copy-major (docs/design.md, the row contract; :class:`TeamLayout`).
 """
 
 from __future__ import annotations
@@ -49,6 +49,7 @@ class DefenceVecEnv(VecEnv):
         self._row_team = np.tile(np.where(self.core.is_blue, "blue", "red"), self.n_copies)
         self._copy_seeds: list[int] | None = None
         self._reset_options: dict[str, Any] | None = None
+        self._ever_seeded = False
         self._actions: np.ndarray | None = None
         self._renderer = None
         self._window = None
@@ -61,6 +62,8 @@ class DefenceVecEnv(VecEnv):
         """Seed copy ``c`` with ``seed + c`` at the next ``reset()``; returns the seed of every row."""
         if seed is None:
             seed = int(np.random.SeedSequence().generate_state(1)[0])
+        elif isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)):
+            raise ValueError(f"seed must be an int or None, got {seed!r} ({type(seed).__name__})")
         self._copy_seeds = [int(seed) + c for c in range(self.n_copies)]
         return [s for s in self._copy_seeds for _ in range(self.n_agents)]
 
@@ -69,6 +72,9 @@ class DefenceVecEnv(VecEnv):
         after an episode ends never use them)."""
         if isinstance(options, list):
             options = options[0] if options else None
+        if options is not None and not isinstance(options, dict):
+            raise ValueError(f"options must be a dict (see docs/game.md §5), a list of dicts or None, "
+                             f"got {type(options).__name__}")
         self._reset_options = options
 
     # ------------------------------------------------------------------ VecEnv API
@@ -82,13 +88,15 @@ class DefenceVecEnv(VecEnv):
 
     def reset(self) -> np.ndarray | dict[str, np.ndarray]:
         seeds = self._copy_seeds
-        if seeds is None and not getattr(self, "_ever_seeded", False):
+        if seeds is None and not self._ever_seeded:
             seeds = self.seed(None)[:: self.n_agents]
-        self._ever_seeded = True
-        obs = self.core.reset(seeds=seeds, options=self._reset_options)
-        # As SB3's VecEnvs do: seeds and options apply to the next reset only.
+        options, self._reset_options = self._reset_options, None
+        # As SB3's VecEnvs do: options apply to the next reset only — cleared even when they are bad,
+        # so one malformed set_options() cannot make every later reset fail. The core validates before
+        # it mutates, so a failed reset leaves every copy (and the pending seeds) as they were.
+        obs = self.core.reset(seeds=seeds, options=options)
         self._copy_seeds = None
-        self._reset_options = None
+        self._ever_seeded = True
         self.reset_infos = [{"team": t} for t in self._row_team]
         return self._rows(obs)
 
