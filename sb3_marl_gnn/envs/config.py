@@ -7,6 +7,12 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any
 
+SPAWN_DENSITY = 0.3
+"""Most a spawn zone is filled: ``n · size² / ((r1 + size)² − (r0 − size)²)``, the share of the ring
+the entities' discs may occupy. Well below the 0.547 jamming density of random sequential packing, so
+rejection sampling finishes in a few rounds (mean 4 at 3v3, under 20 at 8v8); blue's disc widens to stay
+under it (5 or more default-size blues)."""
+
 
 @dataclass(frozen=True)
 class DefenceConfig:
@@ -131,6 +137,57 @@ class DefenceConfig:
             )
         if self.far_distance <= self.screen_radius:
             raise ValueError(f"far_distance must exceed screen_radius ({self.screen_radius}), got {self.far_distance}")
+        self.spawn_annuli()  # raises when a team cannot spawn apart in its zone
+
+    def one_step_reach(self, team: str) -> float:
+        """How far a ``team`` drone at rest can move in one step: ``min(√2·max_accel·action_range/mass·dt,
+        max_speed)·dt`` (the MPE integrator; √2 because the force action is a box, strongest at its corners;
+        docs/game.md §1 Spawning)."""
+        accel = (math.sqrt(2.0) * getattr(self, f"{team}_max_accel") * getattr(self, f"{team}_action_range")
+                 / getattr(self, f"{team}_mass"))
+        return min(accel * self.dt, getattr(self, f"{team}_max_speed")) * self.dt
+
+    def spawn_annuli(self) -> dict[str, tuple[float, float, float, int]]:
+        """Where each kind of entity spawns: ``kind -> (r0, r1, size, count)``, uniform by area in
+        ``r0 <= |p| <= r1``, rejection-sampled so that no two entities overlap (docs/game.md §1).
+
+        Blue spawns in the restricted disc, widened just enough when the team is too large to fit apart
+        in it; red in the monitoring annulus, kept one step's reach from the screen edge; landmarks in
+        the intercept annulus.
+
+        Raises:
+            ValueError: a team (or the landmarks) cannot spawn apart in its zone; the message gives the
+                largest count that fits.
+        """
+        cap = SPAWN_DENSITY
+        reach_blue, reach_red = self.one_step_reach("blue"), self.one_step_reach("red")
+
+        def fit(name: str, n: int, size: float, r0: float, r1: float) -> int:
+            # Density of the drones' discs in the ring their discs can occupy (boundary included).
+            if n == 0:
+                return 0
+            ring = (r1 + size) ** 2 - max(r0 - size, 0.0) ** 2
+            most = int(cap * ring / size**2)
+            if r1 <= r0 or n > most:
+                raise ValueError(
+                    f"{n} {name} of size {size:g} cannot spawn apart in {r0:g} <= |p| <= {r1:g}: at most "
+                    f"{max(most, 0) if r1 > r0 else 0} fit (spawn density cap {cap}); use fewer or smaller "
+                    "ones, or wider zones")
+            return most
+
+        blue_r1 = max(self.restricted_radius, self.blue_size * (math.sqrt(self.n_blue / cap) - 1.0))
+        blue_max = min(self.intercept_radius, self.screen_radius - reach_blue)
+        if blue_r1 > blue_max:
+            most = int(cap * (blue_max + self.blue_size) ** 2 / self.blue_size**2)
+            raise ValueError(f"{self.n_blue} blue drones of size {self.blue_size:g} cannot spawn apart inside "
+                             f"|p| <= {blue_max:g}: at most {most} fit (spawn density cap {cap}); use fewer or "
+                             "smaller drones")
+        red_r1 = self.screen_radius - reach_red
+        fit("red drones", self.n_red, self.red_size, self.intercept_radius, red_r1)
+        fit("landmarks", self.n_landmarks, self.landmark_size, self.restricted_radius, self.intercept_radius)
+        return {"blue": (0.0, blue_r1, self.blue_size, self.n_blue),
+                "red": (self.intercept_radius, red_r1, self.red_size, self.n_red),
+                "landmarks": (self.restricted_radius, self.intercept_radius, self.landmark_size, self.n_landmarks)}
 
     @classmethod
     def field_names(cls) -> list[str]:

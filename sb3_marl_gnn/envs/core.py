@@ -21,6 +21,9 @@ OUTCOMES: tuple[str, ...] = ("none", "red_win", "blue_exit", "red_exit", "blue_w
 """Outcome codes: index in this tuple. ``none`` = the episode goes on."""
 NONE, RED_WIN, BLUE_EXIT, RED_EXIT, BLUE_WIN = range(5)
 
+_SPAWN_RESTART = 64  # rounds after which an unfinished copy redraws its whole spawn
+_SPAWN_MAX_ROUNDS = 100_000
+
 WORLD_BOX = 10.0
 """Reset options must place entities in ``|x|, |y| <= WORLD_BOX * screen_radius`` (finite but absurd
 positions would overflow the observations)."""
@@ -132,6 +135,16 @@ class DefenceCore:
         self._noise_scale = scale.reshape(OTHER_FEATURES, A * A).astype(np.float32)
         self._use_noise = bool(np.any(std > 0))
         self._goal_mode = cfg.goal_conditioned
+        r0, r1, sizes = [], [], []
+        for r_in, r_out, ent_size, count in cfg.spawn_annuli().values():  # blue, red, landmarks: entity order
+            r0 += [r_in] * count
+            r1 += [r_out] * count
+            sizes += [ent_size] * count
+        r0_sq, r1_sq, sizes = np.square(r0), np.square(r1), np.array(sizes)
+        self._spawn_r0_sq, self._spawn_span_sq = r0_sq, r1_sq - r0_sq
+        # Entity i must be at least size_i + size_j from every earlier entity j < i (inf: no constraint).
+        min_sq = (sizes[:, None] + sizes[None, :]) ** 2
+        self._spawn_min_sq = np.where(np.tri(len(sizes), k=-1, dtype=bool), min_sq, -np.inf)
 
         self.rng = BatchedRandom(E)
         self.rng.seed(np.random.SeedSequence().generate_state(E, dtype=np.uint64).astype(object))
@@ -244,21 +257,44 @@ class DefenceCore:
         return self._obs[rows]
 
     def _spawn(self, rows: np.ndarray) -> None:
-        """Random positions of drones and landmarks in copies ``rows`` (docs/game.md §1, Spawning)."""
-        cfg = self.config
-        u = self.rng.uniform((self.n_agents + self.n_landmarks, 2), rows)
-        radius = np.empty(u.shape[:2])
-        nb = self.n_blue
-        # Uniform by area: r = sqrt(r0^2 + u (r1^2 - r0^2)).
-        radius[:, :nb] = cfg.restricted_radius * np.sqrt(u[:, :nb, 0])
-        radius[:, nb: self.n_agents] = np.sqrt(
-            cfg.intercept_radius**2 + u[:, nb: self.n_agents, 0] * (cfg.screen_radius**2 - cfg.intercept_radius**2))
-        radius[:, self.n_agents:] = np.sqrt(
-            cfg.restricted_radius**2 + u[:, self.n_agents:, 0] * (cfg.intercept_radius**2 - cfg.restricted_radius**2))
-        angle = 2.0 * np.pi * u[..., 1]
-        points = radius[..., None] * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+        """Random positions of drones and landmarks in copies ``rows`` (docs/game.md §1, Spawning).
+
+        Every entity is uniform by area in its annulus; an entity overlapping an earlier one (blue, then
+        red, then landmarks) is redrawn until none does — sequential rejection sampling, done for all
+        copies at once. Each round draws one full block from each unfinished copy's own stream, so a
+        copy's spawn depends only on its own seed and counter (the ParallelEnv == VecEnv contract);
+        a copy still unfinished after ``_SPAWN_RESTART`` rounds redraws everything (a jammed packing).
+        """
+        points = self._spawn_points(rows)
+        todo = np.arange(len(rows))
+        for round_ in range(_SPAWN_MAX_ROUNDS):
+            bad = self._spawn_conflicts(points[todo])
+            unfinished = bad.any(axis=1)
+            todo, bad = todo[unfinished], bad[unfinished]
+            if not len(todo):
+                break
+            if (round_ + 1) % _SPAWN_RESTART == 0:
+                bad[:] = True
+            fresh = self._spawn_points(rows[todo])
+            points[todo] = np.where(bad[..., None], fresh, points[todo])
+        else:  # unreachable under the config's spawn-density cap
+            raise RuntimeError(f"spawn rejection sampling did not finish in {_SPAWN_MAX_ROUNDS} rounds")
         self.pos[rows] = points[:, : self.n_agents]
         self.landmarks[rows] = points[:, self.n_agents:]
+
+    def _spawn_points(self, rows: np.ndarray) -> np.ndarray:
+        """One uniform-by-area draw of every entity of copies ``rows``: ``(R, A + L, 2)``."""
+        u = self.rng.uniform((self.n_agents + self.n_landmarks, 2), rows)
+        # Uniform by area: r = sqrt(r0^2 + u (r1^2 - r0^2)).
+        radius = np.sqrt(self._spawn_r0_sq + u[..., 0] * self._spawn_span_sq)
+        angle = 2.0 * np.pi * u[..., 1]
+        return radius[..., None] * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+
+    def _spawn_conflicts(self, points: np.ndarray) -> np.ndarray:
+        """``(R, A + L)``: the entity overlaps an earlier entity of its copy."""
+        z = as_complex(points)
+        delta = z[:, :, None] - z[:, None, :]
+        return ((delta.real**2 + delta.imag**2) < self._spawn_min_sq).any(axis=2)
 
     def _check_rows(self, rows: Any) -> np.ndarray:
         if rows is None:

@@ -72,8 +72,9 @@ def test_spawn_zones():
     for seed in range(20):
         env.reset(seed=seed)
         r = np.linalg.norm(env.core.pos[0], axis=1)
-        assert np.all(r[:8] <= cfg.restricted_radius)
-        assert np.all((r[8:] > cfg.intercept_radius) & (r[8:] <= cfg.screen_radius))
+        # 8 blues do not fit apart in the restricted disc: their spawn disc widens (docs/game.md §1)
+        assert np.all(r[:8] <= cfg.spawn_annuli()["blue"][1]) and cfg.spawn_annuli()["blue"][1] < cfg.intercept_radius
+        assert np.all((r[8:] > cfg.intercept_radius) & (r[8:] <= cfg.screen_radius - cfg.one_step_reach("red")))
         lm = np.linalg.norm(env.core.landmarks[0], axis=1)
         assert np.all((lm > cfg.restricted_radius) & (lm <= cfg.intercept_radius))
 
