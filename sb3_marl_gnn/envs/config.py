@@ -202,10 +202,6 @@ class DefenceConfig:
             raise ValueError(f"unknown defence parameter(s) {unknown}; valid parameters are: {', '.join(valid)}")
         return cls(**kwargs)
 
-    def replace(self, **kwargs: Any) -> DefenceConfig:
-        """A copy with some fields changed (validated like ``from_kwargs``)."""
-        return DefenceConfig.from_kwargs(**{**dataclasses.asdict(self), **kwargs})
-
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 

@@ -7,7 +7,7 @@ with many copies, so both give identical trajectories for the same seed.
 | Import             | ``from sb3_marl_gnn.envs import defence_v0``                                 |
 |--------------------|------------------------------------------------------------------------------|
 | Actions            | Continuous                                                                   |
-| Parallel API       | Yes (``parallel_env()``; ``env()`` is the AEC version, ``raw_env`` the class)|
+| Parallel API       | Yes (``parallel_env()``; ``env()`` / ``raw_env()`` the AEC versions)  |
 | Agents             | ``blue_0 … blue_{x-1}, red_0 … red_{y-1}`` (x = n_blue, y = n_red, >= 1)     |
 | Action shape       | ``(3,)``: force_x, force_y, comm                                             |
 | Action values      | ``Box(-1, 1)``; out-of-range values are clipped, NaN is an error             |
@@ -67,8 +67,9 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from pettingzoo import ParallelEnv
-from pettingzoo.utils.conversions import parallel_to_aec
+from pettingzoo import AECEnv, ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
+from pettingzoo.utils.wrappers import OrderEnforcingWrapper
 
 from .config import DefenceConfig
 from .core import OUTCOMES, DefenceCore
@@ -226,7 +227,10 @@ class DefenceParallelEnv(ParallelEnv):
         return state
 
 
-raw_env = DefenceParallelEnv
+def raw_env(**kwargs: Any) -> AECEnv:
+    """The game as a bare PettingZoo ``AECEnv`` (no order-enforcing wrapper), as PettingZoo's own
+    ``raw_env`` is the AEC env; keywords as in :class:`DefenceParallelEnv`."""
+    return parallel_to_aec_wrapper(DefenceParallelEnv(**kwargs))
 
 
 def parallel_env(**kwargs: Any) -> DefenceParallelEnv:
@@ -234,6 +238,6 @@ def parallel_env(**kwargs: Any) -> DefenceParallelEnv:
     return DefenceParallelEnv(**kwargs)
 
 
-def env(**kwargs: Any):
+def env(**kwargs: Any) -> AECEnv:
     """The game as an order-enforced PettingZoo ``AECEnv`` (agents act in ``possible_agents`` order)."""
-    return parallel_to_aec(DefenceParallelEnv(**kwargs))
+    return OrderEnforcingWrapper(raw_env(**kwargs))

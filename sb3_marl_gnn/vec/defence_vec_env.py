@@ -25,8 +25,7 @@ class DefenceVecEnv(VecEnv):
     game's time limit is blue's win, a real termination), ``outcome``, ``is_success`` (the row's team
     won), ``team`` and ``episode_team`` (the team's episode metrics, see
     :meth:`DefenceCore.episode_stats`). In goal mode every row's info also carries ``team`` and
-    ``goal_free_reward`` on every step, as HER's ``compute_reward`` needs. Per-step collision counts
-    of all rows are in :attr:`last_step` (arrays, no per-row dicts, to keep stepping fast).
+    ``goal_free_reward`` on every step, as HER's ``compute_reward`` needs.
 
     ``seed(s)`` gives copy ``c`` the seed ``s + c`` at the next ``reset()`` — the same trajectory as
     ``defence_v0.parallel_env().reset(seed=s + c)``. ``get_attr`` / ``set_attr`` / ``env_method`` act on
@@ -53,7 +52,6 @@ class DefenceVecEnv(VecEnv):
         self._actions: np.ndarray | None = None
         self._renderer = None
         self._window = None
-        self.last_step: dict[str, np.ndarray] = {}
         if seed is not None:
             self.seed(seed)
 
@@ -114,7 +112,6 @@ class DefenceVecEnv(VecEnv):
         A = self.n_agents
         obs, rewards, terminated, info = core.step(self._actions.reshape(self.n_copies, A, 3))
         self._actions = None
-        self.last_step = info
         rows_obs = self._rows(obs)
         dones = np.repeat(terminated, A)
         if self._goal_mode:

@@ -299,3 +299,14 @@ def test_config_dataclass_holds_every_parameter():
     assert cfg.blue_goals == (24, 26, 28, 30)
     env = defence_v0.parallel_env(red_size=0.1, max_cycles=10)
     assert env.config.red_size == 0.1 and env.config.blue_goals == (4, 6, 8, 10)
+
+
+def test_raw_env_is_the_aec_env_as_in_pettingzoo():
+    from pettingzoo import AECEnv
+    from pettingzoo.utils.wrappers import OrderEnforcingWrapper
+
+    raw = defence_v0.raw_env(n_blue=1, n_red=1)
+    assert isinstance(raw, AECEnv) and not isinstance(raw, OrderEnforcingWrapper)
+    assert isinstance(defence_v0.env(n_blue=1, n_red=1), OrderEnforcingWrapper)
+    raw.reset(seed=0)
+    assert raw.agent_selection == "blue_0"
