@@ -407,6 +407,25 @@ class DefenceCore:
             raise ValueError(f"goals must hold numbers, got {goals!r}") from None
         return np.array([blue, red])
 
+    def set_goals(self, rows: np.ndarray, goals: np.ndarray) -> None:
+        """Set the desired goals of copies ``rows`` (just reset) and refresh their observations' goals.
+
+        Args:
+            rows: copy indices.
+            goals: ``(len(rows), 2)`` (blue steps, red radius), validated by :meth:`check_goal_pairs`.
+
+        Raises:
+            ValueError: outside goal mode, or bad goals.
+        """
+        if not self._goal_mode:
+            raise ValueError("desired goals only exist in goal mode (goal_conditioned=True)")
+        rows = self._check_rows(rows)
+        goals = self.check_goal_pairs(goals)
+        if goals.shape != (len(rows), 2):
+            raise ValueError(f"goals must have shape ({len(rows)}, 2), got {goals.shape}")
+        # Observations hold no goal (goal_observations reads self.goals), so nothing else changes.
+        self.goals[rows] = goals
+
     def check_goal_pairs(self, goals: Any) -> np.ndarray:
         """Validate desired goals: blue a whole number of steps in ``[1, max_cycles]``, red a radius in
         ``(0, screen_radius]``.
@@ -521,7 +540,7 @@ class DefenceCore:
         """True number of active opponents inside each active drone's zone, ``(R, A)``."""
         active = self.active if rows is None else self.active[rows]
         seen = (dist_sq <= self.vision_sq) & ~self.same_team & active[:, None, :]
-        return seen.sum(axis=2) * active
+        return seen.sum(axis=2, dtype=np.float64) * active  # float64 always: one dtype in get_state()
 
     def _outcome(self, radius: np.ndarray) -> np.ndarray:
         """The first of the end conditions (docs/game.md §1) that holds, per copy (``(E,)`` codes).

@@ -5,7 +5,7 @@ One VecEnv row is one drone; rows are copy-major (docs/design.md, the row contra
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -15,6 +15,30 @@ from ..envs.config import DefenceConfig
 from ..envs.core import DefenceCore
 from ..envs.defence_v0 import RENDER_MODES, action_space, observation_space_for
 from .layout import TeamLayout
+
+
+_STATE_FORMAT = 1
+# get_state() name -> DefenceCore attribute: every array a copy's future depends on.
+_CORE_ARRAYS = {
+    "pos": "pos", "vel": "vel", "active": "active", "landmarks": "landmarks", "t": "t",
+    "comm_claim": "comm_claim", "comm_state": "comm_state", "goals": "goals", "outcome": "outcome",
+    "ep_length": "ep_length", "ep_tags": "ep_tags", "ep_collisions_opponents": "ep_collisions_opp",
+    "ep_collisions_teammates": "ep_collisions_team", "observations": "_obs", "achieved_goals": "_achieved",
+    "started": "_started",
+}
+
+
+def _plain(value: Any) -> Any:
+    """Reset options as JSON-able data (numpy arrays and scalars to lists and Python numbers)."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
 
 
 class DefenceVecEnv(VecEnv):
@@ -49,6 +73,7 @@ class DefenceVecEnv(VecEnv):
         self._copy_seeds: list[int] | None = None
         self._reset_options: dict[str, Any] | None = None
         self._ever_seeded = False
+        self._goal_sampler: Callable[[np.ndarray], np.ndarray] | None = None
         self._actions: np.ndarray | None = None
         self._renderer = None
         self._window = None
@@ -75,6 +100,143 @@ class DefenceVecEnv(VecEnv):
                              f"got {type(options).__name__}")
         self._reset_options = options
 
+    # ------------------------------------------------------------------ per-copy goals (goal mode)
+    def set_goal_sampler(self, sampler: Callable[[np.ndarray], np.ndarray] | None) -> None:
+        """Let each copy play its own desired goals, drawn when it starts an episode (goal mode only).
+
+        ``sampler(copies)`` gets the ``int64`` indices of the copies about to start an episode — all
+        copies at ``reset()``, the ended ones at each auto-reset — and returns their goals, shape
+        ``(len(copies), 2)``: column 0 blue's goal (steps to hold out, a whole number in
+        ``[1, max_cycles]``), column 1 red's goal (a radius in ``(0, screen_radius]``), validated as the
+        ``goals`` reset option is. It is called *before* those copies reset, so ``core.outcome[copies]``
+        and :attr:`desired_goals` ``[copies]`` still hold the finished episodes' outcomes and goals (an
+        Elo curriculum can score them there). Goals given by ``set_options({"goals": ...})`` override the
+        sampler for that one ``reset()``. The goal lists of the study are ``config.blue_goals`` and
+        ``config.red_goals`` (also :attr:`goal_lists`).
+
+        Args:
+            sampler: the callable, or None to go back to the true goals.
+
+        Raises:
+            ValueError: the env is not in goal mode.
+            TypeError: ``sampler`` is neither callable nor None.
+        """
+        if not self._goal_mode:
+            raise ValueError("per-copy goals need the goal-conditioned game: build the env with "
+                             "goal_conditioned=True")
+        if sampler is not None and not callable(sampler):
+            raise TypeError(f"sampler must be callable(copies) -> (len(copies), 2) goals or None, got "
+                            f"{type(sampler).__name__}")
+        self._goal_sampler = sampler
+
+    def _sample_goals(self, copies: np.ndarray) -> np.ndarray | None:
+        """The sampler's goals for ``copies``, validated; None without a sampler."""
+        if self._goal_sampler is None:
+            return None
+        goals = self._goal_sampler(copies.copy())
+        arr = np.asarray(goals)
+        if arr.shape != (len(copies), 2):
+            raise ValueError(f"the goal sampler must return shape ({len(copies)}, 2) (blue steps, red radius) "
+                             f"for {len(copies)} copies, got shape {arr.shape}")
+        try:
+            return self.core.check_goal_pairs(arr)
+        except ValueError as err:
+            raise ValueError(f"the goal sampler returned bad goals: {err}") from None
+
+    @property
+    def desired_goals(self) -> np.ndarray:
+        """``(n_copies, 2)`` copy of each copy's current desired goals: (blue steps, red radius)."""
+        return self.core.goals.copy()
+
+    @property
+    def goal_lists(self) -> dict[str, tuple[float, ...]]:
+        """The study's goal lists, easiest first: blue ``{T-6, T-4, T-2, T}``, red ``{0.3, ..., 0.2}``."""
+        return {"blue": self.config.blue_goals, "red": self.config.red_goals}
+
+    # ------------------------------------------------------------------ exact state
+    def get_state(self) -> dict[str, Any]:
+        """Everything needed to continue this env bit-identically: ``set_state(get_state())`` on a fresh
+        env of the same config plays on exactly as this one would.
+
+        The state is plain data — numpy arrays plus JSON-able values (ints, bools, lists, dicts) — so it
+        can be saved with ``np.savez`` and ``json`` without pickle. It holds every copy's random stream
+        (key and counter), positions, velocities, active flags, landmarks, step counts, comm claims and
+        states, desired and achieved goals, outcome codes, episode accumulators and last observations,
+        and the seeds and options pending for the next ``reset()``. Not included: the goal sampler (a
+        callable; set it again with :meth:`set_goal_sampler`) and render windows.
+
+        Returns:
+            ``{"format": 1, "config": {...}, "n_copies": E, "pending_seeds": list | None,
+            "pending_options": JSON-able | None, "ever_seeded": bool, "arrays": {name: ndarray}}``.
+
+        Raises:
+            RuntimeError: called between ``step_async`` and ``step_wait``.
+        """
+        if self._actions is not None:
+            raise RuntimeError("get_state() between step_async() and step_wait(): finish the step first")
+        arrays = {name: np.array(getattr(self.core, attr), copy=True) for name, attr in _CORE_ARRAYS.items()}
+        arrays["rng_keys"] = self.core.rng.keys.copy()
+        arrays["rng_counters"] = self.core.rng.counters.copy()
+        return {
+            "format": _STATE_FORMAT, "config": self.config.to_dict(), "n_copies": self.n_copies,
+            "pending_seeds": None if self._copy_seeds is None else list(self._copy_seeds),
+            "pending_options": _plain(self._reset_options), "ever_seeded": bool(self._ever_seeded),
+            "arrays": arrays,
+        }
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state from :meth:`get_state` (validated completely before anything changes).
+
+        Args:
+            state: the dict :meth:`get_state` returned (arrays may come back from ``np.load``).
+
+        Raises:
+            ValueError: a different format, game config or number of copies, a missing or extra array,
+                or an array of the wrong shape or dtype.
+        """
+        if not isinstance(state, dict) or state.get("format") != _STATE_FORMAT:
+            raise ValueError(f"not a DefenceVecEnv state of format {_STATE_FORMAT} (from get_state()), got "
+                             f"format {state.get('format') if isinstance(state, dict) else type(state).__name__}")
+        config = state.get("config")
+        mine = self.config.to_dict()
+        if not isinstance(config, dict) or config != mine:
+            diff = sorted(k for k in set(mine) | set(config or {}) if (config or {}).get(k) != mine.get(k))
+            raise ValueError(f"the state is of a different game: fields {diff} differ; build the env with the "
+                             "state's config")
+        if state.get("n_copies") != self.n_copies:
+            raise ValueError(f"the state has {state.get('n_copies')} copies, this env {self.n_copies}")
+        arrays = state.get("arrays")
+        expected = {name: getattr(self.core, attr) for name, attr in _CORE_ARRAYS.items()}
+        expected["rng_keys"], expected["rng_counters"] = self.core.rng.keys, self.core.rng.counters
+        if not isinstance(arrays, dict) or set(arrays) != set(expected):
+            got = set(arrays) if isinstance(arrays, dict) else set()
+            raise ValueError(f"state arrays must be exactly {sorted(expected)}; missing "
+                             f"{sorted(set(expected) - got)}, unexpected {sorted(got - set(expected))}")
+        for name, ref in expected.items():
+            arr = np.asarray(arrays[name])
+            if arr.shape != ref.shape or arr.dtype != ref.dtype:
+                raise ValueError(f"state array {name!r} must be {ref.dtype} of shape {ref.shape}, got "
+                                 f"{arr.dtype} of shape {arr.shape}")
+            if not np.issubdtype(arr.dtype, np.integer) and arr.dtype != bool and not np.isfinite(arr).all():
+                raise ValueError(f"state array {name!r} holds NaN or inf")
+        seeds = state.get("pending_seeds")
+        if seeds is not None and (not isinstance(seeds, list) or len(seeds) != self.n_copies
+                                  or not all(isinstance(x, int) and not isinstance(x, bool) for x in seeds)):
+            raise ValueError(f"pending_seeds must be None or {self.n_copies} ints")
+        options = state.get("pending_options")
+        if options is not None and not isinstance(options, dict):
+            raise ValueError("pending_options must be None or a dict")
+        # Validated: now mutate.
+        for name, attr in _CORE_ARRAYS.items():
+            setattr(self.core, attr, np.array(arrays[name], dtype=expected[name].dtype, copy=True))
+        self.core.rng.keys = np.array(arrays["rng_keys"], dtype=np.uint64, copy=True)
+        self.core.rng.counters = np.array(arrays["rng_counters"], dtype=np.uint64, copy=True)
+        self.core._all_started = bool(self.core._started.all())
+        self._copy_seeds = None if seeds is None else list(seeds)
+        self._reset_options = options
+        self._ever_seeded = bool(state.get("ever_seeded", True))
+        self._actions = None
+
     # ------------------------------------------------------------------ VecEnv API
     def _rows(self, obs: np.ndarray, copies: np.ndarray | None = None) -> np.ndarray | dict[str, np.ndarray]:
         """``(C, A, D)`` core observations to VecEnv rows ``(C * A, D)`` (a dict in goal mode)."""
@@ -92,7 +254,11 @@ class DefenceVecEnv(VecEnv):
         # As SB3's VecEnvs do: options apply to the next reset only — cleared even when they are bad,
         # so one malformed set_options() cannot make every later reset fail. The core validates before
         # it mutates, so a failed reset leaves every copy (and the pending seeds) as they were.
+        goals = self._sample_goals(np.arange(self.n_copies))
         obs = self.core.reset(seeds=seeds, options=options)
+        if goals is not None and not (options and "goals" in options):
+            self.core.set_goals(np.arange(self.n_copies), goals)
+            obs = self.core.observations
         self._copy_seeds = None
         self._ever_seeded = True
         self.reset_infos = [{"team": t} for t in self._row_team]
@@ -122,7 +288,10 @@ class DefenceVecEnv(VecEnv):
         ended = np.flatnonzero(terminated)
         if len(ended):
             self._finish_episodes(ended, rows_obs, infos)
+            goals = self._sample_goals(ended)
             core.reset(ended)
+            if goals is not None:
+                core.set_goals(ended, goals)
             # The core's new observation array holds the fresh episodes' first observations in the
             # ended copies and this step's observations elsewhere.
             rows_obs = self._rows(core.observations)
@@ -144,9 +313,11 @@ class DefenceVecEnv(VecEnv):
         new = [{"terminal_observation": terminal, "TimeLimit.truncated": False, "outcome": st[team]["outcome"],
                 "is_success": st[team]["win"], "team": team, "episode_team": st[team]}
                for terminal, team, st in zip(terminals, teams, copy_stats)]
-        if self._goal_mode:  # keep the per-step goal-mode keys
-            for info, row in zip(new, rows_list):
+        if self._goal_mode:  # keep the per-step goal-mode keys; say which goals the episode played
+            played = [{"blue": b, "red": r} for b, r in self.core.goals[ended].tolist()]
+            for n, (info, row) in enumerate(zip(new, rows_list)):
                 info.update(infos[row])
+                info["episode_goals"] = played[n // A]
         for row, info in zip(rows_list, new):  # only rows of ended copies
             infos[row] = info
 
