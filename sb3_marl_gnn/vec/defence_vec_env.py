@@ -16,7 +16,6 @@ from ..envs.core import DefenceCore
 from ..envs.defence_v0 import RENDER_MODES, action_space, observation_space_for
 from .layout import TeamLayout
 
-
 _STATE_FORMAT = 1
 # get_state() name -> DefenceCore attribute: every array a copy's future depends on.
 _CORE_ARRAYS = {

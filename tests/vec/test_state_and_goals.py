@@ -114,9 +114,8 @@ def test_goal_sampler_gives_each_copy_its_goals_from_its_own_auto_reset():
     np.testing.assert_array_equal(calls[0], np.arange(4))
     np.testing.assert_allclose(env.desired_goals, [[4, 0.2], [4, 0.21], [4, 0.22], [4, 0.23]])
     np.testing.assert_allclose(obs["desired_goal"][:, 0], [4, 0.2, 4, 0.21, 4, 0.22, 4, 0.23], rtol=1e-6)
-    playing = env.desired_goals
     n_ended = 0
-    for k in range(40):
+    for _ in range(40):
         before = env.desired_goals
         obs, _, dones, infos = env.step(np.zeros((8, 3)))
         ended = np.flatnonzero(dones[::2])
@@ -132,8 +131,7 @@ def test_goal_sampler_gives_each_copy_its_goals_from_its_own_auto_reset():
             keep = np.setdiff1d(np.arange(4), ended)
             np.testing.assert_array_equal(env.desired_goals[keep], before[keep])
             np.testing.assert_allclose(obs["desired_goal"][2 * ended, 0], env.desired_goals[ended, 0])
-        playing = env.desired_goals
-    assert n_ended >= 4 and playing.shape == (4, 2)
+    assert n_ended >= 4
     env.set_goal_sampler(None)
     env.reset()
     np.testing.assert_allclose(env.desired_goals, [[10, 0.2]] * 4)
