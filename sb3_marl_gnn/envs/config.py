@@ -50,6 +50,10 @@ class DefenceConfig:
         big_reward: reward magnitude of a win / loss / exit (10 in the study).
         tag_reward: reward to blue (and minus it to red) per red drone disabled in a step.
         hindsight_reward: reward for meeting a goal other than the team's true goal (goal mode).
+        exit_penalty: extra penalty, on top of ``big_reward``, to a team whose own drone leaves the
+            screen (0 in the study; > 0 makes fleeing worse than losing on time, docs/game.md §1).
+        red_survival_reward: paid to the red team on every step, times the share of red drones still
+            active after it (0 in the study; rewards staying in the game untagged).
         far_distance: value of red's ``achieved_goal`` when no red drone is active (finite, so
             ``VecCheckNan`` stays quiet).
     """
@@ -93,6 +97,8 @@ class DefenceConfig:
     big_reward: float = 10.0
     tag_reward: float = 1.0
     hindsight_reward: float = 1.0
+    exit_penalty: float = 0.0
+    red_survival_reward: float = 0.0
     far_distance: float = 10.0
 
     def __post_init__(self) -> None:
@@ -124,7 +130,7 @@ class DefenceConfig:
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         non_negative = ["contact_force", "radar_pos_noise", "radar_vel_noise", "comm_noise", "big_reward",
-                        "tag_reward", "hindsight_reward"]
+                        "tag_reward", "hindsight_reward", "exit_penalty", "red_survival_reward"]
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -137,7 +143,26 @@ class DefenceConfig:
             )
         if self.far_distance <= self.screen_radius:
             raise ValueError(f"far_distance must exceed screen_radius ({self.screen_radius}), got {self.far_distance}")
+        self._check_outcome_rewards()
         self.spawn_annuli()  # raises when a team cannot spawn apart in its zone
+
+    def _check_outcome_rewards(self) -> None:
+        """A win must pay each team more than a loss, whatever happens on the way (docs/game.md §1)."""
+        # Blue's worst win: on time with no tag (+big). Its best loss: red gets in after n_red - 1 tags.
+        blue_win, blue_loss = self.big_reward, -self.big_reward + (self.n_red - 1) * self.tag_reward
+        if blue_win <= blue_loss:
+            raise ValueError(
+                f"blue's win would pay {blue_win:g} but a loss up to {blue_loss:g} (big_reward={self.big_reward}, "
+                f"tag_reward={self.tag_reward}, n_red={self.n_red}): raise big_reward above "
+                "(n_red - 1) * tag_reward / 2")
+        # Red's worst win: in on step 1 (+big, no survival yet counted). Its best loss: survive every step.
+        red_win = self.big_reward
+        red_loss = -self.big_reward + self.max_cycles * self.red_survival_reward
+        if red_win <= red_loss:
+            raise ValueError(
+                f"red's loss on time would pay up to {red_loss:g} (red_survival_reward={self.red_survival_reward} "
+                f"x max_cycles={self.max_cycles}, minus big_reward) but a win only {red_win:g}: keep "
+                "red_survival_reward * max_cycles < 2 * big_reward")
 
     def one_step_reach(self, team: str) -> float:
         """How far a ``team`` drone at rest can move in one step: ``min(√2·max_accel·action_range/mass·dt,

@@ -635,8 +635,11 @@ class DefenceCore:
         win_blue = np.where(true_blue, cfg.big_reward, cfg.hindsight_reward) * (outcome == BLUE_WIN)
         win_red = np.where(true_red, cfg.big_reward, cfg.hindsight_reward) * (outcome == RED_WIN)
         tag = cfg.tag_reward * n_tags
-        free_blue = tag - win_red - cfg.big_reward * (outcome == BLUE_EXIT)
-        free_red = -tag - win_blue - cfg.big_reward * (outcome == RED_EXIT)
+        exit_loss = cfg.big_reward + cfg.exit_penalty
+        free_blue = tag - win_red - exit_loss * (outcome == BLUE_EXIT)
+        free_red = -tag - win_blue - exit_loss * (outcome == RED_EXIT)
+        if cfg.red_survival_reward:
+            free_red = free_red + cfg.red_survival_reward * self.active[:, self.n_blue:].mean(axis=1)
         goal_free = np.where(self.is_blue[None, :], free_blue[:, None], free_red[:, None])
         rewards = goal_free + np.where(self.is_blue[None, :], win_blue[:, None], win_red[:, None])
         return rewards.astype(np.float32), goal_free.astype(np.float32)

@@ -310,3 +310,45 @@ def test_raw_env_is_the_aec_env_as_in_pettingzoo():
     assert isinstance(defence_v0.env(n_blue=1, n_red=1), OrderEnforcingWrapper)
     raw.reset(seed=0)
     assert raw.agent_selection == "blue_0"
+
+
+# ---------------------------------------------------------------- outcome-reward options
+def test_exit_penalty_is_paid_on_top_of_the_exit_loss():
+    _, (_, rew, _, _, infos) = run_case(
+        {"blue_0": (0.0, 0.0), "red_0": (0.99, 0.0)},
+        actions={"red_0": np.array([1.0, 0.0, 0.0], dtype=np.float32)}, n_blue=1, n_red=1, exit_penalty=5.0)
+    assert infos["red_0"]["outcome"] == "red_exit"
+    assert rew == {"blue_0": 0.0, "red_0": -15.0}
+    _, (_, rew, _, _, infos) = run_case(
+        {"blue_0": (0.99, 0.0), "red_0": (0.0, 0.8)},
+        actions={"blue_0": np.array([1.0, 0.0, 0.0], dtype=np.float32)}, n_blue=1, n_red=1, exit_penalty=2.5)
+    assert infos["blue_0"]["outcome"] == "blue_exit" and rew == {"blue_0": -12.5, "red_0": 0.0}
+
+
+def test_red_survival_reward_scales_with_the_share_of_active_reds():
+    env, (_, rew, term, _, _) = run_case(
+        {"blue_0": (0.0, 0.0), "red_0": (0.8, 0.0), "red_1": (-0.8, 0.0)}, n_blue=1, n_red=2,
+        red_survival_reward=0.2)
+    assert not any(term.values()) and rew == {"blue_0": 0.0, "red_0": pytest.approx(0.2), "red_1": pytest.approx(0.2)}
+    # one red tagged on this step: -1 for the tag, survival for the half still active
+    _, (_, rew, _, _, infos) = run_case(
+        {"blue_0": (0.5, 0.0), "red_0": (0.66, 0.0), "red_1": (0.0, 0.85)}, n_blue=1, n_red=2,
+        red_survival_reward=0.2, actions=TOWARDS)
+    assert infos["blue_0"]["tags"] == 1 and rew["red_0"] == pytest.approx(-1.0 + 0.1) and rew["blue_0"] == 1.0
+    # the time-limit loss: -10 plus the last step's survival
+    _, (_, rew, term, _, _) = run_case(
+        {"blue_0": (0.0, 0.0), "red_0": (0.8, 0.0)}, steps=4, n_blue=1, n_red=1, max_cycles=4,
+        red_survival_reward=0.5)
+    assert all(term.values()) and rew["red_0"] == pytest.approx(-9.5)
+
+
+def test_reward_options_default_to_the_study_and_reject_a_win_paying_less_than_a_loss():
+    cfg = DefenceConfig()
+    assert (cfg.exit_penalty, cfg.red_survival_reward) == (0.0, 0.0)
+    with pytest.raises(ValueError, match="red_survival_reward"):
+        DefenceConfig(red_survival_reward=1.0)  # 30 steps x 1 - 10 >= +10
+    DefenceConfig(red_survival_reward=0.6)  # 18 - 10 < 10: allowed
+    with pytest.raises(ValueError, match="blue's win"):
+        DefenceConfig(n_red=3, big_reward=1.0, tag_reward=1.0)  # two tags then a red win pays +1 = the win
+    with pytest.raises(ValueError, match="exit_penalty must be >= 0"):
+        DefenceConfig(exit_penalty=-1.0)
