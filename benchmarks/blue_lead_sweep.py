@@ -6,7 +6,7 @@ the origin until step ``t_switch``, then head straight in. Reports the scripted 
 the best feint's. A fixed opponent no red strategy can beat gives a learning red nothing to find;
 this table is why ``scripted_blue`` leads by one step by default (docs/benchmarks.md, section 2).
 
-    python benchmarks/blue_lead_sweep.py [--episodes 400] [--markdown PATH]
+    python benchmarks/blue_lead_sweep.py [--episodes 400] [--markdown PATH] [--quick]
 
 Deterministic (episode ``i`` is the first game of copy ``i`` of a VecEnv seeded 0); a few seconds.
 """
@@ -53,7 +53,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--episodes", type=int, default=400, help="games per (lead, red) pair (default 400)")
     parser.add_argument("--markdown", metavar="PATH", default=None, help="also write the table here")
+    parser.add_argument("--quick", action="store_true", help="tiny run (seconds): 10 games per cell")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.episodes = 10
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
     rows = sweep(args.episodes)

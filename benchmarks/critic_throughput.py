@@ -126,7 +126,10 @@ def main() -> None:
     parser.add_argument("--train-batches", type=int, nargs="*", default=[128, 384])
     parser.add_argument("--train-nodes", type=int, default=3)
     parser.add_argument("--train-repeats", type=int, default=20)
+    parser.add_argument("--quick", action="store_true", help="tiny run (seconds): n = 3, batch 16, one repeat")
     args = parser.parse_args()
+    if args.quick:
+        args.batches, args.nodes, args.repeats, args.train_batches, args.train_repeats = [16], [3], 1, [16], 1
     torch.set_num_threads(1)
     start = time.perf_counter()
 

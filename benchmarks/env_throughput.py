@@ -1,4 +1,4 @@
-"""Single-thread stepping throughput of the defence game, against mpe2's ``simple_tag_v3`` as reference.
+"""Single-thread stepping throughput of the defence game, against mpe2's simple tag as reference.
 
 Measured, each with uniform random actions drawn from the action space *before* timing (a pool of 64
 pre-drawn action batches, cycled):
@@ -8,7 +8,8 @@ pre-drawn action batches, cycled):
 - the PettingZoo ``defence_v0.parallel_env`` (one game, dict actions, ``reset()`` when it ends);
 - the SuperSuit path, ``from_supersuit(ss.concat_vec_envs_v1(ss.pettingzoo_env_to_vec_env_v1(
   defence_v0.parallel_env(...)), n, num_cpus=0, base_class="stable_baselines3"))``, for 3v3;
-- the external reference: mpe2's ``simple_tag_v3.parallel_env(num_good=Y, num_adversaries=X,
+- the external reference: mpe2's ``simple_tag_v4`` (mpe2 >= 1.2; ``simple_tag_v3`` on older
+  releases) ``.parallel_env(num_good=Y, num_adversaries=X,
   num_obstacles=0, continuous_actions=True, max_cycles=10**9)`` with the same number of agents
   (1v1 -> 2 agents, 3v3 -> 6, 8v8 -> 16), stepped through its parallel API.
 
@@ -22,7 +23,7 @@ env-steps/s over mpe2's env-steps/s with the same number of agents (the same as 
 Usage::
 
     python benchmarks/env_throughput.py                      # full table, about a minute
-    python benchmarks/env_throughput.py --quick              # shorter windows, a rough table
+    python benchmarks/env_throughput.py --quick              # tiny run (seconds), a smoke test
     python benchmarks/env_throughput.py --markdown out/env_throughput.md
 """
 
@@ -179,13 +180,24 @@ def bench_parallel(config: str, env) -> Bench:
     return Bench(config, len(agents), 1, step, env.close)
 
 
-def bench_mpe2(n_blue: int, n_red: int) -> Bench:
-    """mpe2 ``simple_tag_v3`` with ``n_blue`` adversaries and ``n_red`` good agents (never ends)."""
-    from mpe2 import simple_tag_v3
+def simple_tag_module():
+    """mpe2's simple tag, whichever version is installed: ``simple_tag_v4`` (mpe2 >= 1.2) or ``_v3``."""
+    import importlib
 
-    env = simple_tag_v3.parallel_env(num_good=n_red, num_adversaries=n_blue, num_obstacles=0,
-                                     continuous_actions=True, max_cycles=10**9)
-    return bench_parallel(f"mpe2 simple_tag ({n_red} good, {n_blue} adv.)", env)
+    for name in ("simple_tag_v4", "simple_tag_v3"):
+        try:
+            return name, importlib.import_module(f"mpe2.{name}")
+        except ImportError:
+            continue
+    raise ImportError("mpe2 has neither simple_tag_v4 nor simple_tag_v3; install mpe2 (pip install mpe2)")
+
+
+def bench_mpe2(n_blue: int, n_red: int) -> Bench:
+    """mpe2 simple tag with ``n_blue`` adversaries and ``n_red`` good agents (never ends)."""
+    name, module = simple_tag_module()
+    env = module.parallel_env(num_good=n_red, num_adversaries=n_blue, num_obstacles=0,
+                              continuous_actions=True, max_cycles=10**9)
+    return bench_parallel(f"mpe2 {name} ({n_red} good, {n_blue} adv.)", env)
 
 
 def fmt(x: float) -> str:
@@ -229,14 +241,18 @@ def checks(results: list[Result], mpe: dict[int, float]) -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quick", action="store_true", help="0.5 s per config instead of 2.5 s")
+    parser.add_argument("--quick", action="store_true",
+                        help="tiny run (seconds): 1v1 and 3v3, up to 16 copies, 0.1 s per config")
     parser.add_argument("--seconds", type=float, default=None, help="timed seconds per config (overrides --quick)")
     parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
                         help="time windows by wall clock (default) or by this process's CPU time, which leaves out "
                              "the time other processes take the core on a loaded machine")
     parser.add_argument("--markdown", metavar="PATH", default=None, help="also write the table (markdown) here")
     args = parser.parse_args(argv)
-    seconds = args.seconds if args.seconds is not None else (0.5 if args.quick else 2.5)
+    seconds = args.seconds if args.seconds is not None else (0.1 if args.quick else 2.5)
+    sizes = SIZES[:2] if args.quick else SIZES
+    vec_n_envs = VEC_N_ENVS[:2] if args.quick else VEC_N_ENVS
+    supersuit_n_envs = SUPERSUIT_N_ENVS[:1] if args.quick else SUPERSUIT_N_ENVS
     if seconds <= 0:
         parser.error("--seconds must be > 0")
     warmup = min(0.5, max(0.1, seconds / 5))
@@ -247,11 +263,11 @@ def main(argv: list[str] | None = None) -> int:
     print("\n".join(info) + "\n", flush=True)
 
     factories: list[Callable[[], Bench]] = []
-    factories += [lambda b=b, r=r: bench_mpe2(b, r) for b, r in SIZES]
+    factories += [lambda b=b, r=r: bench_mpe2(b, r) for b, r in sizes]
     factories += [lambda b=b, r=r: bench_parallel(f"defence parallel_env {b}v{r}",
-                                                  defence_v0.parallel_env(n_blue=b, n_red=r)) for b, r in SIZES]
-    factories += [lambda b=b, r=r, n=n: bench_vec(b, r, n) for b, r in SIZES for n in VEC_N_ENVS]
-    factories += [lambda n=n: bench_supersuit(3, 3, n) for n in SUPERSUIT_N_ENVS]
+                                                  defence_v0.parallel_env(n_blue=b, n_red=r)) for b, r in sizes]
+    factories += [lambda b=b, r=r, n=n: bench_vec(b, r, n) for b, r in sizes for n in vec_n_envs]
+    factories += [lambda n=n: bench_supersuit(3, 3, n) for n in supersuit_n_envs]
     benches = [make() for make in factories]
     for bench in benches:
         bench.clock = time.perf_counter if args.clock == "wall" else time.process_time

@@ -4,6 +4,7 @@ The set-up of ``tests/maddpg/test_learning.py`` (16 copies, one gradient step pe
 defaults, 200 deterministic evaluation games on a VecEnv seeded ``1000 + seed``), evaluated as it goes.
 
     python benchmarks/learning_curve.py --team red --opponent heuristic --seeds 0 1   # ~4 min per seed
+    python benchmarks/learning_curve.py --quick                                        # seconds, a smoke test
 
 One torch thread; prints one markdown row per seed.
 """
@@ -21,15 +22,16 @@ import torch  # noqa: E402
 from sb3_marl_gnn import MADDPG, evaluate_teams, make_defence_vec_env  # noqa: E402
 
 
-def curve(team: str, opponent: str, seed: int, chunk: int, chunks: int, policy: str) -> list[float]:
+def curve(team: str, opponent: str, seed: int, chunk: int, chunks: int, policy: str,
+          n_eval: int = 200, **model_kwargs) -> list[float]:
     env = make_defence_vec_env(n_envs=16, n_blue=1, n_red=1, seed=seed)
-    model = MADDPG(policy, env, learning_teams=(team,), opponent=opponent, seed=seed)
+    model = MADDPG(policy, env, learning_teams=(team,), opponent=opponent, seed=seed, **model_kwargs)
     eval_env = make_defence_vec_env(n_envs=50, n_blue=1, n_red=1, seed=1000 + seed)
-    rates = [evaluate_teams(model, eval_env, n_episodes=200)[team]["win_rate"]]
+    rates = [evaluate_teams(model, eval_env, n_episodes=n_eval)[team]["win_rate"]]
     start = time.perf_counter()
     for _ in range(chunks):
         model.learn(chunk, reset_num_timesteps=False)
-        rates.append(evaluate_teams(model, eval_env, n_episodes=200)[team]["win_rate"])
+        rates.append(evaluate_teams(model, eval_env, n_episodes=n_eval)[team]["win_rate"])
         print(f"seed {seed} {model.num_timesteps:>8} timesteps: win rate {rates[-1]:.3f} "
               f"({time.perf_counter() - start:.0f} s)", flush=True)
     return rates
@@ -43,11 +45,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     parser.add_argument("--chunk", type=int, default=32_000, help="timesteps between evaluations")
     parser.add_argument("--chunks", type=int, default=10)
+    parser.add_argument("--quick", action="store_true",
+                        help="tiny run (seconds): one seed, one chunk of 320 timesteps, 50 evaluation games")
     args = parser.parse_args(argv)
+    extra: dict = {}
+    n_eval = 200
+    if args.quick:
+        args.seeds, args.chunk, args.chunks, n_eval = args.seeds[:1], 320, 1, 50
+        extra = {"learning_starts": 64, "batch_size": 32}
     if args.chunk < 1 or args.chunks < 1:
         parser.error("--chunk and --chunks must be >= 1")
     torch.set_num_threads(1)
-    rows = {seed: curve(args.team, args.opponent, seed, args.chunk, args.chunks, args.policy) for seed in args.seeds}
+    rows = {seed: curve(args.team, args.opponent, seed, args.chunk, args.chunks, args.policy, n_eval, **extra)
+            for seed in args.seeds}
     header = " | ".join(f"{args.chunk * k / 1000:g}k" for k in range(args.chunks + 1))
     print(f"\n| timesteps | {header} |\n|---|" + "---|" * (args.chunks + 1))
     for seed, rates in rows.items():

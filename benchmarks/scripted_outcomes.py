@@ -11,6 +11,7 @@ Usage::
 
     python benchmarks/scripted_outcomes.py                             # 1000 episodes each
     python benchmarks/scripted_outcomes.py --episodes 200 --markdown out/scripted_outcomes.md
+    python benchmarks/scripted_outcomes.py --quick                     # 20 episodes each (a smoke test)
 """
 
 from __future__ import annotations
@@ -44,7 +45,10 @@ def main(argv: list[str] | None = None) -> int:
                         help="team sizes, e.g. 1v1 2v2 3v3 (default)")
     parser.add_argument("--seed", type=int, default=0, help="episode i is seeded seed + i (default 0)")
     parser.add_argument("--markdown", metavar="PATH", default=None, help="also write the table (markdown) here")
+    parser.add_argument("--quick", action="store_true", help="tiny run (seconds): 20 episodes per row")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.episodes = 20
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
 

@@ -83,7 +83,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=300, help="VecEnv steps timed per configuration")
     parser.add_argument("--markdown", default=None, help="also write the table to this file")
+    parser.add_argument("--quick", action="store_true", help="tiny run (seconds): 2 VecEnv steps timed")
     args = parser.parse_args()
+    if args.quick:
+        args.steps = 2
     torch.set_num_threads(1)
     results, gflop = {}, {}
     for kind in ("td3", "maddpg_gnn", "maddpg_mlp"):
