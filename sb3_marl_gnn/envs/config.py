@@ -7,6 +7,12 @@ import math
 from dataclasses import dataclass, fields
 from typing import Any
 
+SPAWN_DENSITY = 0.3
+"""Most a spawn zone is filled: ``n · size² / ((r1 + size)² − (r0 − size)²)``, the share of the ring
+the entities' discs may occupy. Well below the 0.547 jamming density of random sequential packing, so
+rejection sampling finishes in a few rounds (mean 4 at 3v3, under 20 at 8v8); blue's disc widens to stay
+under it (5 or more default-size blues)."""
+
 
 @dataclass(frozen=True)
 class DefenceConfig:
@@ -44,6 +50,10 @@ class DefenceConfig:
         big_reward: reward magnitude of a win / loss / exit (10 in the study).
         tag_reward: reward to blue (and minus it to red) per red drone disabled in a step.
         hindsight_reward: reward for meeting a goal other than the team's true goal (goal mode).
+        exit_penalty: extra penalty, on top of ``big_reward``, to a team whose own drone leaves the
+            screen (0 in the study; > 0 makes fleeing worse than losing on time, docs/game.md §1).
+        red_survival_reward: paid to the red team on every step, times the share of red drones still
+            active after it (0 in the study; rewards staying in the game untagged).
         far_distance: value of red's ``achieved_goal`` when no red drone is active (finite, so
             ``VecCheckNan`` stays quiet).
     """
@@ -87,6 +97,8 @@ class DefenceConfig:
     big_reward: float = 10.0
     tag_reward: float = 1.0
     hindsight_reward: float = 1.0
+    exit_penalty: float = 0.0
+    red_survival_reward: float = 0.0
     far_distance: float = 10.0
 
     def __post_init__(self) -> None:
@@ -101,6 +113,10 @@ class DefenceConfig:
         if self.max_cycles < 1:
             raise ValueError(f"max_cycles must be >= 1, got {self.max_cycles}")
         for f in fields(self):
+            if f.type == "bool" and not isinstance(getattr(self, f.name), bool):
+                # "False" is truthy: a string here would silently switch the mode on.
+                value = getattr(self, f.name)
+                raise TypeError(f"{f.name} must be a bool (True or False), got {value!r} ({type(value).__name__})")
             if f.type == "float":
                 value = getattr(self, f.name)
                 if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
@@ -114,7 +130,7 @@ class DefenceConfig:
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         non_negative = ["contact_force", "radar_pos_noise", "radar_vel_noise", "comm_noise", "big_reward",
-                        "tag_reward", "hindsight_reward"]
+                        "tag_reward", "hindsight_reward", "exit_penalty", "red_survival_reward"]
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -127,6 +143,76 @@ class DefenceConfig:
             )
         if self.far_distance <= self.screen_radius:
             raise ValueError(f"far_distance must exceed screen_radius ({self.screen_radius}), got {self.far_distance}")
+        self._check_outcome_rewards()
+        self.spawn_annuli()  # raises when a team cannot spawn apart in its zone
+
+    def _check_outcome_rewards(self) -> None:
+        """A win must pay each team more than a loss, whatever happens on the way (docs/game.md §1)."""
+        # Blue's worst win: on time with no tag (+big). Its best loss: red gets in after n_red - 1 tags.
+        blue_win, blue_loss = self.big_reward, -self.big_reward + (self.n_red - 1) * self.tag_reward
+        if blue_win <= blue_loss:
+            raise ValueError(
+                f"blue's win would pay {blue_win:g} but a loss up to {blue_loss:g} (big_reward={self.big_reward}, "
+                f"tag_reward={self.tag_reward}, n_red={self.n_red}): raise big_reward above "
+                "(n_red - 1) * tag_reward / 2")
+        # Red's worst win: in on step 1 (+big, no survival yet counted). Its best loss: survive every step.
+        red_win = self.big_reward
+        red_loss = -self.big_reward + self.max_cycles * self.red_survival_reward
+        if red_win <= red_loss:
+            raise ValueError(
+                f"red's loss on time would pay up to {red_loss:g} (red_survival_reward={self.red_survival_reward} "
+                f"x max_cycles={self.max_cycles}, minus big_reward) but a win only {red_win:g}: keep "
+                "red_survival_reward * max_cycles < 2 * big_reward")
+
+    def one_step_reach(self, team: str) -> float:
+        """How far a ``team`` drone at rest can move in one step: ``min(√2·max_accel·action_range/mass·dt,
+        max_speed)·dt`` (the MPE integrator; √2 because the force action is a box, strongest at its corners;
+        docs/game.md §1 Spawning)."""
+        accel = (math.sqrt(2.0) * getattr(self, f"{team}_max_accel") * getattr(self, f"{team}_action_range")
+                 / getattr(self, f"{team}_mass"))
+        return min(accel * self.dt, getattr(self, f"{team}_max_speed")) * self.dt
+
+    def spawn_annuli(self) -> dict[str, tuple[float, float, float, int]]:
+        """Where each kind of entity spawns: ``kind -> (r0, r1, size, count)``, uniform by area in
+        ``r0 <= |p| <= r1``, rejection-sampled so that no two entities overlap (docs/game.md §1).
+
+        Blue spawns in the restricted disc, widened just enough when the team is too large to fit apart
+        in it; red in the monitoring annulus, kept one step's reach from the screen edge; landmarks in
+        the intercept annulus.
+
+        Raises:
+            ValueError: a team (or the landmarks) cannot spawn apart in its zone; the message gives the
+                largest count that fits.
+        """
+        cap = SPAWN_DENSITY
+        reach_blue, reach_red = self.one_step_reach("blue"), self.one_step_reach("red")
+
+        def fit(name: str, n: int, size: float, r0: float, r1: float) -> int:
+            # Density of the drones' discs in the ring their discs can occupy (boundary included).
+            if n == 0:
+                return 0
+            ring = (r1 + size) ** 2 - max(r0 - size, 0.0) ** 2
+            most = int(cap * ring / size**2)
+            if r1 <= r0 or n > most:
+                raise ValueError(
+                    f"{n} {name} of size {size:g} cannot spawn apart in {r0:g} <= |p| <= {r1:g}: at most "
+                    f"{max(most, 0) if r1 > r0 else 0} fit (spawn density cap {cap}); use fewer or smaller "
+                    "ones, or wider zones")
+            return most
+
+        blue_r1 = max(self.restricted_radius, self.blue_size * (math.sqrt(self.n_blue / cap) - 1.0))
+        blue_max = min(self.intercept_radius, self.screen_radius - reach_blue)
+        if blue_r1 > blue_max:
+            most = int(cap * (blue_max + self.blue_size) ** 2 / self.blue_size**2)
+            raise ValueError(f"{self.n_blue} blue drones of size {self.blue_size:g} cannot spawn apart inside "
+                             f"|p| <= {blue_max:g}: at most {most} fit (spawn density cap {cap}); use fewer or "
+                             "smaller drones")
+        red_r1 = self.screen_radius - reach_red
+        fit("red drones", self.n_red, self.red_size, self.intercept_radius, red_r1)
+        fit("landmarks", self.n_landmarks, self.landmark_size, self.restricted_radius, self.intercept_radius)
+        return {"blue": (0.0, blue_r1, self.blue_size, self.n_blue),
+                "red": (self.intercept_radius, red_r1, self.red_size, self.n_red),
+                "landmarks": (self.restricted_radius, self.intercept_radius, self.landmark_size, self.n_landmarks)}
 
     @classmethod
     def field_names(cls) -> list[str]:
@@ -140,10 +226,6 @@ class DefenceConfig:
         if unknown:
             raise ValueError(f"unknown defence parameter(s) {unknown}; valid parameters are: {', '.join(valid)}")
         return cls(**kwargs)
-
-    def replace(self, **kwargs: Any) -> DefenceConfig:
-        """A copy with some fields changed (validated like ``from_kwargs``)."""
-        return DefenceConfig.from_kwargs(**{**dataclasses.asdict(self), **kwargs})
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -20,11 +20,11 @@ import torch as th
 from stable_baselines3.common.type_aliases import GymEnv
 from stable_baselines3.common.utils import safe_mean
 
+from ..common.layout import TeamLayout
 from ..common.opponents import TeamDriver, make_driver
 from ..common.persistence import load_state_dicts
 from ..common.save_util import load_zip
 from ..envs.config import DefenceConfig
-from ..common.layout import TeamLayout
 
 NO_LAYOUT = ("{who} needs a VecEnv that says which rows form which team (team_layout): build it with "
              "sb3_marl_gnn.make_defence_vec_env(...), or adapt a SuperSuit env with "

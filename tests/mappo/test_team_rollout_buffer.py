@@ -9,9 +9,9 @@ import torch
 from gymnasium import spaces
 
 from sb3_marl_gnn import make_defence_vec_env
+from sb3_marl_gnn.common.layout import TeamLayout
 from sb3_marl_gnn.common.team_rollout_buffer import TeamRolloutBuffer
 from sb3_marl_gnn.envs.core import ObservationLayout
-from sb3_marl_gnn.common.layout import TeamLayout
 
 from .mappo_utils import small_model
 
