@@ -28,6 +28,10 @@ setup(
         "pyyaml",
         "pygame",
         "pillow",
+        "optuna",
+        "matplotlib",
+        "imageio",
+        "imageio-ffmpeg",
     ],
     extras_require={
         "test": [
@@ -38,7 +42,9 @@ setup(
             "tqdm",
             "rich",
             "tensorboard",
+            "psycopg2-binary",
         ],
     },
+    entry_points={"console_scripts": ["sb3-marl-gnn-zoo=sb3_marl_gnn.zoo.cli:console_main"]},
     license="MIT",
 )

@@ -1,1 +1,9 @@
-"""Reserved for zoo (DESIGN.md layout); not implemented yet."""
+"""The zoo: rl-zoo-style YAML configs, command line, tuning, plots and videos (docs/zoo.md).
+
+``python -m sb3_marl_gnn.zoo train`` trains MADDPG on ``Defence-1v1-v0`` with ``zoo_configs/maddpg.yml``.
+"""
+
+from .literal import parse_literal
+from .registry import ALGOS, available_algos, get_algo_class, make_env, parse_env_id
+
+__all__ = ["ALGOS", "available_algos", "get_algo_class", "make_env", "parse_env_id", "parse_literal"]

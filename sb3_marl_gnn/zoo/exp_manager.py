@@ -1,0 +1,211 @@
+"""``train``: one run of rl-zoo's layout, ``<log-folder>/<algo>/<EnvId>_<N>/`` (docs/zoo.md, "train").
+
+The run folder holds ``<EnvId>.zip`` (the final model), ``best_model.zip``, ``evaluations.npz``,
+``rl_model_<steps>_steps.zip`` checkpoints, ``games.csv`` (one row per finished game), ``curves.png``
+/ ``.svg``, and ``<EnvId>/config.yml``, ``args.yml``, ``command.txt``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import re
+import shlex
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import yaml
+
+from . import hyperparams as hp
+from .callbacks import GameCSVCallback, TeamEvalCallback
+from .evaluation import evaluate_vs_scripted, format_tables
+from .registry import get_algo_class, make_env, parse_env_id
+
+#: Keys fixed by a model file; a continued run (``-i``) does not pass them to ``load``.
+STRUCTURAL_KEYS = ("policy", "policy_kwargs", "learning_teams", "share_parameters")
+
+
+def latest_run_id(folder: pathlib.Path, env_id: str) -> int:
+    """The largest ``N`` of the ``<env_id>_<N>`` folders in ``folder`` (0 when there is none)."""
+    best = 0
+    if folder.is_dir():
+        pattern = re.compile(rf"^{re.escape(env_id)}_(\d+)$")
+        for path in folder.iterdir():
+            match = pattern.match(path.name)
+            if match and path.is_dir():
+                best = max(best, int(match.group(1)))
+    return best
+
+
+def run_folder(log_folder: str | pathlib.Path, algo: str, env_id: str, exp_id: int = 0) -> pathlib.Path:
+    """An existing run's folder; ``exp_id`` 0 means the latest.
+
+    Raises:
+        ValueError: if there is no such run.
+    """
+    base = pathlib.Path(log_folder) / algo
+    if exp_id == 0:
+        exp_id = latest_run_id(base, env_id)
+    path = base / f"{env_id}_{exp_id}"
+    if exp_id == 0 or not path.is_dir():
+        raise ValueError(f"no run {env_id}_{exp_id or '<N>'} of {algo} in {base}; train one first "
+                         f"(python -m sb3_marl_gnn.zoo train --algo {algo} --env {env_id} -f {log_folder})")
+    return path
+
+
+def read_run_config(path: pathlib.Path, env_id: str) -> dict[str, Any]:
+    """The hyperparameters a run was trained with (its ``<EnvId>/config.yml``), or ``{}``."""
+    file = path / env_id / "config.yml"
+    if not file.is_file():
+        return {}
+    with open(file, encoding="utf-8") as f:
+        return yaml.safe_load(f) or {}
+
+
+class ExperimentManager:
+    """Reads the config, builds envs and the model, trains, evaluates and writes the run folder.
+
+    Args:
+        args: the parsed ``train`` (or ``tune``) arguments (see :mod:`sb3_marl_gnn.zoo.cli`).
+    """
+
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.algo = args.algo.lower()
+        self.algo_class = get_algo_class(self.algo)
+        self.env_id = args.env
+        parse_env_id(self.env_id)
+        self.seed = int(args.seed) if args.seed is not None and args.seed >= 0 else int(np.random.randint(2**31 - 1))
+        path = hp.config_path(self.algo, args.conf_file)
+        block = hp.block_for_env(hp.load_config_file(path), self.env_id, where=str(path))
+        block.update(hp.parse_key_values(args.hyperparams, "-params/--hyperparams"))
+        self.config_source = str(path)
+        self.hyperparams = hp.prepare_block(block, self.algo_class, where=str(path))
+        env_kwargs = dict(self.hyperparams.get("env_kwargs") or {})
+        env_kwargs.update(hp.parse_key_values(args.env_kwargs, "--env-kwargs"))
+        self.env_kwargs = env_kwargs
+        self.n_envs = int(self.hyperparams.get("n_envs", 8))
+        self.n_timesteps = int(args.n_timesteps) if args.n_timesteps and args.n_timesteps > 0 \
+            else int(self.hyperparams.get("n_timesteps", 100_000))
+        if self.hyperparams.get("normalize"):
+            raise ValueError("normalize is not supported yet: the scripted opponents and the evaluation read "
+                             "raw observations; remove 'normalize' from the config (docs/zoo.md)")
+        self.save_path: pathlib.Path | None = None
+
+    # ------------------------------------------------------------------ pieces
+    def create_env(self, n_envs: int, seed: int, eval_env: bool = False) -> Any:
+        """The training env (with the ``vec_env_wrapper`` key applied) or an evaluation env."""
+        env = make_env(self.env_id, n_envs, seed=seed, **self.env_kwargs)
+        if not eval_env:
+            env = hp.wrap_vec_env(env, self.hyperparams.get("vec_env_wrapper"), self.args.allow_import)
+        return env
+
+    def algo_kwargs(self) -> dict[str, Any]:
+        return hp.algorithm_kwargs(self.hyperparams)
+
+    def create_model(self, env: Any, extra: dict[str, Any] | None = None) -> Any:
+        """A new model, or the ``-i/--trained-agent`` model loaded onto ``env``."""
+        kwargs = {**self.algo_kwargs(), **(extra or {})}
+        common = dict(seed=self.seed, device=self.args.device, verbose=self.args.verbose,
+                      tensorboard_log=self.args.tensorboard_log)
+        if self.args.trained_agent:
+            path = pathlib.Path(self.args.trained_agent)
+            if not path.is_file():
+                raise ValueError(f"-i/--trained-agent {str(path)!r} is not a file; give the .zip of a run")
+            for key in STRUCTURAL_KEYS:
+                kwargs.pop(key, None)
+            model = self.algo_class.load(path, env=env, **common, **kwargs)
+            buffer = path.parent / "replay_buffer.npz"  # written by --save-replay-buffer
+            if hasattr(model, "load_replay_buffer") and buffer.is_file():
+                model.load_replay_buffer(buffer)
+            return model
+        policy = kwargs.pop("policy", "GnnCriticPolicy")
+        return self.algo_class(policy, env, **common, **kwargs)
+
+    def evaluator(self, n_episodes: int, n_eval_envs: int, seed: int) -> Any:
+        """``model -> {team: metrics}``: each learning team against the scripted opponent."""
+        env = self.create_env(n_eval_envs, seed=seed, eval_env=True)
+        opponent = self.hyperparams.get("opponent", "heuristic")
+
+        def evaluate(model: Any) -> dict[str, dict[str, float]]:
+            env.seed(seed)  # the same games at every evaluation, so curves compare like with like
+            full = evaluate_vs_scripted(model, env, n_episodes, opponent=opponent)
+            return {team: r[team] for team, r in full.items()}
+
+        evaluate.full = lambda model, n: evaluate_vs_scripted(model, env, n, opponent=opponent)  # type: ignore[attr-defined]
+        return evaluate
+
+    def make_run_folder(self) -> pathlib.Path:
+        base = pathlib.Path(self.args.log_folder) / self.algo
+        exp_id = latest_run_id(base, self.env_id) + 1
+        path = base / f"{self.env_id}_{exp_id}"
+        (path / self.env_id).mkdir(parents=True, exist_ok=False)
+        self.save_path = path
+        return path
+
+    def save_config(self, path: pathlib.Path) -> None:
+        """``<EnvId>/config.yml`` (the hyperparameters used), ``args.yml`` and ``command.txt``."""
+        config = {k: hp.to_yaml_data(v) for k, v in self.hyperparams.items()}
+        config["env_kwargs"] = hp.to_yaml_data(self.env_kwargs)
+        config["n_timesteps"] = self.n_timesteps
+        config["n_envs"] = self.n_envs
+        with open(path / self.env_id / "config.yml", "w", encoding="utf-8") as f:
+            yaml.safe_dump(config, f, sort_keys=True)
+        args = {k: hp.to_yaml_data(v) for k, v in sorted(vars(self.args).items()) if k != "func"}
+        args["seed"] = self.seed
+        with open(path / self.env_id / "args.yml", "w", encoding="utf-8") as f:
+            yaml.safe_dump(args, f, sort_keys=True)
+        command = " ".join(shlex.quote(a) for a in [sys.executable, "-m", "sb3_marl_gnn.zoo", *self._argv()])
+        (path / self.env_id / "command.txt").write_text(command + "\n", encoding="utf-8")
+
+    def _argv(self) -> list[str]:
+        return list(getattr(self.args, "argv", None) or sys.argv[1:])
+
+    # ------------------------------------------------------------------ train
+    def train(self) -> dict[str, Any]:
+        """The ``train`` command; returns paths and the before/after evaluations."""
+        args = self.args
+        path = self.make_run_folder()
+        self.save_config(path)
+        env = self.create_env(self.n_envs, self.seed)
+        model = self.create_model(env)
+        evaluate = self.evaluator(args.eval_episodes, args.n_eval_envs, seed=self.seed + 10_000)
+        table_eval = self.evaluator(args.table_episodes, max(args.n_eval_envs, 50), seed=self.seed + 20_000)
+        summary: dict[str, Any] = {"path": path, "algo": self.algo, "env_id": self.env_id}
+        if args.table_episodes > 0:
+            summary["before"] = table_eval.full(model, args.table_episodes)
+            print(format_tables(summary["before"], "before training"), flush=True)
+        callbacks: list[Any] = [GameCSVCallback(path / "games.csv", env_id=self.env_id)]
+        eval_cb = None
+        if args.eval_freq > 0:
+            eval_cb = TeamEvalCallback(evaluate, args.eval_freq, log_path=path, best_model_save_path=path,
+                                       verbose=args.verbose)
+            callbacks.append(eval_cb)
+        if args.save_freq > 0:
+            from stable_baselines3.common.callbacks import CheckpointCallback
+
+            callbacks.append(CheckpointCallback(max(args.save_freq // env.num_envs, 1), str(path), "rl_model",
+                                                save_replay_buffer=args.save_replay_buffer))
+        callbacks += hp.make_callbacks(self.hyperparams.get("callback"), args.allow_import)
+        start = time.perf_counter()
+        model.learn(self.n_timesteps, callback=callbacks, progress_bar=args.progress,
+                    reset_num_timesteps=not args.trained_agent)
+        summary["train_seconds"] = time.perf_counter() - start
+        if eval_cb is not None and (not eval_cb.history or eval_cb.history[-1][0] != model.num_timesteps):
+            eval_cb.run_evaluation()  # the final model is evaluated too, and may be the best one
+        model.save(path / self.env_id)
+        if args.save_replay_buffer and hasattr(model, "save_replay_buffer"):
+            model.save_replay_buffer(path / "replay_buffer")
+        print(f"trained {self.algo_class.__name__} on {self.env_id} for {model.num_timesteps} timesteps in "
+              f"{summary['train_seconds']:.0f} s; run folder {path}", flush=True)
+        if args.table_episodes > 0:
+            summary["after"] = table_eval.full(model, args.table_episodes)
+            print(format_tables(summary["after"], "after training"), flush=True)
+        if not args.no_plot:
+            from .plots import plot_training_curves
+
+            summary["plots"] = plot_training_curves([path], path / "curves", title=f"{self.algo} {self.env_id}")
+        summary["model"] = model
+        return summary

@@ -1,0 +1,217 @@
+"""``plot``: per-team training curves from ``games.csv`` and the study's bar charts from ``evaluations.npz``.
+
+Runs given together form one group (e.g. several seeds): its curve is the mean over runs with a 95 %
+band (1.96 standard errors across runs). Figures are written as PNG and SVG with matplotlib's Agg
+backend (no display needed). See docs/zoo.md, "plot".
+"""
+
+from __future__ import annotations
+
+import csv
+import pathlib
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+CURVE_METRICS = {"win_rate": ("win", "win rate"), "exit_rate": ("exit", "screen exits"),
+                 "return": ("return", "episode return")}
+X_AXES = {"timesteps": "timesteps", "episodes": "games", "time": "time (s)"}
+BAR_METRICS = {"win_rate": "win rate", "exit_rate": "screen exits",
+               "collisions_opponents": "collisions with opponents per drone"}
+TEAM_COLOURS = {"blue": "#285adc", "red": "#d7322d"}
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only: works without a display
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def read_games(path: str | pathlib.Path) -> dict[str, np.ndarray]:
+    """A run's ``games.csv`` as columns (floats; ``outcome`` as strings).
+
+    Raises:
+        ValueError: if the file is missing or has no games.
+    """
+    file = pathlib.Path(path)
+    if file.is_dir():
+        file = file / "games.csv"
+    if not file.is_file():
+        raise ValueError(f"{file} not found: plot reads the games.csv of runs made by the zoo's train")
+    with open(file, encoding="utf-8") as f:
+        rows = list(csv.reader(line for line in f if not line.startswith("#")))
+    if len(rows) < 2:
+        raise ValueError(f"{file} has no finished games yet")
+    header, body = rows[0], rows[1:]
+    out = {}
+    for i, name in enumerate(header):
+        column = [r[i] for r in body]
+        out[name] = np.array(column) if name == "outcome" else np.array(column, dtype=np.float64)
+    return out
+
+
+def _rolling(values: np.ndarray, window: int) -> np.ndarray:
+    """Mean of the last ``window`` values at each index (fewer at the start)."""
+    csum = np.concatenate([[0.0], np.cumsum(values)])
+    idx = np.arange(1, len(values) + 1)
+    lo = np.maximum(idx - window, 0)
+    return (csum[idx] - csum[lo]) / (idx - lo)
+
+
+def _x_values(games: dict[str, np.ndarray], x: str) -> np.ndarray:
+    if x == "timesteps":
+        return games["timesteps"]
+    if x == "episodes":
+        return np.arange(1, len(games["timesteps"]) + 1, dtype=np.float64)
+    if x == "time":
+        return games["t"]
+    raise ValueError(f"x must be one of {list(X_AXES)}, got {x!r}")
+
+
+def _teams(games: dict[str, np.ndarray]) -> list[str]:
+    return [k[: -len("_win")] for k in games if k.endswith("_win")]
+
+
+def mean_band(xs: Sequence[np.ndarray], ys: Sequence[np.ndarray], n_points: int = 200,
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Curves of several runs on a common grid: the mean and the 95 % half-width across runs.
+
+    Shapes:
+        ``xs[i]``, ``ys[i]``: ``(n_i,)`` (``xs[i]`` non-decreasing); returns three ``(n_points,)`` arrays
+        over the x range all runs share (the half-width is 0 for one run).
+    """
+    lo = max(float(x[0]) for x in xs)
+    hi = min(float(x[-1]) for x in xs)
+    grid = np.linspace(lo, hi, n_points) if hi > lo else np.array([lo])
+    curves = np.stack([np.interp(grid, x, y) for x, y in zip(xs, ys)])
+    mean = curves.mean(axis=0)
+    half = 1.96 * curves.std(axis=0, ddof=1) / np.sqrt(len(curves)) if len(curves) > 1 else np.zeros_like(mean)
+    return grid, mean, half
+
+
+def _save(fig: Any, out: pathlib.Path) -> list[pathlib.Path]:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    paths = [out.with_name(out.name + ".png"), out.with_name(out.name + ".svg")]
+    fig.tight_layout()
+    for p in paths:
+        fig.savefig(p, dpi=110, bbox_inches="tight")
+    _pyplot().close(fig)
+    return paths
+
+
+def plot_training_curves(runs: Sequence[str | pathlib.Path] | dict[str, Sequence[str | pathlib.Path]],
+                         out: str | pathlib.Path, x: str = "timesteps", window: int = 100,
+                         metrics: Sequence[str] = ("win_rate", "exit_rate", "return"), title: str = "",
+                         ) -> list[pathlib.Path]:
+    """Per-team training curves (rolling means over ``window`` games), one panel per metric.
+
+    Args:
+        runs: run folders (one group) or ``{label: run folders}`` (one curve per group and team).
+        out: output path without suffix; ``.png`` and ``.svg`` are written.
+        x: ``"timesteps"``, ``"episodes"`` (games) or ``"time"`` (seconds).
+        window: games per rolling mean.
+        metrics: keys of :data:`CURVE_METRICS`.
+        title: figure title.
+
+    Returns:
+        The written files.
+
+    Raises:
+        ValueError: for unknown metrics / x axes or runs without games.
+    """
+    if x not in X_AXES:
+        raise ValueError(f"x must be one of {list(X_AXES)}, got {x!r}")
+    unknown = [m for m in metrics if m not in CURVE_METRICS]
+    if unknown:
+        raise ValueError(f"unknown metrics {unknown}; choose from {list(CURVE_METRICS)}")
+    if isinstance(window, bool) or not isinstance(window, int) or window < 1:
+        raise ValueError(f"window must be a positive int, got {window!r}")
+    groups = dict(runs) if isinstance(runs, dict) else {"": list(runs)}
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(metrics), figsize=(4.2 * len(metrics), 3.4), squeeze=False)
+    styles = ["-", "--", ":", "-."]
+    for g, (label, paths) in enumerate(groups.items()):
+        games = [read_games(p) for p in paths]
+        for team in _teams(games[0]):
+            for ax, metric in zip(axes[0], metrics):
+                column = f"{team}_{CURVE_METRICS[metric][0]}"
+                xs = [_x_values(gm, x) for gm in games]
+                ys = [_rolling(gm[column], window) for gm in games]
+                grid, mean, half = mean_band(xs, ys)
+                name = f"{label} {team}".strip() + (f" ({len(games)} runs)" if len(games) > 1 else "")
+                colour = TEAM_COLOURS.get(team)
+                ax.plot(grid, mean, styles[g % len(styles)], color=colour, label=name)
+                if len(games) > 1:
+                    ax.fill_between(grid, mean - half, mean + half, color=colour, alpha=0.2)
+    for ax, metric in zip(axes[0], metrics):
+        ax.set_xlabel(X_AXES[x])
+        ax.set_ylabel(CURVE_METRICS[metric][1])
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, pathlib.Path(out))
+
+
+def read_final_evaluation(path: str | pathlib.Path) -> dict[str, dict[str, float]]:
+    """The last evaluation of a run's ``evaluations.npz``: ``{team: {metric: value, metric_se: ...}}``.
+
+    Raises:
+        ValueError: if the file is missing or empty.
+    """
+    file = pathlib.Path(path)
+    if file.is_dir():
+        file = file / "evaluations.npz"
+    if not file.is_file():
+        raise ValueError(f"{file} not found: train with --eval-freq > 0 to write evaluations")
+    with np.load(file, allow_pickle=False) as data:
+        if len(data["timesteps"]) == 0:
+            raise ValueError(f"{file} holds no evaluation")
+        return {str(team): {k: float(data[f"{team}_{k}"][-1]) for m in BAR_METRICS for k in (m, f"{m}_se")}
+                for team in data["teams"].tolist()}
+
+
+def plot_bars(runs: dict[str, Sequence[str | pathlib.Path]], out: str | pathlib.Path, title: str = "",
+              ) -> list[pathlib.Path]:
+    """The study's bar charts: win rates, screen exits and collisions per drone, per team and group.
+
+    Each group's bar is the mean of its runs' final evaluations; the error bar is 1.96 standard
+    errors across runs (or, for one run, of its evaluation games).
+
+    Args:
+        runs: ``{label: run folders}`` (e.g. ``{"1v1": [...], "2v2": [...]}``).
+        out: output path without suffix.
+        title: figure title.
+
+    Returns:
+        The written files.
+    """
+    plt = _pyplot()
+    finals = {label: [read_final_evaluation(p) for p in paths] for label, paths in runs.items()}
+    teams = sorted({t for evals in finals.values() for e in evals for t in e})
+    fig, axes = plt.subplots(1, len(BAR_METRICS), figsize=(4.2 * len(BAR_METRICS), 3.4), squeeze=False)
+    labels = list(finals)
+    width = 0.8 / max(len(teams), 1)
+    for ax, (metric, name) in zip(axes[0], BAR_METRICS.items()):
+        for j, team in enumerate(teams):
+            means, errs = [], []
+            for label in labels:
+                values = np.array([e[team][metric] for e in finals[label] if team in e])
+                means.append(values.mean() if len(values) else np.nan)
+                if len(values) > 1:
+                    errs.append(1.96 * values.std(ddof=1) / np.sqrt(len(values)))
+                else:
+                    errs.append(1.96 * finals[label][0][team][f"{metric}_se"] if len(values) else 0.0)
+            pos = np.arange(len(labels)) + (j - (len(teams) - 1) / 2) * width
+            ax.bar(pos, means, width, yerr=errs, capsize=3, color=TEAM_COLOURS.get(team), label=team)
+        ax.set_xticks(np.arange(len(labels)), labels, rotation=15)
+        ax.set_ylabel(name)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return _save(fig, pathlib.Path(out))

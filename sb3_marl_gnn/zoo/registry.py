@@ -1,0 +1,133 @@
+"""Algorithm names and env ids of the zoo (docs/zoo.md, "Algorithms and env ids").
+
+The algorithm classes are resolved lazily, on first use, so that the zoo works while an algorithm is
+still missing from the package: only using that one raises, with a message saying so.
+"""
+
+from __future__ import annotations
+
+import importlib
+import re
+from dataclasses import dataclass
+from typing import Any
+
+from ..envs.config import DefenceConfig
+
+#: ``--algo`` name -> (module, class name); resolved by :func:`get_algo_class`.
+ALGOS: dict[str, tuple[str, str]] = {
+    "maddpg": ("sb3_marl_gnn", "MADDPG"),
+    "maddpgv2": ("sb3_marl_gnn", "MADDPGv2"),
+    "mappo": ("sb3_marl_gnn", "MAPPO"),
+}
+
+ENV_ID_PATTERN = re.compile(r"^Defence-(\d+)v(\d+)-v0$")
+STUDY_ENV_IDS = ("Defence-1v1-v0", "Defence-2v2-v0", "Defence-3v3-v0")
+
+
+def get_algo_class(name: str) -> type:
+    """The algorithm class behind an ``--algo`` name.
+
+    Args:
+        name: ``"maddpg"``, ``"maddpgv2"`` or ``"mappo"`` (case-insensitive).
+
+    Returns:
+        The class, e.g. :class:`sb3_marl_gnn.MADDPG`.
+
+    Raises:
+        ValueError: for an unknown name, or one whose class this installation does not have yet.
+    """
+    if not isinstance(name, str) or name.lower() not in ALGOS:
+        raise ValueError(f"unknown algorithm {name!r}; the zoo knows {', '.join(ALGOS)}")
+    module_name, cls_name = ALGOS[name.lower()]
+    cls = getattr(importlib.import_module(module_name), cls_name, None)
+    if cls is None:
+        raise ValueError(f"algorithm {name!r} is not available in this installation of sb3_marl_gnn "
+                         f"({module_name}.{cls_name} does not exist yet); available: "
+                         f"{', '.join(available_algos())}")
+    return cls
+
+
+def available_algos() -> list[str]:
+    """The ``--algo`` names whose classes exist in this installation."""
+    out = []
+    for name, (module_name, cls_name) in ALGOS.items():
+        if getattr(importlib.import_module(module_name), cls_name, None) is not None:
+            out.append(name)
+    return out
+
+
+def algo_name_of(model_or_class: Any) -> str:
+    """The ``--algo`` name of a model or algorithm class (``MADDPG`` -> ``"maddpg"``)."""
+    cls = model_or_class if isinstance(model_or_class, type) else type(model_or_class)
+    for name, (_, cls_name) in ALGOS.items():
+        if cls.__name__ == cls_name:
+            return name
+    raise ValueError(f"{cls.__name__} is not one of the zoo's algorithms ({', '.join(ALGOS)})")
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """A parsed env id: ``Defence-<n_blue>v<n_red>-v0``."""
+
+    env_id: str
+    n_blue: int
+    n_red: int
+
+
+def parse_env_id(env_id: str) -> EnvSpec:
+    """Parse ``Defence-<N>v<M>-v0`` (N blue drones, M red drones).
+
+    Args:
+        env_id: e.g. ``"Defence-3v3-v0"``.
+
+    Returns:
+        The team sizes.
+
+    Raises:
+        ValueError: for any other id, listing the valid forms.
+    """
+    match = ENV_ID_PATTERN.match(env_id) if isinstance(env_id, str) else None
+    if match is None or int(match.group(1)) < 1 or int(match.group(2)) < 1:
+        raise ValueError(f"unknown env id {env_id!r}; valid ids are {', '.join(STUDY_ENV_IDS)} or, for any "
+                         "team sizes, Defence-<N>v<M>-v0 with N blue and M red drones (N, M >= 1)")
+    return EnvSpec(env_id, int(match.group(1)), int(match.group(2)))
+
+
+def check_env_kwargs(env_kwargs: dict[str, Any]) -> None:
+    """Refuse ``env_kwargs`` that are not game fields (or that set the team sizes, which the id fixes).
+
+    Raises:
+        ValueError: naming the bad keys and listing the valid ones.
+    """
+    valid = [n for n in DefenceConfig.field_names() if n not in ("n_blue", "n_red")] + ["render_mode"]
+    fixed = sorted({"n_blue", "n_red"} & set(env_kwargs))
+    if fixed:
+        raise ValueError(f"env_kwargs {fixed} are fixed by the env id (Defence-<n_blue>v<n_red>-v0); choose "
+                         "another env id instead")
+    unknown = sorted(set(env_kwargs) - set(valid))
+    if unknown:
+        raise ValueError(f"unknown env_kwargs {unknown}; valid game fields are: {', '.join(valid)}")
+
+
+def make_env(env_id: str, n_envs: int, seed: int | None = None, **env_kwargs: Any) -> Any:
+    """The vectorised env of an env id: ``make_defence_vec_env(n_envs, n_blue=N, n_red=M, **env_kwargs)``.
+
+    Args:
+        env_id: ``Defence-<N>v<M>-v0``.
+        n_envs: game copies stepped together (the VecEnv has ``n_envs * (N + M)`` rows).
+        seed: seed of copy 0 (copy ``c`` gets ``seed + c``).
+        env_kwargs: fields of :class:`~sb3_marl_gnn.envs.config.DefenceConfig` and ``render_mode``.
+
+    Returns:
+        A :class:`~sb3_marl_gnn.vec.defence_vec_env.DefenceVecEnv`.
+
+    Raises:
+        ValueError: for an unknown env id or game field.
+    """
+    from .. import make_defence_vec_env
+
+    spec = parse_env_id(env_id)
+    check_env_kwargs(env_kwargs)
+    if isinstance(n_envs, bool) or not isinstance(n_envs, int) or n_envs < 1:
+        raise ValueError(f"n_envs must be a positive int, got {n_envs!r}")
+    return make_defence_vec_env(n_envs=n_envs, n_blue=spec.n_blue, n_red=spec.n_red, seed=seed, **env_kwargs)

@@ -1,0 +1,133 @@
+"""Config files, key checking, schedules, import allow-list, env ids and the algorithm registry."""
+
+from __future__ import annotations
+
+import pathlib
+
+import pytest
+import yaml
+from conftest import algo_class_or_skip
+from stable_baselines3.common.utils import LinearSchedule
+
+from sb3_marl_gnn import MADDPG
+from sb3_marl_gnn.zoo import hyperparams as hp
+from sb3_marl_gnn.zoo.registry import ALGOS, get_algo_class, make_env, parse_env_id
+
+CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs"
+CLASS_OF = {"maddpg": "MADDPG", "maddpgv2": "MADDPGv2", "mappo": "MAPPO"}
+
+
+def test_every_algorithm_ships_a_config():
+    assert sorted(p.stem for p in CONFIGS.glob("*.yml")) == sorted(ALGOS)
+
+
+@pytest.mark.parametrize("algo", sorted(ALGOS))
+def test_config_keys_are_constructor_names(algo):
+    """Every key of every block is an argument of the algorithm's constructor or a zoo key."""
+    cls = algo_class_or_skip(CLASS_OF[algo])
+    data = hp.load_config_file(CONFIGS / f"{algo}.yml")
+    assert {"Defence-1v1-v0", "Defence-2v2-v0", "Defence-3v3-v0"} <= set(data)
+    names = set(hp.constructor_keys(cls)) | set(hp.ZOO_KEYS)
+    for env_id, block in data.items():
+        assert set(block) <= names, (env_id, set(block) - names)
+        hp.prepare_block(block, cls, where=env_id)  # values convert without error
+
+
+def test_study_values_in_maddpg_config():
+    block = hp.block_for_env(hp.load_config_file(CONFIGS / "maddpg.yml"), "Defence-3v3-v0")
+    assert (block["learning_rate"], block["tau"], block["gamma"], block["batch_size"], block["buffer_size"]) == (
+        5e-4, 0.01, 0.99, 128, 10_000)
+    assert block["learning_teams"] == ["blue", "red"]
+
+
+def test_block_merges_default_and_refuses_missing():
+    data = {"default": {"gamma": 0.9, "tau": 0.1}, "Defence-1v1-v0": {"tau": 0.5}}
+    assert hp.block_for_env(data, "Defence-1v1-v0") == {"gamma": 0.9, "tau": 0.5}
+    assert hp.block_for_env(data, "Defence-4v2-v0") == {"gamma": 0.9, "tau": 0.1}
+    with pytest.raises(ValueError, match="no block"):
+        hp.block_for_env({"Defence-1v1-v0": {}}, "Defence-2v2-v0")
+
+
+def test_typo_names_closest_key_and_cli_only_keys_refused():
+    with pytest.raises(ValueError, match="did you mean 'learning_rate'"):
+        hp.check_keys({"learnig_rate": 1e-3}, MADDPG)
+    with pytest.raises(ValueError, match="did you mean 'n_timesteps'"):
+        hp.check_keys({"n_timestep": 10}, MADDPG)
+    with pytest.raises(ValueError, match="--seed"):
+        hp.check_keys({"seed": 3}, MADDPG)
+
+
+def test_lin_schedule_and_integer_counts():
+    block = hp.prepare_block({"learning_rate": "lin_1e-3", "n_timesteps": 1e4, "n_envs": 4}, MADDPG)
+    lr = block["learning_rate"]
+    assert isinstance(lr, LinearSchedule)
+    assert lr(1.0) == pytest.approx(1e-3) and lr(0.5) == pytest.approx(5e-4) and lr(0.0) == pytest.approx(0.0)
+    assert block["n_timesteps"] == 10_000 and isinstance(block["n_timesteps"], int)
+    assert hp.to_yaml_data(lr) == "lin_0.001"
+    with pytest.raises(ValueError, match="lin_"):
+        hp.to_schedule("lin_fast")
+    with pytest.raises(ValueError, match="n_envs"):
+        hp.prepare_block({"n_envs": 0}, MADDPG)
+
+
+def test_policy_kwargs_string_goes_through_the_safe_parser(tmp_path):
+    block = hp.prepare_block({"policy_kwargs": "dict(net_arch=[8, 8])"}, MADDPG)
+    assert block["policy_kwargs"] == {"net_arch": [8, 8]}
+    sentinel = tmp_path / "s"
+    with pytest.raises(ValueError):
+        hp.prepare_block({"policy_kwargs": f"__import__('os').system('touch {sentinel}')"}, MADDPG)
+    assert not sentinel.exists()
+
+
+def test_cli_key_values():
+    parsed = hp.parse_key_values(["learning_rate:1e-3", "opponent:heuristic", "learning_teams:['blue']",
+                                  "opponent_path:logs/x.zip", "policy_kwargs:dict(net_arch=[4])"], "-params")
+    assert parsed == {"learning_rate": 1e-3, "opponent": "heuristic", "learning_teams": ["blue"],
+                      "opponent_path": "logs/x.zip", "policy_kwargs": {"net_arch": [4]}}
+    with pytest.raises(ValueError, match="key:value"):
+        hp.parse_key_values(["gamma=0.9"], "-params")
+    with pytest.raises(ValueError):
+        hp.parse_key_values(["x:__import__('os').getcwd()"], "-params")
+
+
+def test_import_paths_are_allow_listed():
+    from stable_baselines3.common.callbacks import StopTrainingOnMaxEpisodes
+
+    cbs = hp.make_callbacks([{"stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes": {"max_episodes": 3}}])
+    assert isinstance(cbs[0], StopTrainingOnMaxEpisodes) and cbs[0].max_episodes == 3
+    with pytest.raises(ValueError, match="--allow-import"):
+        hp.import_object("os.system")
+    assert hp.import_object("os.path.join", allow_import=True) is pathlib.os.path.join
+    with pytest.raises(ValueError, match="cannot import"):
+        hp.import_object("sb3_marl_gnn.no_such_module.Thing")
+
+
+def test_env_ids_and_game_fields():
+    assert (parse_env_id("Defence-5v2-v0").n_blue, parse_env_id("Defence-5v2-v0").n_red) == (5, 2)
+    for bad in ("Defence-3v3-v1", "defence-1v1-v0", "Defence-0v1-v0", "CartPole-v1"):
+        with pytest.raises(ValueError, match="Defence-<N>v<M>-v0"):
+            parse_env_id(bad)
+    env = make_env("Defence-2v1-v0", n_envs=3, seed=0, max_cycles=10, n_landmarks=2)
+    assert env.num_envs == 9 and env.config.max_cycles == 10 and env.config.n_landmarks == 2
+    with pytest.raises(ValueError, match="max_cycles"):  # the message lists the valid fields
+        make_env("Defence-1v1-v0", n_envs=1, max_cycle=10)
+    with pytest.raises(ValueError, match="fixed by the env id"):
+        make_env("Defence-1v1-v0", n_envs=1, n_blue=2)
+
+
+def test_registry_resolves_and_explains_missing(monkeypatch):
+    assert get_algo_class("MADDPG") is MADDPG
+    with pytest.raises(ValueError, match="knows maddpg, maddpgv2, mappo"):
+        get_algo_class("ppo")
+    import sb3_marl_gnn
+
+    monkeypatch.delattr(sb3_marl_gnn, "MAPPO", raising=False)
+    with pytest.raises(ValueError, match="not available in this installation"):
+        get_algo_class("mappo")
+
+
+def test_shipped_yaml_is_safe_yaml():
+    for path in CONFIGS.glob("*.yml"):
+        text = path.read_text()
+        assert "!!python" not in text
+        assert isinstance(yaml.safe_load(text), dict)

@@ -1,0 +1,42 @@
+# MADDPG hyperparameters, rl-baselines3-zoo's format: env id (or default) -> constructor arguments plus
+# the zoo's keys (n_envs, n_timesteps, env_kwargs, normalize, callback, vec_env_wrapper). Read with
+# yaml.safe_load; every key is checked against MADDPG's constructor. Values are the study's (SPEC §3:
+# lr 5e-4, tau 0.01, gamma 0.99, batch 128, replay 10,000 team transitions, grad-norm clip 1,
+# exploration std 1 decaying by 2e-4 per episode). Timesteps are drone steps (one VecEnv row step).
+default: &default
+  policy: GnnCriticPolicy
+  n_envs: 16
+  learning_rate: 5.0e-4
+  buffer_size: 10000
+  learning_starts: 1000
+  batch_size: 128
+  tau: 0.01
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: 1
+  max_grad_norm: 1.0
+  exploration_std: 1.0
+  exploration_decay: 2.0e-4
+  share_parameters: true
+
+# The zoo's main job (python -m sb3_marl_gnn.zoo train): blue learns against the scripted red.
+# MEASURED: see docs/zoo.md ("What the shipped configs reach").
+Defence-1v1-v0:
+  <<: *default
+  n_timesteps: 80000
+  learning_teams: [blue]
+  opponent: heuristic
+
+# The study's set-up: both teams learn (10,000 training episodes). Not measured yet.
+Defence-2v2-v0:
+  <<: *default
+  n_envs: 8
+  n_timesteps: 600000
+  learning_teams: [blue, red]
+
+# The study's set-up: both teams learn (10,000 training episodes). Not measured yet.
+Defence-3v3-v0:
+  <<: *default
+  n_envs: 8
+  n_timesteps: 1800000
+  learning_teams: [blue, red]
