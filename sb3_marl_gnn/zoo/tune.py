@@ -84,11 +84,35 @@ def default_storage(log_folder: str | pathlib.Path, algo: str, env_id: str) -> s
     return f"sqlite:///{folder / f'{env_id}_optuna.db'}"
 
 
+def storage_url(url: str) -> str:
+    """``postgresql://...`` with the installed driver: SQLAlchemy 2.1 maps the bare scheme to psycopg 3,
+    so the URL names ``psycopg2`` (``postgresql+psycopg2://``) when only ``psycopg2-binary`` is installed."""
+    if url.startswith(("postgresql://", "postgres://")):
+        import importlib.util
+
+        if importlib.util.find_spec("psycopg") is None and importlib.util.find_spec("psycopg2") is not None:
+            return "postgresql+psycopg2://" + url.split("://", 1)[1]
+    return url
+
+
 def _finished(study: Any) -> int:
     import optuna
 
     states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.RUNNING)
     return len(study.get_trials(deepcopy=False, states=states))
+
+
+def _create_or_join(optuna: Any, attempts: int = 5, **kwargs: Any) -> Any:
+    """``optuna.create_study(load_if_exists=True)``, retried: processes that start together on a new
+    database race to create its tables and the study, and the loser sees an integrity error."""
+    import sqlalchemy.exc
+
+    for attempt in range(attempts - 1):
+        try:
+            return optuna.create_study(**kwargs)
+        except (optuna.exceptions.DuplicatedStudyError, sqlalchemy.exc.SQLAlchemyError):
+            time.sleep(0.5 + attempt)
+    return optuna.create_study(**kwargs)
 
 
 def tune(args: argparse.Namespace) -> dict[str, Any]:
@@ -102,11 +126,12 @@ def tune(args: argparse.Namespace) -> dict[str, Any]:
     manager = ExperimentManager(args)
     if manager.algo not in SAMPLERS:
         raise ValueError(f"no search space for {manager.algo!r}; known: {sorted(SAMPLERS)}")
-    storage = args.storage or default_storage(args.log_folder, manager.algo, manager.env_id)
+    storage = storage_url(args.storage) if args.storage else default_storage(args.log_folder, manager.algo,
+                                                                              manager.env_id)
     study_name = args.study_name or f"{manager.algo}_{manager.env_id}"
     n_evaluations = max(int(args.n_evaluations), 1)
-    study = optuna.create_study(
-        study_name=study_name, storage=storage, load_if_exists=True, direction="maximize",
+    study = _create_or_join(
+        optuna, study_name=study_name, storage=storage, load_if_exists=True, direction="maximize",
         sampler=_sampler(args.sampler, args.n_startup_trials, manager.seed),
         pruner=_pruner(args.pruner, args.n_startup_trials, n_evaluations))
     valid = set(hp.constructor_keys(manager.algo_class))
@@ -148,6 +173,7 @@ def tune(args: argparse.Namespace) -> dict[str, Any]:
     if n_trials > 0:
         study.optimize(objective, n_trials=n_trials, n_jobs=args.n_jobs, callbacks=[stop_at_limit],
                        catch=(_OverLimit,), gc_after_trial=True)
+    print(f"trials run by this process: {sorted(ran)}", flush=True)
     out = {"study": study, "trials": ran, "storage": storage, "best_yaml": None}
     complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     if complete:
