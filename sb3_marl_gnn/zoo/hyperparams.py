@@ -34,12 +34,18 @@ _BARE_WORD = re.compile(r"^[\w./:\-]+$")
 
 
 def config_path(algo: str, conf_file: str | pathlib.Path | None = None) -> pathlib.Path:
-    """The YAML file to read: ``conf_file`` if given, else ``zoo_configs/<algo>.yml``.
+    """The YAML file to read: ``conf_file`` if given, else ``zoo_configs/<algo>.yml`` of the repository (or,
+    for a non-editable install, of the working directory).
 
     Raises:
         ValueError: if the file does not exist.
     """
-    path = pathlib.Path(conf_file) if conf_file is not None else DEFAULT_CONFIG_DIR / f"{algo}.yml"
+    if conf_file is not None:
+        path = pathlib.Path(conf_file)
+    else:
+        path = DEFAULT_CONFIG_DIR / f"{algo}.yml"
+        if not path.is_file():
+            path = pathlib.Path.cwd() / "zoo_configs" / f"{algo}.yml"
     if not path.is_file():
         raise ValueError(f"hyperparameter file {str(path)!r} not found; pass -conf/--conf-file PATH")
     return path
@@ -221,6 +227,8 @@ def prepare_block(block: dict[str, Any], algo_class: type, where: str = "config"
     for key, value in list(out.items()):
         if key not in ZOO_KEYS:
             out[key] = to_schedule(value)
+    if isinstance(out.get("train_freq"), list):  # YAML has no tuples; SB3 wants (n, "step")
+        out["train_freq"] = tuple(out["train_freq"])
     for key in ("n_envs", "n_timesteps"):
         if key in out:
             value = out[key]

@@ -63,6 +63,7 @@ def test_lin_schedule_and_integer_counts():
     assert isinstance(lr, LinearSchedule)
     assert lr(1.0) == pytest.approx(1e-3) and lr(0.5) == pytest.approx(5e-4) and lr(0.0) == pytest.approx(0.0)
     assert block["n_timesteps"] == 10_000 and isinstance(block["n_timesteps"], int)
+    assert hp.prepare_block({"train_freq": [2, "step"]}, MADDPG)["train_freq"] == (2, "step")
     assert hp.to_yaml_data(lr) == "lin_0.001"
     with pytest.raises(ValueError, match="lin_"):
         hp.to_schedule("lin_fast")
