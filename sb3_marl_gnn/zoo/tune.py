@@ -25,8 +25,8 @@ class _OverLimit(Exception):
     """A trial numbered past ``--max-total-trials`` (started by a race between processes)."""
 
 
-def sample_maddpg(trial: Any) -> dict[str, Any]:
-    """MADDPG / MADDPGv2 search space."""
+def sample_maddpg(trial: Any, n_envs: int) -> dict[str, Any]:
+    """MADDPG / MADDPGv2 search space (``batch_size`` in team transitions)."""
     return {
         "learning_rate": trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True),
         "batch_size": trial.suggest_categorical("batch_size", [64, 128, 256]),
@@ -38,12 +38,15 @@ def sample_maddpg(trial: Any) -> dict[str, Any]:
     }
 
 
-def sample_mappo(trial: Any) -> dict[str, Any]:
-    """MAPPO search space (PPO's usual ranges)."""
+def sample_mappo(trial: Any, n_envs: int) -> dict[str, Any]:
+    """MAPPO search space (PPO's usual ranges). ``batch_size`` counts (step, copy) pairs, so it is
+    sampled as a number of minibatches per rollout of ``n_steps * n_envs`` pairs."""
+    n_steps = trial.suggest_categorical("n_steps", [32, 64, 128, 256])
+    n_minibatches = trial.suggest_categorical("n_minibatches", [1, 2, 4])
     return {
         "learning_rate": trial.suggest_float("learning_rate", 1e-5, 1e-3, log=True),
-        "n_steps": trial.suggest_categorical("n_steps", [32, 64, 128, 256]),
-        "batch_size": trial.suggest_categorical("batch_size", [256, 512, 1024, 2048]),
+        "n_steps": n_steps,
+        "batch_size": max(n_steps * n_envs // n_minibatches, 2),
         "n_epochs": trial.suggest_categorical("n_epochs", [5, 10, 15]),
         "gamma": trial.suggest_categorical("gamma", [0.95, 0.98, 0.99]),
         "gae_lambda": trial.suggest_categorical("gae_lambda", [0.9, 0.95, 0.99]),
@@ -142,7 +145,8 @@ def tune(args: argparse.Namespace) -> dict[str, Any]:
         if max_total is not None and trial.number >= max_total:
             trial.set_user_attr("over_limit", True)
             raise _OverLimit(f"trial {trial.number} is past --max-total-trials {max_total}")
-        sampled = {k: v for k, v in SAMPLERS[manager.algo](trial).items() if k in valid}
+        sampled = {k: v for k, v in SAMPLERS[manager.algo](trial, manager.n_envs).items() if k in valid}
+        trial.set_user_attr("hyperparams", {k: hp.to_yaml_data(v) for k, v in sampled.items()})
         ran.append(trial.number)
         env = manager.create_env(manager.n_envs, manager.seed + trial.number)
         model = manager.create_model(env, extra=sampled)
@@ -179,7 +183,7 @@ def tune(args: argparse.Namespace) -> dict[str, Any]:
     if complete:
         best = study.best_trial
         block = {k: hp.to_yaml_data(v) for k, v in manager.hyperparams.items()}
-        block.update(best.params)
+        block.update(best.user_attrs.get("hyperparams", best.params))  # the constructor's values
         folder = pathlib.Path(args.log_folder) / manager.algo
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"best_{manager.env_id}.yml"

@@ -16,7 +16,7 @@ CASES = [(algo, cls, env_id) for algo, cls in (("maddpg", "MADDPG"), ("maddpgv2"
          for env_id in ("Defence-1v1-v0", "Defence-2v2-v0", "Defence-3v3-v0")]
 #: Only what makes a few hundred timesteps include gradient steps; the networks are the config's.
 FAST = {"maddpg": {"learning_starts": 48, "batch_size": 32}, "maddpgv2": {"learning_starts": 48, "batch_size": 32},
-        "mappo": {"n_steps": 16, "batch_size": 64}}
+        "mappo": {"n_steps": 16, "batch_size": 16}}
 
 
 @pytest.mark.parametrize("algo, cls_name, env_id", CASES)
