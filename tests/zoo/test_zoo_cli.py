@@ -156,3 +156,13 @@ def test_tune_two_trials_on_sqlite(tmp_path):
     best = yaml.safe_load(out["best_yaml"].read_text())[ENV]
     assert best["learning_rate"] == study.best_trial.params["learning_rate"]
     hp.prepare_block(best, MADDPG)  # the best block is a valid config block
+
+
+def test_console_script_prints_errors_and_exits_2(monkeypatch, capsys):
+    from sb3_marl_gnn.zoo.cli import console_main
+
+    monkeypatch.setattr("sys.argv", ["sb3-marl-gnn-zoo", "train", "--env", "Defence-1v1"])
+    with pytest.raises(SystemExit) as exit_info:
+        console_main()
+    assert exit_info.value.code == 2
+    assert "unknown env id 'Defence-1v1'" in capsys.readouterr().err
