@@ -96,17 +96,38 @@ class ExperimentManager:
 
     # ------------------------------------------------------------------ pieces
     def create_env(self, n_envs: int, seed: int, eval_env: bool = False) -> Any:
-        """The training env (with the ``vec_env_wrapper`` key applied) or an evaluation env."""
+        """The training env (with the ``vec_env_wrapper`` key applied) or an evaluation env.
+
+        Args:
+            n_envs: game copies.
+            seed: seed of copy 0.
+            eval_env: skip the wrappers (evaluation plays the raw game).
+
+        Returns:
+            The VecEnv.
+        """
         env = make_env(self.env_id, n_envs, seed=seed, **self.env_kwargs)
         if not eval_env:
             env = hp.wrap_vec_env(env, self.hyperparams.get("vec_env_wrapper"), self.args.allow_import)
         return env
 
     def algo_kwargs(self) -> dict[str, Any]:
+        """The constructor arguments of the config block (with ``policy``)."""
         return hp.algorithm_kwargs(self.hyperparams)
 
     def create_model(self, env: Any, extra: dict[str, Any] | None = None) -> Any:
-        """A new model, or the ``-i/--trained-agent`` model loaded onto ``env``."""
+        """A new model, or the ``-i/--trained-agent`` model loaded onto ``env``.
+
+        Args:
+            env: the training VecEnv.
+            extra: constructor arguments overriding the block's (a tuning trial's samples).
+
+        Returns:
+            The model.
+
+        Raises:
+            ValueError: if ``-i`` names no file, or the algorithm refuses an argument.
+        """
         kwargs = {**self.algo_kwargs(), **(extra or {})}
         common = dict(seed=self.seed, device=self.args.device, verbose=self.args.verbose,
                       tensorboard_log=self.args.tensorboard_log)
@@ -125,7 +146,17 @@ class ExperimentManager:
         return self.algo_class(policy, env, **common, **kwargs)
 
     def evaluator(self, n_episodes: int, n_eval_envs: int, seed: int) -> Any:
-        """``model -> {team: metrics}``: each learning team against the scripted opponent."""
+        """``model -> {team: that team's metrics}``: each learning team against the scripted opponent, on
+        the same games at every call; ``.full(model, n)`` gives the whole tables.
+
+        Args:
+            n_episodes: games per learning team.
+            n_eval_envs: copies of the evaluation env.
+            seed: seed of the evaluation games.
+
+        Returns:
+            The evaluation function.
+        """
         env = self.create_env(n_eval_envs, seed=seed, eval_env=True)
         opponent = self.hyperparams.get("opponent", "heuristic")
 
@@ -138,6 +169,7 @@ class ExperimentManager:
         return evaluate
 
     def make_run_folder(self) -> pathlib.Path:
+        """Create ``<log-folder>/<algo>/<EnvId>_<N+1>/<EnvId>/`` and return the run folder."""
         base = pathlib.Path(self.args.log_folder) / self.algo
         exp_id = latest_run_id(base, self.env_id) + 1
         path = base / f"{self.env_id}_{exp_id}"
