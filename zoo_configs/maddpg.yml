@@ -22,7 +22,8 @@ default: &default
 # The zoo's main job (python -m sb3_marl_gnn.zoo train): blue learns against the scripted red.
 # Measured (seed 0, 1,000 evaluation games each, deterministic actions): blue's win rate against the
 # scripted red 0.133 +- 0.011 before training -> 0.768 +- 0.013 after 80,000 timesteps (red wins the rest,
-# no screen exits); 89 s of CPU time, one torch thread (6.9 min wall on a 2-core machine shared by ~7 jobs).
+# no screen exits); reproduced exactly by a second run: 2.0 min wall, 75 s of CPU time, one torch thread,
+# on a 2-core machine shared with other jobs (load average ~4).
 #   OMP_NUM_THREADS=1 python -m sb3_marl_gnn.zoo train --algo maddpg --env Defence-1v1-v0 -f logs
 # Evaluations during that run (100 games each): 0.47, 0.60, 0.84, 0.71 at 20k, 40k, 60k, 80k timesteps.
 Defence-1v1-v0:
