@@ -146,12 +146,14 @@ def test_errors_are_value_errors(tmp_path):
 def test_tune_two_trials_on_sqlite(tmp_path):
     import optuna
 
-    out = main(["tune", "--algo", "maddpg", "--env", ENV, "-f", str(tmp_path), "-n", "256", "--n-trials", "2",
+    # train -optimize is rl-zoo's spelling of tune; --max-total-trials 2 stops the third of --n-trials 3.
+    out = main(["train", "-optimize", "--algo", "maddpg", "--env", ENV, "-f", str(tmp_path), "-n", "256",
+                "--n-trials", "3", "--max-total-trials", "2",
                 "--n-evaluations", "2", "--sampler", "random", "--pruner", "none", *FAST_TRAIN,
                 "-params", *SMALL_PARAMS, "n_envs:4"])
     assert out["storage"].startswith("sqlite:///") and (tmp_path / "maddpg" / f"{ENV}_optuna.db").is_file()
     study = optuna.load_study(study_name=f"maddpg_{ENV}", storage=out["storage"])
-    assert [t.state for t in study.trials] == [optuna.trial.TrialState.COMPLETE] * 2
+    assert [t.state for t in study.trials] == [optuna.trial.TrialState.COMPLETE] * 2 and out["trials"] == [0, 1]
     assert all(0.0 <= t.value <= 1.0 and len(t.intermediate_values) == 2 for t in study.trials)
     best = yaml.safe_load(out["best_yaml"].read_text())[ENV]
     assert best["learning_rate"] == study.best_trial.params["learning_rate"]
