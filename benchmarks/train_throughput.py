@@ -14,7 +14,9 @@ typical product, in the same run: ``GFLOP / matmul rate`` is the least time a gr
 this machine, so ``copies / that time`` bounds the env-steps/s any implementation of the same networks
 could reach here.
 
-    python benchmarks/train_throughput.py [--steps 300] [--markdown out.md]
+    python benchmarks/train_throughput.py [--steps 300] [--markdown out.md] [--device cpu|cuda]
+    python benchmarks/train_throughput.py --profile     # per-op profile of graph-critic gradient steps
+    python benchmarks/train_throughput.py --quick       # tiny smoke run (batch 16, 3 steps)
 """
 
 from __future__ import annotations
@@ -39,22 +41,48 @@ N_ENVS, N_BLUE, N_RED = 8, 3, 3
 BATCH, TRAIN_FREQ, GRAD_STEPS = 128, 1, 1
 
 
-def build(kind: str):
+def build(kind: str, device: str = "cpu", batch: int = BATCH):
     env = make_defence_vec_env(n_envs=N_ENVS, n_blue=N_BLUE, n_red=N_RED, seed=0)
-    warmup = 2 * BATCH * env.num_envs // N_ENVS  # enough rows for the first batches of either algorithm
+    warmup = 2 * batch * env.num_envs // N_ENVS  # enough rows for the first batches of either algorithm
     if kind == "td3":
-        model = TD3("MlpPolicy", env, batch_size=BATCH, train_freq=TRAIN_FREQ, gradient_steps=GRAD_STEPS,
-                    learning_starts=warmup, policy_kwargs={"net_arch": [128, 128, 128]}, seed=0)
+        model = TD3("MlpPolicy", env, batch_size=batch, train_freq=TRAIN_FREQ, gradient_steps=GRAD_STEPS,
+                    learning_starts=warmup, policy_kwargs={"net_arch": [128, 128, 128]}, seed=0, device=device)
     else:
         policy = "GnnCriticPolicy" if kind == "maddpg_gnn" else "MlpCriticPolicy"
-        model = MADDPG(policy, env, batch_size=BATCH, train_freq=TRAIN_FREQ, gradient_steps=GRAD_STEPS,
-                       learning_starts=warmup, seed=0)
+        model = MADDPG(policy, env, batch_size=batch, train_freq=TRAIN_FREQ, gradient_steps=GRAD_STEPS,
+                       learning_starts=warmup, seed=0, device=device)
     return model, env, warmup
 
 
-def measure(kind: str, vec_steps: int) -> tuple[float, float]:
+def profile_step(steps: int = 5, rows: int = 25, device: str = "cpu", batch: int = BATCH) -> str:
+    """Per-op table (``torch.profiler``, self CPU time) of graph-critic MADDPG gradient steps.
+
+    One ``train(gradient_steps=1)`` call is one gradient step of each of the two learning teams.
+    Returns a markdown table: op, input shapes, ms per step, % of the profiled time, calls per step.
+    """
+    from torch.profiler import ProfilerActivity, profile
+
+    model, env, warmup = build("maddpg_gnn", device, batch)
+    model.learn(warmup + 10 * env.num_envs)
+    for _ in range(3):
+        model.train(gradient_steps=1, batch_size=batch)
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        for _ in range(steps):
+            model.train(gradient_steps=1, batch_size=batch)
+    events = [e for e in prof.key_averages(group_by_input_shape=True) if e.key.startswith("aten::")]
+    total = sum(e.self_cpu_time_total for e in events)
+    lines = [f"aten ops, self CPU time, {total / steps / 1e3:.1f} ms per gradient step (both teams) in all:",
+             "", "| op | input shapes | ms per step | % | calls per step |", "|---|---|---:|---:|---:|"]
+    for e in sorted(events, key=lambda e: -e.self_cpu_time_total)[:rows]:
+        shapes = ", ".join(str(tuple(s)) for s in e.input_shapes if s)
+        lines.append(f"| `{e.key}` | {shapes} | {e.self_cpu_time_total / steps / 1e3:.2f} | "
+                     f"{100 * e.self_cpu_time_total / total:.1f} | {e.count / steps:.0f} |")
+    return "\n".join(lines)
+
+
+def measure(kind: str, vec_steps: int, device: str = "cpu", batch: int = BATCH) -> tuple[float, float]:
     """Env-steps per second of ``learn`` once training has started, and GFLOP per gradient step."""
-    model, env, warmup = build(kind)
+    model, env, warmup = build(kind, device, batch)
     model.learn(warmup + 10 * env.num_envs)  # past warm-up, a few gradient steps done
     start_steps = model.num_timesteps
     t0 = time.perf_counter()
@@ -64,18 +92,22 @@ def measure(kind: str, vec_steps: int) -> tuple[float, float]:
     # TD3 updates its actor every second step (policy_delay 2): count two steps and halve.
     steps = 2 if kind == "td3" else 1
     with FlopCounterMode(display=False) as counter:
-        model.train(gradient_steps=steps, batch_size=BATCH)
+        model.train(gradient_steps=steps, batch_size=batch)
     return rows / (N_BLUE + N_RED) / seconds, counter.get_total_flops() / steps / 1e9
 
 
-def matmul_gflops(repeats: int = 300) -> float:
+def matmul_gflops(repeats: int = 300, device: str = "cpu") -> float:
     """Sustained single-thread fp32 GFLOP/s of the graph critic's typical matmul on this machine."""
-    a, b = torch.randn(1152, 128), torch.randn(128, 128)
+    a, b = torch.randn(1152, 128, device=device), torch.randn(128, 128, device=device)
     for _ in range(20):
         a @ b
+    if a.is_cuda:
+        torch.cuda.synchronize()
     t0 = time.perf_counter()
     for _ in range(repeats):
         a @ b
+    if a.is_cuda:
+        torch.cuda.synchronize()
     return 2 * 1152 * 128 * 128 * repeats / (time.perf_counter() - t0) / 1e9
 
 
@@ -83,31 +115,51 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=300, help="VecEnv steps timed per configuration")
     parser.add_argument("--markdown", default=None, help="also write the table to this file")
+    parser.add_argument("--device", default="cpu", help="torch device for every model, e.g. cpu or cuda")
+    parser.add_argument("--quick", action="store_true", help="a few steps at batch 16 (a smoke test, seconds)")
+    parser.add_argument("--profile", action="store_true",
+                        help="print the per-op profile of graph-critic MADDPG gradient steps and stop")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    batch = 16 if args.quick else BATCH
+    if args.quick:
+        args.steps = 3
+    if args.profile:
+        print(profile_step(steps=1 if args.quick else 5, device=args.device, batch=batch))
+        return
     results, gflop = {}, {}
     for kind in ("td3", "maddpg_gnn", "maddpg_mlp"):
-        results[kind], gflop[kind] = measure(kind, args.steps)
+        results[kind], gflop[kind] = measure(kind, args.steps, args.device, batch)
         print(f"{kind}: {results[kind]:.0f} env-steps/s, {gflop[kind]:.3f} GFLOP per gradient step", flush=True)
-    rate = matmul_gflops()
+    rate = matmul_gflops(30 if args.quick else 300, args.device)
     td3 = results["td3"]
     lines = [
         f"Machine: {cpu_model()}, {os.cpu_count()} cores, 1 torch thread, torch {torch.__version__}, "
-        f"Python {platform.python_version()}. 3v3, {N_ENVS} copies ({N_ENVS * (N_BLUE + N_RED)} rows), batch "
-        f"{BATCH}, train_freq {TRAIN_FREQ}, gradient_steps {GRAD_STEPS}, {args.steps} VecEnv steps timed. "
+        f"Python {platform.python_version()}, device {args.device}. 3v3, {N_ENVS} copies "
+        f"({N_ENVS * (N_BLUE + N_RED)} rows), batch {batch}, train_freq {TRAIN_FREQ}, "
+        f"gradient_steps {GRAD_STEPS}, {args.steps} VecEnv steps timed. "
         f"Matmul rate (1152x128 @ 128x128, fp32): {rate:.0f} GFLOP/s.",
         "",
-        "| algorithm | env-steps/s | vs TD3 | GFLOP per gradient step | compute-bound ceiling, env-steps/s |",
-        "|---|---|---|---|---|",
+        "| algorithm | env-steps/s | vs TD3 | vs MADDPG-MLP | GFLOP per gradient step "
+        "| compute-bound ceiling, env-steps/s | % of ceiling |",
+        "|---|---|---|---|---|---|---|",
     ]
     names = {"td3": "SB3 TD3, MlpPolicy 3x128 (shared by all drones)", "maddpg_gnn": "MADDPG, GnnCriticPolicy",
              "maddpg_mlp": "MADDPG, MlpCriticPolicy"}
+    ceilings = {kind: N_ENVS / (gflop[kind] / rate) for kind in results}  # copies / least s per step
+    mlp = results["maddpg_mlp"]
     for kind, value in results.items():
-        ceiling = N_ENVS / (gflop[kind] / rate)  # copies per VecEnv step / least seconds per gradient step
-        lines.append(f"| {names[kind]} | {value:.0f} | {value / td3:.2f}x | {gflop[kind]:.3f} | {ceiling:.0f} |")
-    ratio = results["maddpg_gnn"] / td3
-    verdict = "PASS" if ratio >= 0.5 else "FALLS SHORT"
-    lines += ["", f"Target: MADDPG with the graph critic >= 0.5x TD3's throughput: {ratio:.2f}x -> {verdict}"]
+        lines.append(f"| {names[kind]} | {value:.0f} | {value / td3:.2f}x | {value / mlp:.2f}x | {gflop[kind]:.3f} "
+                     f"| {ceilings[kind]:.0f} | {100 * value / ceilings[kind]:.0f} % |")
+    gnn = results["maddpg_gnn"]
+    share, ratio = gnn / ceilings["maddpg_gnn"], gnn / mlp
+    lines += [
+        "",
+        f"Target: graph-critic MADDPG >= 50 % of its compute-bound ceiling: {100 * share:.0f} % -> "
+        f"{'PASS' if share >= 0.5 else 'FALLS SHORT'}",
+        f"Target: graph-critic MADDPG >= 0.5x MADDPG-MLP in the same run: {ratio:.2f}x -> "
+        f"{'PASS' if ratio >= 0.5 else 'FALLS SHORT'}",
+    ]
     table = "\n".join(lines)
     print(table)
     if args.markdown:

@@ -5,6 +5,7 @@ batched ``(batch, n_nodes, features)`` tensors) and ``impl="pyg"`` (PyG's ``GATv
 complete-graph ``edge_index``). See ``docs/critics.md``.
 """
 
+from .compile import compile_critic, is_compiled, uncompile
 from .critics import (
     CRITICS,
     GraphEncoder,
@@ -51,8 +52,11 @@ __all__ = [
     "RowwiseFeedForward",
     "SelfAtt",
     "VCritic",
+    "compile_critic",
     "complete_graph_edge_index",
+    "is_compiled",
     "make_critic",
     "make_gatv2_conv",
     "num_seeds",
+    "uncompile",
 ]

@@ -22,9 +22,12 @@ force actions and the joint comm actions, in team order, through their own MLPs.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ._checks import check_goal, check_positive_int, check_same_batch, check_team_tensor
@@ -51,6 +54,35 @@ def _node_inputs(obs: Tensor, actions: Tensor | None, goal: Tensor | None) -> Te
     if goal is not None:
         parts.append(goal.unsqueeze(-2).expand(*obs.shape[:-1], goal.shape[-1]))
     return torch.cat(parts, dim=-1) if len(parts) > 1 else obs
+
+
+def _per_drone_actions(actions: Tensor, own_actions: Tensor) -> Tensor:
+    """The n joint actions of the per-drone policy gradient: variant i takes drone i's row from
+    ``own_actions`` and every other row from ``actions``.
+
+    Shapes:
+        - **input:** actions, own_actions :math:`(B, n, F_{act})`
+        - **output:** :math:`(n, B, n, F_{act})`
+    """
+    n = actions.shape[-2]
+    replace = torch.eye(n, dtype=torch.bool, device=actions.device)[:, None, :, None]  # (n, 1, n, 1)
+    return torch.where(replace, own_actions.unsqueeze(0), actions.unsqueeze(0))
+
+
+@contextmanager
+def _no_param_grad(module: nn.Module, enabled: bool) -> Iterator[None]:
+    """Within the block the parameters of ``module`` do not require grad (restored afterwards)."""
+    if not enabled:
+        yield
+        return
+    params = [p for p in module.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
 
 
 class GraphEncoder(nn.Module):
@@ -170,6 +202,55 @@ class _TeamCritic(nn.Module):
         check_goal(goal, self.goal_dim, batch)
         return batch
 
+    def _validate_per_drone(
+        self, obs: Tensor, actions: Tensor, own_actions: Tensor, goal: Tensor | None
+    ) -> torch.Size:
+        batch = self._validate(obs, actions, goal)
+        check_same_batch(own_actions, "own_actions", batch, (self.n_nodes, self.action_dim or 0), "obs")
+        return batch
+
+    def q_per_drone(
+        self,
+        obs: Tensor,
+        actions: Tensor,
+        own_actions: Tensor,
+        goal: Tensor | None = None,
+        *,
+        critic_grad: bool = False,
+    ) -> Tensor:
+        r"""The n Q values of the per-drone deterministic policy gradient (Lowe et al., 2017).
+
+        Variant ``i`` is :math:`Q(\mathbf{x}, a_1, .., \mu_i(o_i), .., a_n)`: drone ``i``'s action is
+        row ``i`` of ``own_actions`` (its actor's output), every other drone keeps its row of
+        ``actions`` (the replayed ones). All n variants go through the critic as one batch; see
+        docs/critics.md, "Per-drone Q values", for what is shared between them.
+
+        Args:
+            obs: team observations ``(*batch, n, obs_dim)``.
+            actions: replayed team actions ``(*batch, n, action_dim)``.
+            own_actions: the actors' actions ``(*batch, n, action_dim)`` (gradients flow to them).
+            goal: the team goal ``(*batch, goal_dim)`` for a goal-conditioned critic, else ``None``.
+            critic_grad: let the critic's own parameters take part in autograd. ``False``
+                (default, what an actor loss wants) treats them as constants for this call, so a
+                backward through the result reaches only ``own_actions`` (and ``obs``, ``goal``).
+
+        Returns:
+            Q values ``(n, *batch, 1)``; entry ``i`` is variant ``i``.
+
+        Raises:
+            ValueError: a shape differs from ``forward``'s, or ``own_actions`` from ``actions``.
+        """
+        batch = self._validate_per_drone(obs, actions, own_actions, goal)
+        n = self.n_nodes
+        flat_obs = obs.reshape(-1, n, self.obs_dim)
+        flat_shape = (flat_obs.shape[0], n, own_actions.shape[-1])
+        joint = _per_drone_actions(actions.reshape(flat_shape), own_actions.reshape(flat_shape))
+        with _no_param_grad(self, not critic_grad):
+            rep_obs = flat_obs.unsqueeze(0).expand(n, *flat_obs.shape)
+            rep_goal = None if goal is None else goal.reshape(1, -1, self.goal_dim).expand(n, -1, -1)
+            q = self(rep_obs, joint, rep_goal)  # (n, B, 1)
+        return q.reshape(n, *batch, 1)
+
     def reset_parameters(self) -> None:
         """Re-draw every parameter (reproducible under ``torch.manual_seed``)."""
         for child in self.children():
@@ -273,6 +354,69 @@ class QCritic(_TeamCritic):
         q = self.q_head(state, actions.reshape(-1, self.n_nodes, self.action_dim))
         return q.reshape(*batch, 1)
 
+
+    def q_per_drone(
+        self,
+        obs: Tensor,
+        actions: Tensor,
+        own_actions: Tensor,
+        goal: Tensor | None = None,
+        *,
+        critic_grad: bool = False,
+    ) -> Tensor:
+        r"""The n Q values of the per-drone deterministic policy gradient, sharing what the maths allows.
+
+        Same contract as :meth:`_TeamCritic.q_per_drone` (variant ``i`` replaces drone ``i``'s
+        action by ``own_actions[..., i, :]``; returns ``(n, *batch, 1)``; ``critic_grad=False``
+        keeps the critic's parameters out of autograd). The n variants share every observation
+        and all but one action, so with ``impl="dense"`` the first GATv2 layer's projections are
+        split by input block, :math:`\Theta [o \Vert a \Vert g] = \Theta^o o + \Theta^a a +
+        \Theta^g g`: the observation and goal parts are computed once per drone (not n times), the
+        action part for the replayed and the own action of each drone, and each variant picks one
+        of the two per drone. From the first attention on every node of a variant depends on the
+        substituted action, so the rest runs on the ``n * B`` variant graphs as one batch
+        (docs/critics.md, "Per-drone Q values"). ``impl="pyg"`` runs the n variants through
+        :meth:`forward`.
+
+        Args:
+            obs, actions, own_actions, goal, critic_grad: as :meth:`_TeamCritic.q_per_drone`.
+
+        Returns:
+            Q values ``(n, *batch, 1)``.
+
+        Raises:
+            ValueError: a shape differs from ``forward``'s, or ``own_actions`` from ``actions``.
+        """
+        if self.impl != "dense":
+            return super().q_per_drone(obs, actions, own_actions, goal, critic_grad=critic_grad)
+        batch = self._validate_per_drone(obs, actions, own_actions, goal)
+        n, n_obs, n_act = self.n_nodes, self.obs_dim, self.action_dim
+        flat_obs = obs.reshape(-1, n, n_obs)
+        n_batch = flat_obs.shape[0]
+        flat_act = actions.reshape(n_batch, n, n_act)
+        flat_own = own_actions.reshape(n_batch, n, n_act)
+        replace = torch.eye(n, dtype=torch.bool, device=obs.device)[:, None, :, None]  # (n, 1, n, 1)
+        first = self.encoder.gnn.convs[0]
+        with _no_param_grad(self, not critic_grad):
+
+            def project(lin: nn.Linear) -> Tensor:
+                # Θ [o ‖ a ‖ g] + b for the n variants, shape (n * B, n, C).
+                weight = lin.weight
+                shared = F.linear(flat_obs, weight[:, :n_obs], lin.bias)  # (B, n, C), once per drone
+                if goal is not None:
+                    goal_part = F.linear(goal.reshape(n_batch, self.goal_dim), weight[:, n_obs + n_act :])
+                    shared = shared + goal_part.unsqueeze(1)
+                w_act = weight[:, n_obs : n_obs + n_act]
+                act_part = torch.where(
+                    replace, F.linear(flat_own, w_act).unsqueeze(0), F.linear(flat_act, w_act).unsqueeze(0)
+                )  # (n, B, n, C)
+                return (act_part + shared.unsqueeze(0)).reshape(n * n_batch, n, -1)
+
+            h = first.attend(project(first.lin_l), project(first.lin_r))  # (n * B, n, C)
+            state = self.encoder.pool(self.encoder.gnn.forward_after_first(h))  # (n * B, pool)
+            joint = torch.where(replace, flat_own.unsqueeze(0), flat_act.unsqueeze(0))  # (n, B, n, A)
+            q = self.q_head(state, joint.reshape(n * n_batch, n, n_act))
+        return q.reshape(n, *batch, 1)
 
 class VCritic(_TeamCritic):
     r"""Centralised graph value critic :math:`V(\mathbf{x})` for MAPPO (SPEC §2 items 1, 2, 4).

@@ -17,6 +17,7 @@ with PyG's shapes, so a ``state_dict`` of one loads into the other.
 from __future__ import annotations
 
 import math
+import weakref
 from typing import Any
 
 import torch
@@ -59,6 +60,53 @@ class _PygLikeLinear(nn.Linear):
                 self.bias.uniform_(-bound, bound)
 
 
+class _PairWorkspace:
+    """Reusable ``(B, n, n, H, C)`` pair tensors, one free list per shape, dtype and device.
+
+    On CPU a fresh tensor of a few MB comes straight from the OS (glibc serves big blocks with
+    ``mmap`` and returns them on ``free``), so every call page-faults it in again: in a MADDPG step
+    the broadcast add that fills the pair tensor and the backward that reads it took ~40x longer at
+    batch 384 than at batch 128 (docs/benchmarks.md §4). A forward takes a tensor here and gives it
+    back when its graph node is freed. Reuse is safe: a tensor is handed out again
+    only after the graph that holds it has been freed (see :meth:`_PairScores.forward`), so a retained
+    graph (``retain_graph=True``) still reads its own values.
+    """
+
+    max_free = 8  # tensors kept per shape: a critic forward holds 5 (3 message passing + GMT K, V)
+    max_shapes = 8  # a few batch shapes in turn (rollout, critic loss, actor loss, target)
+
+    def __init__(self) -> None:
+        self._free: dict[tuple[Any, ...], list[Tensor]] = {}
+
+    def take(self, shape: tuple[int, ...], like: Tensor) -> Tensor:
+        """A tensor of ``shape`` (contents undefined) with ``like``'s dtype and device."""
+        key = (shape, like.dtype, like.device)
+        try:
+            return self._free[key].pop()
+        except (KeyError, IndexError):  # none kept (also a lost race with another thread)
+            return torch.empty(shape, dtype=like.dtype, device=like.device)
+
+    def give(self, tensor: Tensor) -> None:
+        """Return ``tensor`` for reuse (the caller must not read it afterwards)."""
+        if tensor.device.type != "cpu":  # the CUDA caching allocator already reuses blocks
+            return
+        key = (tuple(tensor.shape), tensor.dtype, tensor.device)
+        free = self._free.get(key)
+        if free is None:
+            if len(self._free) >= self.max_shapes:
+                self._free.clear()
+            free = self._free[key] = []
+        if len(free) < self.max_free:
+            free.append(tensor)
+
+    def clear(self) -> None:
+        """Drop every kept tensor (frees their memory)."""
+        self._free.clear()
+
+
+_WORKSPACE = _PairWorkspace()
+
+
 class _PairScores(torch.autograd.Function):
     r"""GATv2 scores of all node pairs, :math:`e_{ijh} = \mathbf{a}_h^{\top}\mathrm{LeakyReLU}(\Theta_r
     \mathbf{x}_i + \Theta_l \mathbf{x}_j)_h`, with a hand-written backward.
@@ -66,7 +114,8 @@ class _PairScores(torch.autograd.Function):
     The pairwise tensor ``(B, n, n, H, C)`` is the one large tensor of the layer; plain autograd walks
     it about ten times (broadcast add, LeakyReLU, scoring matmul; outer product with ``a``, LeakyReLU
     backward, the gradient of ``a``, two reductions for the two node sides). Here the forward writes
-    it once (add, in-place LeakyReLU, one score matmul) and the backward reads it once to form
+    it once (add, in-place LeakyReLU, one score matmul) into a reused workspace tensor
+    (:class:`_PairWorkspace`), and the backward forms, in a second workspace tensor,
     :math:`W_{ijhc} = \partial e_{ijh} \cdot \mathrm{LeakyReLU}'(z_{ijhc})`, then reduces ``W`` over
     ``j`` (:math:`P`) and over ``i`` (:math:`Q`). Everything else follows from the node-sized
     :math:`P, Q` because :math:`z_{ij} = \mathbf{x}^r_i + \mathbf{x}^l_j`:
@@ -85,26 +134,36 @@ class _PairScores(torch.autograd.Function):
     ) -> Tensor:
         # x_l (B, n_j, H, C) neighbour side, x_r (B, n_i, H, C) target side, att (1, H, C).
         n_batch, n_nodes, heads, channels = x_l.shape
-        pair = x_r.unsqueeze(2) + x_l.unsqueeze(1)  # (B, n_i, n_j, H, C), a fresh tensor
+        pair = _WORKSPACE.take((n_batch, n_nodes, n_nodes, heads, channels), x_l)
+        torch.add(x_r.unsqueeze(2), x_l.unsqueeze(1), out=pair)  # (B, n_i, n_j, H, C)
         F.leaky_relu_(pair, negative_slope)
-        flat = pair.reshape(-1, heads * channels)
+        flat = pair.view(-1, heads * channels)
         if heads == 1:
             score = torch.mv(flat, att.reshape(channels))
         else:
             score = torch.matmul(flat, _block_diagonal(att))  # (B*n*n, H)
         ctx.negative_slope = negative_slope
-        ctx.save_for_backward(x_l, x_r, att, pair)
+        ctx.save_for_backward(x_l, x_r, att)
+        # The pair tensor goes back to the workspace when this graph node dies: at once without
+        # autograd (no_grad, inputs without grad), else when the graph is freed, so a retained graph
+        # (retain_graph=True) keeps reading its own activation.
+        ctx.pair = pair
+        weakref.finalize(ctx, _WORKSPACE.give, pair)
         return score.reshape(n_batch, n_nodes, n_nodes, heads)
 
     @staticmethod
     def backward(ctx: Any, grad_score: Tensor) -> tuple[Tensor, Tensor, Tensor, None]:  # type: ignore[override]
-        x_l, x_r, att, pair = ctx.saved_tensors
-        # W = de * LeakyReLU'(z); the activation is saved and LeakyReLU keeps the sign (slope > 0).
-        weighted = torch.ops.aten.leaky_relu_backward(
-            grad_score.unsqueeze(-1).expand_as(pair), pair, ctx.negative_slope, True
+        x_l, x_r, att = ctx.saved_tensors
+        pair = ctx.pair
+        # W = de * LeakyReLU'(z); LeakyReLU keeps the sign (slope > 0), so the saved activation tells
+        # the branch. W goes to a second workspace tensor, handed back as soon as it is reduced.
+        weighted = _WORKSPACE.take(tuple(pair.shape), pair)
+        torch.ops.aten.leaky_relu_backward.grad_input(
+            grad_score.unsqueeze(-1).expand_as(pair), pair, ctx.negative_slope, True, grad_input=weighted
         )
         p_sum = weighted.sum(2)  # (B, n_i, H, C): over the neighbours j
         q_sum = weighted.sum(1)  # (B, n_j, H, C): over the targets i
+        _WORKSPACE.give(weighted)
         grad_att = ((x_r * p_sum).sum((0, 1)) + (x_l * q_sum).sum((0, 1))).unsqueeze(0)
         return q_sum * att, p_sum * att, grad_att, None
 
@@ -198,15 +257,32 @@ class DenseGATv2Conv(nn.Module):
             ``concat=False``).
         """
         check_node_features(x, self.in_channels)
-        heads, channels = self.heads, self.out_channels
         lead, n_nodes = x.shape[:-2], x.shape[-2]
         x = x.reshape(-1, n_nodes, self.in_channels)  # (B, n, F): one batch dim for bmm
         # Two plain linear layers: their outputs are contiguous, so x_l goes to the batched matmul
         # as it is. (One matmul with the stacked weights measured no faster: the saved call is paid
         # back by concatenating the weights and copying the x_l half out of the joint output.)
-        x_l = self.lin_l(x)  # (B, n_j, H*C) neighbour side and message
-        x_r = self.lin_r(x)  # (B, n_i, H*C) target side
-        if self.negative_slope > 0:
+        out = self.attend(self.lin_l(x), self.lin_r(x))
+        return out.reshape(*lead, n_nodes, out.shape[-1])
+
+    def attend(self, x_l: Tensor, x_r: Tensor) -> Tensor:
+        """The attention part of the layer, from the node projections ``Θ_l x`` and ``Θ_r x``.
+
+        :meth:`forward` is ``attend(lin_l(x), lin_r(x))``. Callers that can form the projections
+        more cheaply than by projecting every node's full feature vector (e.g.
+        :meth:`~sb3_marl_gnn.nn.QCritic.q_per_drone`, whose graphs share every observation and
+        differ in one action) call this directly (docs/critics.md, "Per-drone Q values").
+
+        Args:
+            x_l: neighbour-side projections (with ``lin_l``'s bias), ``(B, n, heads * out_channels)``.
+            x_r: target-side projections (with ``lin_r``'s bias), same shape.
+
+        Returns:
+            Node features ``(B, n, heads * out_channels)`` (``out_channels`` when ``concat=False``).
+        """
+        heads, channels = self.heads, self.out_channels
+        n_nodes = x_l.shape[-2]
+        if self.negative_slope > 0 and not torch.compiler.is_compiling():
             # All n*n pair scores in one pass over the (B, n, n, H, C) tensor (see _PairScores).
             score = _PairScores.apply(
                 x_l.unflatten(-1, (heads, channels)),
@@ -214,7 +290,10 @@ class DenseGATv2Conv(nn.Module):
                 self.att,
                 self.negative_slope,
             )
-        else:  # the fused backward reads the sign off the activation, which needs a positive slope
+        else:
+            # Plain autograd ops: under torch.compile (which fuses them into one loop that never
+            # writes the pair tensor; the workspace bookkeeping of _PairScores does not trace), and
+            # for a zero slope (the fused backward reads the sign off the activation).
             pair = F.leaky_relu(x_r.unsqueeze(-2) + x_l.unsqueeze(-3), self.negative_slope)
             score = torch.matmul(pair, _block_diagonal(self.att))  # (B, n_i, n_j, H)
         if heads == 1:
@@ -222,15 +301,14 @@ class DenseGATv2Conv(nn.Module):
             # (B, n_i, n_j) @ (B, n_j, C) that also adds the bias.
             alpha = torch.softmax(score.squeeze(-1), dim=-1)
             if self.bias is not None:
-                return torch.baddbmm(self.bias, alpha, x_l).reshape(*lead, n_nodes, channels)
-            out = torch.bmm(alpha, x_l)
-        else:
-            alpha = torch.softmax(score, dim=-2)  # (B, n_i, n_j, H), normalised over the neighbours j
-            out = torch.einsum("bijh,bjhc->bihc", alpha, x_l.unflatten(-1, (heads, channels)))
-            out = out.flatten(-2) if self.concat else out.mean(dim=-2)
+                return torch.baddbmm(self.bias, alpha, x_l)
+            return torch.bmm(alpha, x_l)
+        alpha = torch.softmax(score, dim=-2)  # (B, n_i, n_j, H), normalised over the neighbours j
+        out = torch.einsum("bijh,bjhc->bihc", alpha, x_l.unflatten(-1, (heads, channels)))
+        out = out.flatten(-2) if self.concat else out.mean(dim=-2)
         if self.bias is not None:
             out = out + self.bias
-        return out.reshape(*lead, n_nodes, out.shape[-1])
+        return out.reshape(-1, n_nodes, out.shape[-1])
 
     def __repr__(self) -> str:
         return f"{self.__class__.__name__}({self.in_channels}, {self.out_channels}, heads={self.heads})"
@@ -326,8 +404,6 @@ class PygGATv2Conv(GATv2Conv):
         return out.reshape(*x.shape[:-1], out.shape[-1])
 
 
-GATv2Layer = DenseGATv2Conv | PygGATv2Conv
-
 
 def make_gatv2_conv(
     impl: str,
@@ -405,11 +481,20 @@ class GATv2Stack(nn.Module):
     def forward(self, x: Tensor) -> Tensor:
         """Node features ``(*batch, n, in_channels)`` -> node embeddings ``(*batch, n, hidden_channels)``."""
         check_node_features(x, self.in_channels)
-        for i, conv in enumerate(self.convs):
-            x = conv(x)
-            if i < self.num_layers - 1:
-                x = F.relu(x)
-        return x
+        return self.forward_after_first(self.convs[0](x))
+
+    def forward_after_first(self, h: Tensor) -> Tensor:
+        """The stack from the output of its first layer on (used where that layer is run apart).
+
+        Args:
+            h: the first layer's output, ``(*batch, n, hidden_channels)``, before its ReLU.
+
+        Returns:
+            Node embeddings ``(*batch, n, hidden_channels)``.
+        """
+        for conv in self.convs[1:]:
+            h = conv(torch.relu(h))
+        return h
 
     def extra_repr(self) -> str:
         return f"impl={self.impl!r}"
