@@ -5,7 +5,7 @@ batched ``(batch, n_nodes, features)`` tensors) and ``impl="pyg"`` (PyG's ``GATv
 complete-graph ``edge_index``). See ``docs/critics.md``.
 """
 
-from .compile import compile_critic, is_compiled, uncompile
+from .compile import compile_critic, is_compiled, keep_freed_memory, uncompile
 from .critics import (
     CRITICS,
     GraphEncoder,
@@ -55,6 +55,7 @@ __all__ = [
     "compile_critic",
     "complete_graph_edge_index",
     "is_compiled",
+    "keep_freed_memory",
     "make_critic",
     "make_gatv2_conv",
     "num_seeds",

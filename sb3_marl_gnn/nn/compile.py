@@ -81,3 +81,48 @@ def uncompile(critic: nn.Module) -> None:
 def is_compiled(critic: nn.Module) -> bool:
     """Whether ``critic`` currently runs through a compiled call."""
     return getattr(critic, "_compiled_call_impl", None) is not None
+
+
+# glibc mallopt parameters (malloc.h): M_TRIM_THRESHOLD, M_MMAP_THRESHOLD.
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+def keep_freed_memory(mmap_threshold_mb: int = 256, trim_threshold_mb: int = 512) -> bool:
+    """Ask glibc to keep freed blocks for reuse instead of returning them to the OS (opt-in, CPU).
+
+    By default glibc serves blocks above a (dynamic) threshold with ``mmap`` and gives freed memory
+    at the top of the heap back to the OS, so the critic's per-call temporaries of a few hundred KB
+    to a few MB are page-faulted in again on every training step (about 1,400 minor faults per
+    graph-critic MADDPG gradient step at 3v3, batch 128; about 1 with this call). This sets
+    ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` for the whole process (what the
+    ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_TRIM_THRESHOLD_`` environment variables do at start-up), at
+    the cost of the process holding on to up to ``trim_threshold_mb`` of freed memory. Measured effect:
+    docs/benchmarks.md §4.
+
+    Args:
+        mmap_threshold_mb: blocks up to this size come from the heap, not from ``mmap``.
+        trim_threshold_mb: free memory kept at the top of the heap before it is returned.
+
+    Returns:
+        ``True`` if glibc accepted both settings, ``False`` where there is no glibc (macOS,
+        Windows, musl) or it refused; nothing is changed then.
+
+    Raises:
+        ValueError: a threshold is not a positive int, or above 2048 MB (glibc's limit is
+            ``HEAP_MAX_SIZE / 2`` for the mmap threshold; larger values are refused).
+    """
+    import ctypes
+    import ctypes.util
+
+    for name, value in (("mmap_threshold_mb", mmap_threshold_mb), ("trim_threshold_mb", trim_threshold_mb)):
+        if isinstance(value, bool) or not isinstance(value, int) or not 0 < value <= 2048:
+            raise ValueError(f"{name} must be an int in [1, 2048] (MB), got {value!r}")
+    path = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(path)
+        mallopt = libc.mallopt
+    except (OSError, AttributeError, TypeError):
+        return False
+    ok_mmap = mallopt(_M_MMAP_THRESHOLD, mmap_threshold_mb << 20) == 1
+    ok_trim = mallopt(_M_TRIM_THRESHOLD, trim_threshold_mb << 20) == 1
+    return ok_mmap and ok_trim

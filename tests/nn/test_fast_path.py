@@ -192,3 +192,32 @@ def test_compile_critic_rejects_bad_arguments() -> None:
         compile_critic("critic")  # type: ignore[arg-type]
     with pytest.raises(TypeError, match="example must be a callable"):
         compile_critic(torch.nn.Linear(2, 2), example=3)  # type: ignore[arg-type]
+
+
+def test_keep_freed_memory_stops_page_faults_of_repeated_temporaries() -> None:
+    # Behaviour, not the return value: after the call, allocating and freeing the same 40 MB
+    # temporary again costs (almost) no fresh pages; glibc's default (mmap above its dynamic
+    # threshold, at most 32 MB) faults in all 10,240 pages every time. Skipped without glibc.
+    resource = pytest.importorskip("resource")
+    from sb3_marl_gnn.nn import keep_freed_memory
+
+    if not keep_freed_memory():
+        pytest.skip("no glibc mallopt on this platform")
+
+    def faults_of_temporaries() -> int:
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        for _ in range(5):
+            torch.ones(10 << 20).sum()  # 40 MB, allocated, touched and freed
+        return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+
+    faults_of_temporaries()  # the first round grows the heap
+    assert faults_of_temporaries() < 10 << 8  # fewer than the 10,240 pages of one fresh 40 MB block
+
+
+def test_keep_freed_memory_rejects_bad_thresholds() -> None:
+    from sb3_marl_gnn.nn import keep_freed_memory
+
+    with pytest.raises(ValueError, match=r"mmap_threshold_mb must be an int in \[1, 2048\]"):
+        keep_freed_memory(0)
+    with pytest.raises(ValueError, match="trim_threshold_mb"):
+        keep_freed_memory(64, 4096)
