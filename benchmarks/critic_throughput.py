@@ -47,7 +47,7 @@ import torch_geometric  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from _machine import cpu_model  # noqa: E402
 
-from sb3_marl_gnn.nn import MlpQCritic, QCritic  # noqa: E402
+from sb3_marl_gnn.nn import MlpQCritic, QCritic, compile_critic  # noqa: E402
 
 CPU = torch.device("cpu")
 
@@ -98,9 +98,25 @@ def bench_case(
         "pyg": lambda: QCritic(obs_dim, 3, n, impl="pyg"),
         "mlp": lambda: MlpQCritic(obs_dim, 3, n),
     }
+    builders["compiled"] = builders["dense"]
     models = {name: builders[name]().to(device) for name in names}
     obs = torch.randn(batch, n, obs_dim, device=device)
     actions = torch.rand(batch, n, 3, device=device) * 2 - 1
+    if "compiled" in models:
+        models["compiled"].load_state_dict(models["dense"].state_dict())
+
+        def example(model: torch.nn.Module) -> None:  # both modes are timed, so compile both now
+            with torch.no_grad():
+                model(obs, actions)
+            model(obs, actions).sum().backward()
+
+        seconds = compile_critic(models["compiled"], example)
+        print(f"(n = {n}, batch {batch}: compile + first calls {seconds} s)" if seconds is not None
+              else "(compile failed: the 'compiled' row is eager)", flush=True)
+        with torch.no_grad():
+            diff = (models["dense"](obs, actions) - models["compiled"](obs, actions)).abs().max().item()
+        if diff > 1e-5:
+            raise RuntimeError(f"compiled and eager critics differ by {diff:.2e} (> 1e-5)")
     if "pyg" in models and "dense" in models:
         models["pyg"].load_state_dict(models["dense"].state_dict())
         with torch.no_grad():
@@ -198,8 +214,16 @@ def main() -> None:
     parser.add_argument("--train-nodes", type=int, default=3)
     parser.add_argument("--train-repeats", type=int, default=20)
     parser.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
+    parser.add_argument("--compile", action="store_true",
+                        help="also time the dense critic under compile_critic (compiles per shape: minutes)")
     parser.add_argument("--quick", action="store_true", help="tiny sizes, a few seconds (a smoke test)")
+    parser.add_argument("--keep-freed-memory", action="store_true",
+                        help="call sb3_marl_gnn.nn.keep_freed_memory() first (glibc keeps freed blocks)")
     args = parser.parse_args()
+    if args.keep_freed_memory:
+        from sb3_marl_gnn.nn import keep_freed_memory
+
+        print(f"keep_freed_memory(): {keep_freed_memory()}")
     if args.quick:
         args.batches, args.nodes, args.repeats, args.warmup = [16], [3], 1, 1
         args.train_batches, args.train_repeats = [16], 1
@@ -213,12 +237,16 @@ def main() -> None:
     print("| ---: | ---: | --- | ---: | ---: | ---: |")
     for n in args.nodes:
         for batch in args.batches:
-            result = bench_case(n, batch, repeats_for(n, batch, args.repeats), args.warmup, device=device)
-            speed_f = result["pyg"][0] / result["dense"][0]
-            speed_fb = result["pyg"][1] / result["dense"][1]
-            for name, label in (("dense", "QCritic dense"), ("pyg", "QCritic pyg"), ("mlp", "MlpQCritic")):
+            names = ("dense", "pyg", "mlp") + (("compiled",) if args.compile else ())
+            result = bench_case(n, batch, repeats_for(n, batch, args.repeats), args.warmup, names, device)
+            labels = {"dense": "QCritic dense", "pyg": "QCritic pyg", "mlp": "MlpQCritic",
+                      "compiled": "QCritic dense, compile_critic"}
+            for name in names:
                 fwd, fb = result[name]
-                extra = f"{speed_f:.2f}x / {speed_fb:.2f}x" if name == "dense" else ""
+                label = labels[name]
+                extra = ""
+                if name in ("dense", "compiled"):
+                    extra = f"{result['pyg'][0] / fwd:.2f}x / {result['pyg'][1] / fb:.2f}x"
                 print(f"| {n} | {batch} | {label} | {fwd:.1f} | {fb:.1f} | {extra} |", flush=True)
 
     if args.train_batches:

@@ -119,8 +119,14 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="a few steps at batch 16 (a smoke test, seconds)")
     parser.add_argument("--profile", action="store_true",
                         help="print the per-op profile of graph-critic MADDPG gradient steps and stop")
+    parser.add_argument("--keep-freed-memory", action="store_true",
+                        help="call sb3_marl_gnn.nn.keep_freed_memory() first (glibc keeps freed blocks)")
     args = parser.parse_args()
     torch.set_num_threads(1)
+    if args.keep_freed_memory:
+        from sb3_marl_gnn.nn import keep_freed_memory
+
+        print(f"keep_freed_memory(): {keep_freed_memory()}")
     batch = 16 if args.quick else BATCH
     if args.quick:
         args.steps = 3

@@ -64,27 +64,31 @@ class _PairWorkspace:
     """Reusable ``(B, n, n, H, C)`` pair tensors, one free list per shape, dtype and device.
 
     On CPU a fresh tensor of a few MB comes straight from the OS (glibc serves big blocks with
-    ``mmap`` and returns them on ``free``), so every call page-faults it in again: in a MADDPG step
-    the broadcast add that fills the pair tensor and the backward that reads it took ~40x longer at
-    batch 384 than at batch 128 (docs/benchmarks.md §4). A forward takes a tensor here and gives it
-    back when its graph node is freed. Reuse is safe: a tensor is handed out again
-    only after the graph that holds it has been freed (see :meth:`_PairScores.forward`), so a retained
-    graph (``retain_graph=True``) still reads its own values.
+    ``mmap`` and returns them on ``free``), so every call page-faults it in again: reusing them took
+    a graph-critic MADDPG gradient step (3v3, batch 128) from ~2,300 to ~1,000 minor page faults
+    (docs/benchmarks.md §4). A forward takes a tensor here and gives it back when its graph node is
+    freed. Reuse is safe: a tensor is handed out again only after the graph that holds it has been
+    freed (see :meth:`_PairScores.forward`), so a retained graph (``retain_graph=True``) still reads
+    its own values. At most ``max_bytes`` are kept, so large batches do not pin memory.
     """
 
     max_free = 8  # tensors kept per shape: a critic forward holds 5 (3 message passing + GMT K, V)
     max_shapes = 8  # a few batch shapes in turn (rollout, critic loss, actor loss, target)
+    max_bytes = 256 << 20  # kept in all; beyond it a returned tensor is simply freed
 
     def __init__(self) -> None:
         self._free: dict[tuple[Any, ...], list[Tensor]] = {}
+        self._bytes = 0
 
     def take(self, shape: tuple[int, ...], like: Tensor) -> Tensor:
         """A tensor of ``shape`` (contents undefined) with ``like``'s dtype and device."""
         key = (shape, like.dtype, like.device)
         try:
-            return self._free[key].pop()
+            tensor = self._free[key].pop()
         except (KeyError, IndexError):  # none kept (also a lost race with another thread)
             return torch.empty(shape, dtype=like.dtype, device=like.device)
+        self._bytes -= tensor.nbytes
+        return tensor
 
     def give(self, tensor: Tensor) -> None:
         """Return ``tensor`` for reuse (the caller must not read it afterwards)."""
@@ -94,14 +98,16 @@ class _PairWorkspace:
         free = self._free.get(key)
         if free is None:
             if len(self._free) >= self.max_shapes:
-                self._free.clear()
+                self.clear()
             free = self._free[key] = []
-        if len(free) < self.max_free:
+        if len(free) < self.max_free and self._bytes + tensor.nbytes <= self.max_bytes:
             free.append(tensor)
+            self._bytes += tensor.nbytes
 
     def clear(self) -> None:
         """Drop every kept tensor (frees their memory)."""
         self._free.clear()
+        self._bytes = 0
 
 
 _WORKSPACE = _PairWorkspace()

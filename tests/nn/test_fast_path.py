@@ -58,6 +58,18 @@ def test_pair_tensor_is_reused_once_its_graph_is_freed() -> None:
     assert {t.data_ptr() for t in _WORKSPACE._free[key]} == kept
 
 
+def test_workspace_keeps_at_most_max_bytes(monkeypatch: pytest.MonkeyPatch) -> None:
+    _WORKSPACE.clear()
+    monkeypatch.setattr(_WORKSPACE, "max_bytes", 3 * 4096)
+    for _ in range(5):
+        _WORKSPACE.give(torch.empty(1024))  # 4 KB each: three fit
+    assert _WORKSPACE._bytes == 3 * 4096 and len(_WORKSPACE._free[((1024,), torch.float32, torch.device("cpu"))]) == 3
+    _WORKSPACE.take((1024,), torch.empty(0))
+    assert _WORKSPACE._bytes == 2 * 4096
+    _WORKSPACE.clear()
+    assert _WORKSPACE._bytes == 0 and not _WORKSPACE._free
+
+
 @pytest.mark.parametrize("n", [1, 3, 5])
 def test_dense_critic_with_workspace_equals_pyg_over_repeated_steps(n: int, small_q: dict) -> None:
     dense = QCritic(9, 3, n, **small_q)
