@@ -92,7 +92,7 @@ def keep_freed_memory(mmap_threshold_mb: int = 256, trim_threshold_mb: int = 512
 
     By default glibc serves blocks above a (dynamic) threshold with ``mmap`` and gives freed memory
     at the top of the heap back to the OS, so the critic's per-call temporaries of a few hundred KB
-    to a few MB are page-faulted in again on every training step (about 1,400 minor faults per
+    to a few MB are page-faulted in again on every training step (1,000-1,600 minor faults per
     graph-critic MADDPG gradient step at 3v3, batch 128; about 1 with this call). This sets
     ``M_MMAP_THRESHOLD`` and ``M_TRIM_THRESHOLD`` for the whole process (what the
     ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_TRIM_THRESHOLD_`` environment variables do at start-up), at

@@ -65,7 +65,7 @@ class _PairWorkspace:
 
     On CPU a fresh tensor of a few MB comes straight from the OS (glibc serves big blocks with
     ``mmap`` and returns them on ``free``), so every call page-faults it in again: reusing them took
-    a graph-critic MADDPG gradient step (3v3, batch 128) from ~2,300 to ~1,000 minor page faults
+    a graph-critic MADDPG gradient step (3v3, batch 128) from ~2,300 to 1,000-1,600 minor page faults
     (docs/benchmarks.md §4). A forward takes a tensor here and gives it back when its graph node is
     freed. Reuse is safe: a tensor is handed out again only after the graph that holds it has been
     freed (see :meth:`_PairScores.forward`), so a retained graph (``retain_graph=True``) still reads
