@@ -21,7 +21,8 @@ OUTCOMES: tuple[str, ...] = ("none", "red_win", "blue_exit", "red_exit", "blue_w
 """Outcome codes: index in this tuple. ``none`` = the episode goes on."""
 NONE, RED_WIN, BLUE_EXIT, RED_EXIT, BLUE_WIN = range(5)
 
-_SPAWN_RESTART = 64  # rounds after which an unfinished copy redraws its whole spawn
+_SPAWN_CANDIDATES = 8  # candidate positions per overlapping entity and redraw round
+_SPAWN_RESTART = 16  # rounds after which an unfinished copy redraws its whole spawn
 _SPAWN_MAX_ROUNDS = 100_000
 
 WORLD_BOX = 10.0
@@ -260,12 +261,14 @@ class DefenceCore:
         """Random positions of drones and landmarks in copies ``rows`` (docs/game.md §1, Spawning).
 
         Every entity is uniform by area in its annulus; an entity overlapping an earlier one (blue, then
-        red, then landmarks) is redrawn until none does — sequential rejection sampling, done for all
-        copies at once. Each round draws one full block from each unfinished copy's own stream, so a
-        copy's spawn depends only on its own seed and counter (the ParallelEnv == VecEnv contract);
-        a copy still unfinished after ``_SPAWN_RESTART`` rounds redraws everything (a jammed packing).
+        red, then landmarks) is redrawn until none does — rejection sampling, done for all copies at once.
+        Each redraw round draws ``_SPAWN_CANDIDATES`` candidate positions per entity from each unfinished
+        copy's own stream, and every overlapping entity takes its first candidate clear of the earlier
+        entities (the next round re-checks, since two entities may have moved onto each other). A copy's
+        spawn thus depends only on its own seed and counter (the ParallelEnv == VecEnv contract); a copy
+        still unfinished after ``_SPAWN_RESTART`` rounds redraws everything (a jammed packing).
         """
-        points = self._spawn_points(rows)
+        points = self._spawn_points(rows, 1)[:, 0]
         todo = np.arange(len(rows))
         for round_ in range(_SPAWN_MAX_ROUNDS):
             bad = self._spawn_conflicts(points[todo])
@@ -273,22 +276,28 @@ class DefenceCore:
             todo, bad = todo[unfinished], bad[unfinished]
             if not len(todo):
                 break
+            cand = self._spawn_points(rows[todo], _SPAWN_CANDIDATES)  # (r, K, N, 2)
             if (round_ + 1) % _SPAWN_RESTART == 0:
-                bad[:] = True
-            fresh = self._spawn_points(rows[todo])
-            points[todo] = np.where(bad[..., None], fresh, points[todo])
+                points[todo] = cand[:, 0]
+                continue
+            current = points[todo]
+            delta = as_complex(cand)[:, :, :, None] - as_complex(current)[:, None, None, :]  # (r, K, N, N)
+            clear = ~((delta.real**2 + delta.imag**2) < self._spawn_min_sq).any(axis=3)  # (r, K, N)
+            first = clear.argmax(axis=1)  # the first clear candidate (0 when none is)
+            chosen = np.take_along_axis(cand, first[:, None, :, None], axis=1)[:, 0]
+            points[todo] = np.where(bad[..., None], chosen, current)
         else:  # unreachable under the config's spawn-density cap
             raise RuntimeError(f"spawn rejection sampling did not finish in {_SPAWN_MAX_ROUNDS} rounds")
         self.pos[rows] = points[:, : self.n_agents]
         self.landmarks[rows] = points[:, self.n_agents:]
 
-    def _spawn_points(self, rows: np.ndarray) -> np.ndarray:
-        """One uniform-by-area draw of every entity of copies ``rows``: ``(R, A + L, 2)``."""
-        u = self.rng.uniform((self.n_agents + self.n_landmarks, 2), rows)
+    def _spawn_points(self, rows: np.ndarray, k: int) -> np.ndarray:
+        """``k`` uniform-by-area draws of every entity of copies ``rows``: ``(R, k, A + L, 2)``."""
+        u = self.rng.uniform((k, self.n_agents + self.n_landmarks, 2), rows)
         # Uniform by area: r = sqrt(r0^2 + u (r1^2 - r0^2)).
         radius = np.sqrt(self._spawn_r0_sq + u[..., 0] * self._spawn_span_sq)
         angle = 2.0 * np.pi * u[..., 1]
-        return radius[..., None] * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+        return np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
 
     def _spawn_conflicts(self, points: np.ndarray) -> np.ndarray:
         """``(R, A + L)``: the entity overlaps an earlier entity of its copy."""

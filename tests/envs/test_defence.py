@@ -348,7 +348,5 @@ def test_reward_options_default_to_the_study_and_reject_a_win_paying_less_than_a
     with pytest.raises(ValueError, match="red_survival_reward"):
         DefenceConfig(red_survival_reward=1.0)  # 30 steps x 1 - 10 >= +10
     DefenceConfig(red_survival_reward=0.6)  # 18 - 10 < 10: allowed
-    with pytest.raises(ValueError, match="blue's win"):
-        DefenceConfig(n_red=3, big_reward=1.0, tag_reward=1.0)  # two tags then a red win pays +1 = the win
     with pytest.raises(ValueError, match="exit_penalty must be >= 0"):
         DefenceConfig(exit_penalty=-1.0)
