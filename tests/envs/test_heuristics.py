@@ -30,7 +30,7 @@ def play(blue, red, n_episodes, n_blue=3, n_red=3, seed=0):
 
 def test_scripted_red_beats_passive_blue_3v3():
     outcomes = play(passive, scripted_red, 200)
-    # 79.2 +- 1.3 % over 1000 games since fair spawns (docs/benchmarks.md §2; 89.9 % before, when
+    # 79.7 +- 1.3 % over 1000 games since fair spawns (docs/benchmarks.md §2; 89.9 % before, when
     # overlapping passive blues covered less of the zone): 140 of 200 is 3 standard errors below.
     assert outcomes["red_win"] >= 140, outcomes
 
