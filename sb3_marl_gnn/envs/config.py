@@ -10,7 +10,7 @@ from typing import Any
 SPAWN_DENSITY = 0.3
 """Most a spawn zone is filled: ``n · size² / ((r1 + size)² − (r0 − size)²)``, the share of the ring
 the entities' discs may occupy. Well below the 0.547 jamming density of random sequential packing, so
-rejection sampling finishes in a few rounds (mean 4 at 3v3, under 20 at 8v8); blue's disc widens to stay
+rejection sampling finishes in a few rounds (mean 1.1 redraw rounds at 3v3, 3.4 at 8v8); blue's disc widens to stay
 under it (5 or more default-size blues)."""
 
 
