@@ -8,6 +8,11 @@
 
 from __future__ import annotations
 
+import os
+import pathlib
+import subprocess
+import sys
+import textwrap
 from collections.abc import Callable
 
 import pytest
@@ -209,21 +214,28 @@ def test_compile_critic_rejects_bad_arguments() -> None:
 def test_keep_freed_memory_stops_page_faults_of_repeated_temporaries() -> None:
     # Behaviour, not the return value: after the call, allocating and freeing the same 40 MB
     # temporary again costs (almost) no fresh pages; glibc's default (mmap above its dynamic
-    # threshold, at most 32 MB) faults in all 10,240 pages every time. Skipped without glibc.
-    resource = pytest.importorskip("resource")
-    from sb3_marl_gnn.nn import keep_freed_memory
-
-    if not keep_freed_memory():
+    # threshold, at most 32 MB) faults in all 10,240 pages every time. Skipped without glibc. Run in a
+    # child process: the setting is process-wide and must not leak into the rest of the suite.
+    pytest.importorskip("resource")
+    child = textwrap.dedent("""
+        import resource, sys, torch
+        from sb3_marl_gnn.nn import keep_freed_memory
+        if not keep_freed_memory():
+            sys.exit(3)
+        def faults():
+            before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+            for _ in range(5):
+                torch.ones(10 << 20).sum()  # 40 MB, allocated, touched and freed
+            return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
+        faults()  # the first round grows the heap
+        print(faults())
+    """)
+    env = {**os.environ, "PYTHONPATH": str(pathlib.Path(__file__).resolve().parents[2])}
+    run = subprocess.run([sys.executable, "-c", child], capture_output=True, text=True, env=env, timeout=120)
+    if run.returncode == 3:
         pytest.skip("no glibc mallopt on this platform")
-
-    def faults_of_temporaries() -> int:
-        before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-        for _ in range(5):
-            torch.ones(10 << 20).sum()  # 40 MB, allocated, touched and freed
-        return resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before
-
-    faults_of_temporaries()  # the first round grows the heap
-    assert faults_of_temporaries() < 10 << 8  # fewer than the 10,240 pages of one fresh 40 MB block
+    assert run.returncode == 0, run.stderr
+    assert int(run.stdout.split()[-1]) < 10 << 8  # fewer than the 10,240 pages of one fresh 40 MB block
 
 
 def test_keep_freed_memory_rejects_bad_thresholds() -> None:
