@@ -434,15 +434,20 @@ class SafeSaveMixin:
             if not isinstance(saved_wrappers, list) or saved_classes != [type(w).__name__ for w in wrappers]:
                 raise ValueError(f"the env was wrapped in {[w.get('class') for w in saved_wrappers]}, this env "
                                  f"in {[type(w).__name__ for w in wrappers]}")
-            last_obs = _obs_from_arrays("last_obs", env_desc.get("last_obs"), arrays, where)
-            original = _obs_from_arrays("last_original_obs", env_desc.get("last_original_obs"), arrays, where)
+            saved_copies = env_desc["state"].get("n_copies") if isinstance(env_desc["state"], dict) else None
+            if saved_copies != getattr(base, "n_copies", None):
+                raise ValueError(f"the games were saved with {saved_copies} copies, this env has "
+                                 f"{getattr(base, 'n_copies', None)}; build it with n_envs={saved_copies}")
+            inner = "the file"  # the caller's message names the file
+            last_obs = _obs_from_arrays("last_obs", env_desc.get("last_obs"), arrays, inner)
+            original = _obs_from_arrays("last_original_obs", env_desc.get("last_original_obs"), arrays, inner)
             starts = arrays.get("last_episode_starts")
             n_rows = self.env.num_envs
             if last_obs is not None:
-                _check_obs_like(last_obs, self.env.observation_space, n_rows, "_last_obs", where)
+                _check_obs_like(last_obs, self.env.observation_space, n_rows, "_last_obs", inner)
             if original is not None:
                 _check_obs_like(original, wrappers[0].venv.observation_space if wrappers else
-                                self.env.observation_space, n_rows, "_last_original_obs", where)
+                                self.env.observation_space, n_rows, "_last_original_obs", inner)
             if starts is not None and starts.shape != (n_rows,):
                 raise ValueError(f"saved _last_episode_starts has shape {starts.shape}, need ({n_rows},)")
             env_state = dict(env_desc["state"])
@@ -796,12 +801,12 @@ def arrays_to_tensors(arrays: dict[str, np.ndarray]) -> tuple[dict[str, str], di
     """Numeric arrays as tensors for ``torch.save`` (unsigned types bit-cast) and their numpy dtypes."""
     dtypes, tensors = {}, {}
     for name, value in arrays.items():
-        value = np.ascontiguousarray(value)
+        value = np.array(value, order="C", copy=True)  # not ascontiguousarray: it makes 0-d arrays 1-d
         if value.dtype.kind not in _ARRAY_KINDS:
             raise ValueError(f"training state array {name!r} has dtype {value.dtype}, not a numeric dtype")
         dtypes[name] = value.dtype.str
         view = value.view(_SIGNED_VIEW[value.dtype]) if value.dtype in _SIGNED_VIEW else value
-        tensors[name] = th.from_numpy(view.copy())
+        tensors[name] = th.from_numpy(view)
     return dtypes, tensors
 
 

@@ -1,0 +1,174 @@
+"""What a checkpoint restores, and how it refuses what it cannot (docs/checkpoints.md). In one process:
+``resume`` restores every RNG, so an in-process resume must match a straight run as a fresh one does."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+
+import numpy as np
+import pytest
+import torch
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+from sb3_marl_gnn import MADDPG, make_defence_vec_env
+from sb3_marl_gnn.common.callbacks import CheckpointCallback
+from sb3_marl_gnn.common.persistence import default_replay_buffer_path
+
+TINY = {"net_arch": [16], "critic_kwargs": {"hidden": 8, "action_hidden": 8, "head_hidden": 8}}
+ROWS = 4  # 2 copies of 1v1
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def _env(wrap: bool = False, n_envs: int = 2, seed: int = 1):
+    env = make_defence_vec_env(n_envs=n_envs, n_blue=1, n_red=1, seed=seed, max_cycles=5)
+    if wrap:
+        env = VecNormalize(VecMonitor(env), norm_reward=False)
+    return env
+
+
+def _model(env, **kw):
+    return MADDPG("MlpCriticPolicy", env, learning_starts=3 * ROWS, batch_size=8, buffer_size=100, seed=1,
+                  policy_kwargs=TINY, **kw)
+
+
+def _weights(model) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in model.policy.state_dict().items()}
+
+
+def _same(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_vecnormalize_and_vecmonitor_statistics_resume_exactly(tmp_path):
+    """Under VecNormalize (running statistics, ``_last_original_obs``) and VecMonitor (episode returns)."""
+    straight = _model(_env(wrap=True))
+    straight.learn(16 * ROWS)
+    split = _model(_env(wrap=True))
+    split.learn(8 * ROWS)
+    split.checkpoint(tmp_path / "ckpt")
+    env = _env(wrap=True)
+    resumed = MADDPG.resume(tmp_path / "ckpt.zip", env)
+    assert env.obs_rms.count == split.env.obs_rms.count and resumed._last_original_obs is not None
+    np.testing.assert_array_equal(env.obs_rms.mean, split.env.obs_rms.mean)
+    assert list(resumed.ep_info_buffer) and len(resumed.ep_info_buffer) == len(split.ep_info_buffer)
+    resumed.learn(8 * ROWS, reset_num_timesteps=False)
+    assert _same(_weights(resumed), _weights(straight))
+    np.testing.assert_array_equal(env.obs_rms.var, straight.env.obs_rms.var)
+    assert resumed.team_statistics() == straight.team_statistics()
+
+
+def test_load_without_resume_is_not_exact(tmp_path):
+    """The RNG states matter: load + load_replay_buffer (no RNG restore) drifts from the straight run."""
+    straight = _model(_env())
+    straight.learn(16 * ROWS)
+    split = _model(_env())
+    split.learn(8 * ROWS)
+    model_path, buffer_path = split.checkpoint(tmp_path / "ckpt")
+    loaded = MADDPG.load(model_path, env=_env(), force_reset=False)
+    assert loaded._last_obs is not None  # force_reset=False continues the saved games ...
+    np.testing.assert_array_equal(loaded._last_obs, split._last_obs)
+    loaded.load_replay_buffer(buffer_path)
+    loaded.learn(8 * ROWS, reset_num_timesteps=False)
+    assert not _same(_weights(loaded), _weights(straight))  # ... but the RNG streams start from the seed
+
+
+def test_load_keeps_statistics_and_resets_env_by_default(tmp_path):
+    model = _model(_env())
+    model.learn(12 * ROWS)
+    model.save(tmp_path / "m")
+    loaded = MADDPG.load(tmp_path / "m.zip", env=_env())
+    assert loaded._last_obs is None  # SB3's force_reset=True: learn() resets the env
+    assert loaded.team_statistics() == model.team_statistics() and model.team_statistics()["blue"]["episodes"] > 0
+    assert loaded.exploration_noise_std == model.exploration_noise_std
+
+
+def test_resume_refuses_another_number_of_copies_or_wrappers(tmp_path):
+    model = _model(_env())
+    model.learn(4 * ROWS)
+    path, _ = model.checkpoint(tmp_path / "ckpt")
+    with pytest.raises(ValueError, match="saved with 2 copies, this env has 3"):
+        MADDPG.resume(path, _env(n_envs=3))
+    with pytest.raises(ValueError, match="wrapped"):
+        MADDPG.resume(path, _env(wrap=True))
+    with pytest.raises(ValueError, match="needs the env"):
+        MADDPG.resume(path, None)
+    with pytest.warns(UserWarning, match="cannot continue"):  # load only warns and resets
+        assert MADDPG.load(path, env=_env(n_envs=3), force_reset=False)._last_obs is None
+
+
+def test_resume_needs_the_buffer_or_an_explicit_opt_out(tmp_path):
+    model = _model(_env())
+    model.learn(4 * ROWS)
+    path = model.save(tmp_path / "only_model")
+    with pytest.raises(FileNotFoundError, match="replay_buffer=False"):
+        MADDPG.resume(path, _env())
+    resumed = MADDPG.resume(path, _env(), replay_buffer=False)
+    assert resumed.replay_buffer.size() == 0 and resumed.num_timesteps == model.num_timesteps
+
+
+def test_damaged_training_state_is_a_clear_error(tmp_path):
+    model = _model(_env())
+    model.learn(4 * ROWS)
+    path, _ = model.checkpoint(tmp_path / "ckpt")
+    with zipfile.ZipFile(path) as src:
+        members = {n: src.read(n) for n in src.namelist()}
+    data = json.loads(members["data"])
+    data["training_state"]["rng"]["numpy"]["name"] = "evil"
+    data["training_state"]["team_stats"]["blue"] = [{"win": "yes"}]
+    bad = tmp_path / "bad.zip"
+    with zipfile.ZipFile(bad, "w") as dst:
+        for name, raw in members.items():
+            dst.writestr(name, json.dumps(data) if name == "data" else raw)
+    with pytest.raises(ValueError, match="bad.zip.*team_stats"):
+        MADDPG.load(bad)
+    data["training_state"]["team_stats"]["blue"] = []
+    with zipfile.ZipFile(bad, "w") as dst:
+        for name, raw in members.items():
+            dst.writestr(name, json.dumps(data) if name == "data" else raw)
+    state = np.random.get_state()
+    with pytest.raises(ValueError, match="random number generator"):
+        MADDPG.resume(bad, _env(), replay_buffer=tmp_path / "ckpt_replay_buffer.npz")
+    np.testing.assert_array_equal(np.random.get_state()[1], state[1])  # nothing half-restored
+
+
+def test_supersuit_env_resumes_the_model_but_warns_about_the_games(tmp_path):
+    ss = pytest.importorskip("supersuit")
+    from sb3_marl_gnn.envs import defence_v0
+    from sb3_marl_gnn.vec import from_supersuit
+
+    def make():
+        venv = ss.pettingzoo_env_to_vec_env_v1(defence_v0.parallel_env(n_blue=1, n_red=1, max_cycles=5))
+        env = from_supersuit(ss.concat_vec_envs_v1(venv, 2, num_cpus=0, base_class="stable_baselines3"))
+        env.seed(1)
+        return env
+
+    model = _model(make())
+    model.learn(4 * ROWS)
+    path, _ = model.checkpoint(tmp_path / "ckpt")
+    with pytest.warns(UserWarning, match="no env state"):
+        resumed = MADDPG.resume(path, make())
+    assert resumed._last_obs is None and resumed.replay_buffer.size() == model.replay_buffer.size()
+    assert _same(_weights(resumed), _weights(model))
+
+
+def test_callback_names_and_clean_points(tmp_path):
+    model = _model(_env())
+    callback = CheckpointCallback(save_freq=3, save_path=tmp_path / "ck")
+    model.learn(7 * ROWS, callback=callback)
+    names = [(p.name, b.name) for p, b in callback.written]
+    assert names == [(f"rl_model_{s * ROWS}_steps.zip", f"rl_model_replay_buffer_{s * ROWS}_steps.npz")
+                     for s in (3, 6)]
+    assert default_replay_buffer_path(callback.written[0][0]) == callback.written[0][1]
+    assert default_replay_buffer_path(tmp_path / "x.zip").name == "x_replay_buffer.npz"
+    with pytest.raises(ValueError, match="save_freq"):
+        CheckpointCallback(save_freq=0, save_path=tmp_path)
+    with pytest.raises(ValueError, match="name_prefix"):
+        CheckpointCallback(save_freq=1, save_path=tmp_path, name_prefix="a/b")
