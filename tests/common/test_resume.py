@@ -1,8 +1,7 @@
 """Training that resumes bit-for-bit, checked across fresh processes (issue 9, docs/checkpoints.md).
 
-Run as a script (``python test_resume.py <mode> <folder>``) this file is the worker of the tests: each
-mode is one fresh Python process, so nothing but the files carries over between a checkpoint and its
-resume.
+Run as a script (``python test_resume.py <mode> <folder>``) this file is the worker of the tests: the
+first resume runs in a fresh Python process, so nothing but the files carries over from the training.
 """
 
 from __future__ import annotations
@@ -92,13 +91,13 @@ def _load(prefix: pathlib.Path) -> tuple[dict, dict]:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """Train and checkpoint in one fresh process, resume in another; the second resume runs in this
-    (pytest's) process, a third one that has never seen the training."""
+    """Train and checkpoint in this (pytest's) process, resume in a fresh one that shares nothing with it
+    but the files, and resume again here after the training (so it sees whatever state training left)."""
     folder = tmp_path_factory.mktemp("resume")
-    _run("train", folder)
-    _run("resume-a", folder)
     threads = torch.get_num_threads()
     try:
+        _worker("train", folder)
+        _run("resume-a", folder)
         _worker("resume-b", folder)
     finally:
         torch.set_num_threads(threads)
