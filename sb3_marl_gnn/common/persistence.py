@@ -225,6 +225,8 @@ class SafeSaveMixin:
                                  "sb3_marl_gnn version that wrote it")
             arrays = tensors_to_arrays(training_state.get("arrays"), state_dicts.get(TRAINING_STATE_MEMBER, {}), where)
             model._set_statistics(training_state, where)
+            algo_arrays = {k[len("algorithm/"):]: v for k, v in arrays.items() if k.startswith("algorithm/")}
+            model._set_algorithm_state(training_state.get("algorithm") or {}, algo_arrays, where)
         elif strict:
             raise ValueError(f"{where} holds no training state (written by an older sb3_marl_gnn): it can be "
                              "loaded with load(), but not resumed exactly")
@@ -405,7 +407,6 @@ class SafeSaveMixin:
                 if team in live:
                     live[team].clear()
                     live[team].extend(records)
-        self._set_algorithm_state(algorithm, {}, where)
 
     def _set_env_state(self, state: dict[str, Any], arrays: dict[str, np.ndarray], where: str, strict: bool) -> None:
         """Continue the saved games in ``self.env``: its state, wrappers' statistics and ``_last_obs``.
@@ -415,9 +416,6 @@ class SafeSaveMixin:
                 warning, and ``learn`` resets the env).
         """
         env_desc = state.get("env")
-        algo_arrays = {k[len("algorithm/"):]: v for k, v in arrays.items() if k.startswith("algorithm/")}
-        if algo_arrays:
-            self._set_algorithm_state(state.get("algorithm") or {}, algo_arrays, where)
         if not isinstance(env_desc, dict) or env_desc.get("state") is None:
             kind = env_desc.get("class") if isinstance(env_desc, dict) else None
             warnings.warn(f"{where} holds no env state (the env was {kind or 'not attached'}, not the library's "
