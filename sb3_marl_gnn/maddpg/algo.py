@@ -8,10 +8,11 @@ base"); this module keeps exploration, the replay buffer and the MADDPG update.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import pathlib
 import warnings
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 import torch as th
@@ -19,7 +20,7 @@ import torch.nn.functional as F
 from gymnasium import spaces
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule
 from stable_baselines3.common.utils import polyak_update
 
 from ..common.layout import TeamLayout
@@ -51,11 +52,33 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         tau: soft update coefficient of the target networks (0.01).
         gamma: discount factor (0.99).
         train_freq: train every ``train_freq`` VecEnv steps (an int, or ``(n, "step")``).
-        gradient_steps: gradient steps per training round (-1: as many as VecEnv steps collected).
+        gradient_steps: gradient steps per training round (1: one per VecEnv step, SB3's default), or
+            -1: ``updates_per_game_step`` gradient steps per game copy stepped in the round, i.e. per team
+            transition collected (the study's ratio with the default ``updates_per_game_step=1.0``;
+            SB3's -1 would count VecEnv rows, i.e. drones). See ``docs/maddpg.md``, "Update ratio".
         max_grad_norm: gradient-norm clipping of actors and critics (1.0).
-        exploration_std: initial std of the Gaussian exploration noise on every action value (1.0).
-        exploration_decay: the std decays as ``exploration_std * exp(-exploration_decay * episodes)``,
-            episodes counted per env copy (2e-4).
+        exploration_std: initial std of the Gaussian exploration noise (1.0): one float for every action
+            value, or a ``(force, comm)`` pair, one std for the force actions and one for the comm action
+            (the last action value); the study's is ``(1.0, 0.5)``.
+        exploration_decay: the std (both of a pair) decays as ``exploration_std * exp(-exploration_decay *
+            episodes)``, episodes counted per env copy (2e-4).
+        updates_per_game_step: with ``gradient_steps=-1``, gradient steps per game copy stepped (1.0, the
+            study's ratio); fractions are allowed (0.25: one gradient step per four game steps, the
+            remainder carried over to the next round). Must stay 1.0 when ``gradient_steps >= 0``.
+        actor_reg: weight of the penalty ``mean(pre_tanh ** 2)`` on the actors' pre-activation outputs
+            added to the actor loss (0: off; Lowe et al.'s reference code uses 1e-3). Guards against
+            actors saturating at +-1.
+        target_policy_noise: std of TD3's target policy smoothing: Gaussian noise, clipped to
+            ``+-target_noise_clip``, added to the target actors' actions in the critic target, which are
+            then clipped to ``[-1, 1]`` (0: off, the SPEC's MADDPG).
+        target_noise_clip: the clip of that noise (0.5, TD3's); must be > 0.
+        actor_gradient: ``"per_drone"`` (Lowe et al.: the policy gradient of drone ``i`` replaces only its
+            own action by its actor's, the others are replayed; ``n`` critic calls, batched) or ``"joint"``
+            (every drone's action from the current actors in one critic call, FACMAC's centralised
+            gradient; ``n`` times less critic work).
+        critic_dtype: ``"float32"`` or ``"bfloat16"``: run the critic forward passes (and so their
+            backward passes) under ``torch.autocast`` in bfloat16 on the model's device (CPU or CUDA).
+            Weights, optimiser states, losses and actors stay float32.
         learning_teams: the teams that learn, ``("blue", "red")`` by default.
         opponent: drives every team that does not learn: ``"heuristic"`` (the scripted policies),
             ``"passive"`` (a team that does nothing), a saved model's path (``str`` or ``pathlib.Path``,
@@ -89,8 +112,14 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = 1,
         max_grad_norm: float = 1.0,
-        exploration_std: float = 1.0,
+        exploration_std: float | tuple[float, float] = 1.0,
         exploration_decay: float = 2e-4,
+        updates_per_game_step: float = 1.0,
+        actor_reg: float = 0.0,
+        target_policy_noise: float = 0.0,
+        target_noise_clip: float = 0.5,
+        actor_gradient: Literal["per_drone", "joint"] = "per_drone",
+        critic_dtype: Literal["float32", "bfloat16"] = "float32",
         learning_teams: tuple[str, ...] | list[str] = ("blue", "red"),
         opponent: Any = "heuristic",
         share_parameters: bool = True,
@@ -109,8 +138,12 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         if not 0 < tau <= 1 or not 0 <= gamma <= 1:
             raise ValueError(f"need 0 < tau <= 1 and 0 <= gamma <= 1, got tau={tau}, gamma={gamma}")
-        if max_grad_norm <= 0 or exploration_std < 0 or exploration_decay < 0:
-            raise ValueError("max_grad_norm must be > 0, exploration_std and exploration_decay >= 0")
+        if max_grad_norm <= 0 or exploration_decay < 0:
+            raise ValueError("max_grad_norm must be > 0 and exploration_decay >= 0, got "
+                             f"max_grad_norm={max_grad_norm}, exploration_decay={exploration_decay}")
+        exploration_std = _check_exploration_std(exploration_std)
+        _check_training_options(gradient_steps, updates_per_game_step, actor_reg, target_policy_noise,
+                                target_noise_clip, actor_gradient, critic_dtype)
         if replay_buffer_class is not None and not (isinstance(replay_buffer_class, type)
                                                     and hasattr(replay_buffer_class, "sample")):
             raise TypeError(f"replay_buffer_class must be a replay buffer class, got {replay_buffer_class!r}")
@@ -118,13 +151,26 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         self.max_grad_norm = max_grad_norm
         self.exploration_std = exploration_std
         self.exploration_decay = exploration_decay
+        self.updates_per_game_step = float(updates_per_game_step)
+        self.actor_reg = float(actor_reg)
+        self.target_policy_noise = float(target_policy_noise)
+        self.target_noise_clip = float(target_noise_clip)
+        self.actor_gradient = actor_gradient
+        self.critic_dtype = critic_dtype
+        # Fraction of a gradient step owed by earlier rounds (gradient_steps=-1 with a fractional ratio).
+        self._update_carry = 0.0
+        self._step_saturation: dict[str, float] = {}  # per team, of the latest gradient step
+        self._last_saturation: dict[str, float] = {}  # per team, mean over the latest training round
         self.share_parameters = share_parameters
         self._init_params = plain_init_params({
             "buffer_size": buffer_size, "replay_buffer_class": replay_buffer_class,
             "replay_buffer_kwargs": replay_buffer_kwargs, "learning_starts": learning_starts, "batch_size": batch_size,
             "tau": tau, "gamma": gamma, "train_freq": train_freq, "gradient_steps": gradient_steps,
             "max_grad_norm": max_grad_norm, "exploration_std": exploration_std,
-            "exploration_decay": exploration_decay, "learning_teams": self.learning_teams,
+            "exploration_decay": exploration_decay, "updates_per_game_step": self.updates_per_game_step,
+            "actor_reg": self.actor_reg, "target_policy_noise": self.target_policy_noise,
+            "target_noise_clip": self.target_noise_clip, "actor_gradient": actor_gradient,
+            "critic_dtype": critic_dtype, "learning_teams": self.learning_teams,
             "opponent": self.opponent if isinstance(self.opponent, str) else None, "share_parameters": share_parameters,
             "policy_kwargs": policy_kwargs, "stats_window_size": stats_window_size,
         })
@@ -181,17 +227,27 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
     # ------------------------------------------------------------------ acting
     @property
     def exploration_noise_std(self) -> float:
-        """Current std of the exploration noise (decays with the episodes played per copy)."""
+        """Current std of the exploration noise on the force actions (decays with the episodes played per
+        copy); the comm action's is :attr:`exploration_noise_stds` ``[1]``."""
+        return self.exploration_noise_stds[0]
+
+    @property
+    def exploration_noise_stds(self) -> tuple[float, float]:
+        """Current ``(force, comm)`` stds of the exploration noise, both decaying at the same rate."""
         n_agents = max(sum(self._team_sizes.values()), 1)
-        return self.exploration_std * math.exp(-self.exploration_decay * self._episode_num / n_agents)
+        factor = math.exp(-self.exploration_decay * self._episode_num / n_agents)
+        force, comm = (self.exploration_std if isinstance(self.exploration_std, tuple)
+                       else (self.exploration_std, self.exploration_std))
+        return force * factor, comm * factor
 
     def _learning_team_actions(self, obs: Any, explore: bool) -> np.ndarray:
         """The multi-team base's hook: deterministic actor actions, plus exploration noise if ``explore``.
 
         Args:
             obs: VecEnv rows ``(n_rows, D)`` (or a dict of such), whole games.
-            explore: add the Gaussian exploration noise (std :attr:`exploration_noise_std`), clipped to
-                ``[-1, 1]``, on the learning teams' rows.
+            explore: add the Gaussian exploration noise (std :attr:`exploration_noise_stds`: the force std
+                on every action value but the last, the comm std on the last), clipped to ``[-1, 1]``, on
+                the learning teams' rows.
 
         Returns:
             Actions ``(n_rows, action_dim)``.
@@ -200,7 +256,13 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             actions = self.policy._predict(self.policy.obs_to_tensor_rows(obs)).cpu().numpy()
         if explore:
             learn_rows = self._learning_rows(len(actions))
-            noise = np.random.normal(0.0, self.exploration_noise_std, size=(len(learn_rows), actions.shape[1]))
+            if isinstance(self.exploration_std, tuple):
+                force, comm = self.exploration_noise_stds
+                scale: float | np.ndarray = np.full(actions.shape[1], force)
+                scale[-1] = comm  # the comm action is the last value: (force_x, force_y, comm)
+            else:  # one float: the draw is exactly the one of earlier versions (same seed, same actions)
+                scale = self.exploration_noise_std
+            noise = np.random.normal(0.0, scale, size=(len(learn_rows), actions.shape[1]))
             actions[learn_rows] = np.clip(actions[learn_rows] + noise, -1.0, 1.0)
         return actions
 
@@ -221,6 +283,19 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         return actions, actions  # the action space is already [-1, 1]: buffer and env actions agree
 
     # ------------------------------------------------------------------ training
+    def collect_rollouts(self, *args: Any, **kwargs: Any) -> RolloutReturn:
+        """SB3's rollout collection; with ``gradient_steps=-1`` the returned ``episode_timesteps`` (which
+        SB3's ``learn`` passes to :meth:`train` as the number of gradient steps) becomes
+        ``updates_per_game_step`` per game copy stepped instead of one per VecEnv row (drone)."""
+        rollout = super().collect_rollouts(*args, **kwargs)
+        if self.gradient_steps >= 0:
+            return rollout
+        n_agents = max(sum(self._team_sizes.values()), 1)
+        owed = self._update_carry + self.updates_per_game_step * (rollout.episode_timesteps // n_agents)
+        steps = int(math.floor(owed + 1e-9))  # the tolerance keeps 0.1 * 10 copies at exactly one step
+        self._update_carry = max(owed - steps, 0.0)
+        return rollout._replace(episode_timesteps=steps)
+
     def train(self, gradient_steps: int, batch_size: int = 128) -> None:
         self.policy.set_training_mode(True)
         lr = self.lr_schedule(self._current_progress_remaining)
@@ -230,50 +305,116 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
                     group["lr"] = lr
         losses: dict[str, list[float]] = {f"{t}/{k}": [] for t in self.learning_teams for k in ("critic_loss",
                                                                                                  "actor_loss")}
+        saturation: dict[str, list[float]] = {t: [] for t in self.learning_teams}
         for _ in range(gradient_steps):
             samples = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             for team in self.learning_teams:
                 critic_loss, actor_loss = self._train_team(team, samples[team])
                 losses[f"{team}/critic_loss"].append(critic_loss)
                 losses[f"{team}/actor_loss"].append(actor_loss)
+                saturation[team].append(self._step_saturation[team])
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/learning_rate", lr)
         self.logger.record("train/exploration_std", self.exploration_noise_std)
+        if isinstance(self.exploration_std, tuple):
+            self.logger.record("train/exploration_std_comm", self.exploration_noise_stds[1])
         for key, values in losses.items():
             self._last_losses[key] = float(np.mean(values))
             self.logger.record(f"train/{key}", self._last_losses[key])
+        for team, values in saturation.items():
+            self._last_saturation[team] = float(np.mean(values))
+            self.logger.record(f"train/{team}/action_saturation", self._last_saturation[team])
+
+    def _critic_autocast(self) -> contextlib.AbstractContextManager:
+        """The context of every critic forward pass: bfloat16 autocast on the model's device with
+        ``critic_dtype="bfloat16"``, else nothing (float32, exactly as without the option)."""
+        if self.critic_dtype == "bfloat16":
+            return th.autocast(device_type=self.device.type, dtype=th.bfloat16)
+        return contextlib.nullcontext()
+
+    def _target_actions(self, tp: Any, next_obs: Any) -> th.Tensor:
+        """The target actors' actions in the critic target, with TD3's target policy smoothing when
+        ``target_policy_noise > 0``.
+
+        Shapes: ``next_obs`` ``(B, n, D)`` -> ``(B, n, action_dim)`` in ``[-1, 1]``.
+        """
+        next_actions = tp.act(next_obs, target=True)
+        if self.target_policy_noise > 0:
+            noise = (th.randn_like(next_actions) * self.target_policy_noise).clamp(
+                -self.target_noise_clip, self.target_noise_clip)
+            next_actions = (next_actions + noise).clamp(-1.0, 1.0)
+        return next_actions
+
+    def _actor_loss(self, tp: Any, obs: Any, actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """The deterministic policy-gradient loss of one team (``actor_gradient``), plus ``actor_reg``.
+
+        ``"per_drone"``: ``sum_i mean_B[-Q(x, a_1, ..., mu_i(o_i), ..., a_n)]``, drone ``i``'s action from
+        its actor, the others replayed; the ``n`` variants go through the critic as one batch ``(n, B, ...)``.
+        ``"joint"``: ``mean_B[-Q(x, mu_1(o_1), ..., mu_n(o_n))]``, one critic call. Both give the same
+        gradient when Q is additive in the drones' actions. With ``actor_reg``, ``actor_reg *
+        mean(pre_tanh ** 2)`` over every drone and action value is added. The critic's parameters get no
+        gradient.
+
+        Args:
+            tp: the team's :class:`~sb3_marl_gnn.maddpg.policies.TeamPolicy`.
+            obs: observations ``(B, n, D)`` (or a dict of such).
+            actions: replayed actions ``(B, n, action_dim)``.
+
+        Returns:
+            The loss (a scalar tensor) and the current actors' actions ``(B, n, action_dim)``.
+        """
+        if self.actor_reg > 0:
+            pre = tp.pre_activation(obs)
+            own = th.tanh(pre)
+        else:
+            own = tp.act(obs)
+        critic_params = list(tp.critic.parameters())
+        for p in critic_params:  # the actor step needs gradients w.r.t. the actions only
+            p.requires_grad_(False)
+        try:
+            with self._critic_autocast():
+                if self.actor_gradient == "joint":
+                    q = tp.q_value(obs, own)  # (B, 1)
+                else:
+                    n = tp.n_drones
+                    replace = th.eye(n, dtype=th.bool, device=actions.device)[:, None, :, None]  # (n, 1, n, 1)
+                    joint = th.where(replace, own.unsqueeze(0), actions.unsqueeze(0))
+                    q = tp.q_value(map_obs(lambda x: x.unsqueeze(0).expand(n, *x.shape), obs), joint)  # (n, B, 1)
+        finally:
+            for p in critic_params:
+                p.requires_grad_(True)
+        q = q.float()
+        loss = -q.mean() if self.actor_gradient == "joint" else -q.mean(dim=(1, 2)).sum()
+        if self.actor_reg > 0:
+            loss = loss + self.actor_reg * pre.pow(2).mean()
+        return loss, own
 
     def _train_team(self, team: str, batch: Any) -> tuple[float, float]:
         """One critic and one actor update of ``team`` on a batch of its team transitions.
+
+        Also sets ``_step_saturation[team]``: the share of the current actors' action values on the
+        batch's observations (before the actor step, no noise) with ``|a| > 0.99``.
 
         Shapes: observations ``(B, n, D)``, actions ``(B, n, 3)``, rewards and dones ``(B, 1)``.
         """
         tp = self.policy.teams[team]
         obs, actions = batch.observations, batch.actions
         with th.no_grad():
-            next_actions = tp.act(batch.next_observations, target=True)
-            target_q = batch.rewards + (1.0 - batch.dones) * self.gamma * tp.q_value(
-                batch.next_observations, next_actions, target=True)
-        critic_loss = F.mse_loss(tp.q_value(obs, actions), target_q)
+            next_actions = self._target_actions(tp, batch.next_observations)
+            with self._critic_autocast():
+                next_q = tp.q_value(batch.next_observations, next_actions, target=True)
+            target_q = batch.rewards + (1.0 - batch.dones) * self.gamma * next_q.float()
+        with self._critic_autocast():
+            q = tp.q_value(obs, actions)
+        critic_loss = F.mse_loss(q.float(), target_q)
         tp.critic_optimizer.zero_grad()
         critic_loss.backward()
         th.nn.utils.clip_grad_norm_(tp.critic.parameters(), self.max_grad_norm)
         tp.critic_optimizer.step()
 
-        # Deterministic policy gradient: for drone i, only drone i's action comes from its actor; the
-        # others are the replayed ones. All n variants go through the critic as one batch (n, B, ...).
-        n = tp.n_drones
-        own = tp.act(obs)
-        replace = th.eye(n, dtype=th.bool, device=actions.device)[:, None, :, None]  # (n, 1, n, 1)
-        joint = th.where(replace, own.unsqueeze(0), actions.unsqueeze(0))
-        critic_params = list(tp.critic.parameters())
-        for p in critic_params:  # the actor step needs gradients w.r.t. the actions only
-            p.requires_grad_(False)
-        q = tp.q_value(map_obs(lambda x: x.unsqueeze(0).expand(n, *x.shape), obs), joint)
-        for p in critic_params:
-            p.requires_grad_(True)
-        actor_loss = -q.mean(dim=(1, 2)).sum()
+        actor_loss, own = self._actor_loss(tp, obs, actions)
+        self._step_saturation[team] = float((own.detach().abs() > 0.99).float().mean())
         tp.actor_optimizer.zero_grad()
         actor_loss.backward()
         th.nn.utils.clip_grad_norm_(tp.actors.parameters(), self.max_grad_norm)
@@ -340,3 +481,50 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             else:
                 warnings.warn("the last trajectory of each copy is unfinished in the loaded buffer; learn with "
                               "reset_num_timesteps=False and the env's state to continue it", stacklevel=2)
+
+
+def _check_exploration_std(value: Any) -> float | tuple[float, float]:
+    """``exploration_std`` as a float or a ``(force, comm)`` tuple; ``ValueError`` saying how to fix it."""
+    def number(x: Any) -> bool:
+        return isinstance(x, (int, float, np.floating, np.integer)) and not isinstance(x, bool)
+
+    if number(value):
+        if value < 0:
+            raise ValueError(f"exploration_std must be >= 0, got {value}")
+        return float(value)
+    if isinstance(value, (tuple, list)) and len(value) == 2 and all(number(v) for v in value):
+        if min(value) < 0:
+            raise ValueError(f"exploration_std (force, comm) must both be >= 0, got {tuple(value)}")
+        return float(value[0]), float(value[1])
+    raise ValueError(f"exploration_std must be a float or a (force, comm) pair of floats, e.g. (1.0, 0.5), "
+                     f"got {value!r}")
+
+
+def _check_training_options(gradient_steps: Any, updates_per_game_step: Any, actor_reg: Any,
+                            target_policy_noise: Any, target_noise_clip: Any, actor_gradient: Any,
+                            critic_dtype: Any) -> None:
+    """``ValueError`` (naming the fix) for a bad update ratio, regulariser, smoothing or option name."""
+    if isinstance(gradient_steps, bool) or not isinstance(gradient_steps, int) or gradient_steps < -1:
+        raise ValueError(f"gradient_steps must be an int >= 0, or -1 for updates_per_game_step gradient steps "
+                         f"per game copy stepped; got {gradient_steps!r}")
+    for name, value in (("updates_per_game_step", updates_per_game_step), ("actor_reg", actor_reg),
+                        ("target_policy_noise", target_policy_noise), ("target_noise_clip", target_noise_clip)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise ValueError(f"{name} must be a finite float, got {value!r}")
+    if updates_per_game_step <= 0:
+        raise ValueError(f"updates_per_game_step must be > 0 (1.0 is the study's ratio), got {updates_per_game_step}; "
+                         "to train less often use a smaller fraction, or train_freq")
+    if gradient_steps >= 0 and updates_per_game_step != 1.0:
+        raise ValueError(f"updates_per_game_step={updates_per_game_step} only applies with gradient_steps=-1 (the "
+                         f"number of gradient steps then follows the game copies stepped); got "
+                         f"gradient_steps={gradient_steps}: pass gradient_steps=-1")
+    if actor_reg < 0:
+        raise ValueError(f"actor_reg must be >= 0 (0 is off, 1e-3 is Lowe et al.'s), got {actor_reg}")
+    if target_policy_noise < 0:
+        raise ValueError(f"target_policy_noise must be >= 0 (0 is off, TD3 uses 0.2), got {target_policy_noise}")
+    if target_noise_clip <= 0:
+        raise ValueError(f"target_noise_clip must be > 0 (TD3 uses 0.5), got {target_noise_clip}")
+    if actor_gradient not in ("per_drone", "joint"):
+        raise ValueError(f"actor_gradient must be 'per_drone' or 'joint', got {actor_gradient!r}")
+    if critic_dtype not in ("float32", "bfloat16"):
+        raise ValueError(f"critic_dtype must be 'float32' or 'bfloat16', got {critic_dtype!r}")

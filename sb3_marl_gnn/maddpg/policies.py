@@ -46,6 +46,10 @@ class Actor(nn.Module):
     def forward(self, obs: th.Tensor) -> th.Tensor:
         return th.tanh(self.net(obs))
 
+    def pre_activation(self, obs: th.Tensor) -> th.Tensor:
+        """The outputs before the tanh (what MADDPG's ``actor_reg`` penalises), same shapes."""
+        return self.net(obs)
+
 
 class TeamActors(nn.Module):
     """The actors of one team: one shared actor (parameter sharing) or one per drone.
@@ -67,6 +71,12 @@ class TeamActors(nn.Module):
             return self.actors[0](obs)
         # One small MLP per drone; drones in a team are few, so a loop over actors is cheap here.
         return th.stack([actor(obs[..., i, :]) for i, actor in enumerate(self.actors)], dim=-2)
+
+    def pre_activation(self, obs: th.Tensor) -> th.Tensor:
+        """:meth:`forward` before the tanh: ``(*, n, obs_dim)`` -> ``(*, n, action_dim)``."""
+        if self.share_parameters:
+            return self.actors[0].pre_activation(obs)
+        return th.stack([actor.pre_activation(obs[..., i, :]) for i, actor in enumerate(self.actors)], dim=-2)
 
     def act(self, obs: th.Tensor, drone: th.Tensor) -> th.Tensor:
         if self.share_parameters:
@@ -94,7 +104,7 @@ class TeamPolicy(nn.Module):
         critic_kwargs: its keyword arguments.
 
     Shapes:
-        - ``act(obs)``: ``(*, n, obs_dim)`` -> ``(*, n, action_dim)``
+        - ``act(obs)``, ``pre_activation(obs)``: ``(*, n, obs_dim)`` -> ``(*, n, action_dim)``
         - ``q_value(obs, actions)``: ``(*, n, obs_dim)``, ``(*, n, action_dim)`` -> ``(*, 1)``
     """
 
@@ -123,6 +133,10 @@ class TeamPolicy(nn.Module):
     def act(self, obs: Obs, target: bool = False) -> th.Tensor:
         """Deterministic team actions (of the target actors with ``target``)."""
         return (self.actors_target if target else self.actors)(self.actor_obs(obs))
+
+    def pre_activation(self, obs: Obs) -> th.Tensor:
+        """The current actors' outputs before the tanh (``act(obs) == tanh(pre_activation(obs))``)."""
+        return self.actors.pre_activation(self.actor_obs(obs))
 
     def q_value(self, obs: Obs, actions: th.Tensor, target: bool = False) -> th.Tensor:
         """Q of the joint team action (of the target critic with ``target``)."""
