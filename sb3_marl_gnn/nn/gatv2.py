@@ -89,9 +89,9 @@ class _PairScores(torch.autograd.Function):
         F.leaky_relu_(pair, negative_slope)
         flat = pair.reshape(-1, heads * channels)
         if heads == 1:
-            score = torch.mv(flat, att.reshape(channels))
+            score = torch.mv(flat, att.reshape(channels).to(flat.dtype))
         else:
-            score = torch.matmul(flat, _block_diagonal(att))  # (B*n*n, H)
+            score = torch.matmul(flat, _block_diagonal(att).to(flat.dtype))  # (B*n*n, H)
         ctx.negative_slope = negative_slope
         ctx.save_for_backward(x_l, x_r, att, pair)
         return score.reshape(n_batch, n_nodes, n_nodes, heads)

@@ -33,8 +33,8 @@ def test_saved_params_pass_unchanged_and_build_the_model() -> None:
 
 
 def test_unknown_names_list_the_valid_ones() -> None:
-    with pytest.raises(ValueError, match=r"red\.zip: init_params has the entry 'buffersize'.*valid names: (\w+, )*batch_size, "
-                                         r"buffer_size,.*verbose") as info:
+    with pytest.raises(ValueError, match=r"red\.zip: init_params has the entry 'buffersize'.*valid names: "
+                                         r"(\w+, )*batch_size, buffer_size,.*verbose") as info:
         validate_init_params(MADDPG, {**SAVED, "buffersize": 5}, WHERE)
     assert "tensorboard_log" not in str(info.value).split("valid names:")[1]  # never valid from a file
 
