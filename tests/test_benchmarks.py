@@ -17,6 +17,7 @@ TABLE_HEADER = {
     "critic_throughput.py": "| n | batch | model |",
     "env_throughput.py": "| config | n_envs | env-steps/s |",
     "learning_curve.py": "| timesteps |",
+    "maddpg_options.py": "| option (actor_gradient, critic_dtype) |",
     "scripted_outcomes.py": "| blue | red | size |",
     "train_throughput.py": "| algorithm | env-steps/s |",
 }
