@@ -12,7 +12,7 @@ In one run:
 An env-step is one step of one game copy.
 
     python benchmarks/maddpg_options.py [--steps 100] [--repeats 2] [--timesteps 80000] [--seed 1]
-        [--skip-learning] [--markdown out.md] [--quick]
+        [--skip-learning] [--skip-throughput] [--learn default bf16 joint] [--markdown out.md] [--quick]
 """
 
 from __future__ import annotations
@@ -33,6 +33,9 @@ from sb3_marl_gnn import MADDPG, evaluate_teams, make_defence_vec_env  # noqa: E
 
 N_ENVS, N_BLUE, N_RED, BATCH = 8, 3, 3, 128
 OPTIONS = [("per_drone", "float32"), ("joint", "float32"), ("per_drone", "bfloat16"), ("joint", "bfloat16")]
+LEARN = {"default": ("defaults (per_drone, float32)", {}),
+         "bf16": ("critic_dtype=bfloat16", {"critic_dtype": "bfloat16"}),
+         "joint": ("actor_gradient=joint", {"actor_gradient": "joint"})}
 
 
 def throughput(actor_gradient: str, critic_dtype: str, vec_steps: int) -> float:
@@ -70,6 +73,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1, help="learning-check seed (the slow test's: 1)")
     parser.add_argument("--n-eval", type=int, default=200, help="evaluation games of the learning check")
     parser.add_argument("--skip-learning", action="store_true", help="throughput only")
+    parser.add_argument("--skip-throughput", action="store_true", help="learning check only")
+    parser.add_argument("--learn", nargs="+", choices=sorted(LEARN), default=list(LEARN),
+                        help="which learning-check runs (all three by default)")
     parser.add_argument("--markdown", default=None, help="also write the tables to this file")
     parser.add_argument("--quick", action="store_true", help="tiny run (seconds), for the benchmark tests")
     args = parser.parse_args()
@@ -77,13 +83,14 @@ def main() -> None:
         args.steps, args.repeats, args.timesteps, args.n_eval = 2, 1, 1_100, 2
     torch.set_num_threads(1)
 
+    lines: list[str] = []
     best = {opt: 0.0 for opt in OPTIONS}
-    for _ in range(args.repeats):
+    for _ in range(0 if args.skip_throughput else args.repeats):
         for opt in OPTIONS:
             best[opt] = max(best[opt], throughput(*opt, args.steps))
             print(f"{opt}: {best[opt]:.1f} env-steps/s (best so far)", flush=True)
     base = best[("per_drone", "float32")]
-    lines = [
+    lines += [] if args.skip_throughput else [
         f"Machine: {cpu_model()}, {os.cpu_count()} cores (shared), 1 torch thread, torch {torch.__version__}, "
         f"Python {platform.python_version()}. 3v3, {N_ENVS} copies, graph critics, both teams learning, batch "
         f"{BATCH}, one gradient step per VecEnv step, {args.steps} VecEnv steps timed, best of {args.repeats}.",
@@ -91,14 +98,14 @@ def main() -> None:
         "| option (actor_gradient, critic_dtype) | env-steps/s | vs per_drone, float32 |",
         "|---|---|---|",
     ]
-    lines += [f"| {ag}, {dt} | {v:.1f} | {v / base:.2f}x |" for (ag, dt), v in best.items()]
+    lines += [] if args.skip_throughput else [f"| {ag}, {dt} | {v:.1f} | {v / base:.2f}x |"
+                                              for (ag, dt), v in best.items()]
 
     if not args.skip_learning:
         lines += ["", f"1v1 learning check: blue vs the scripted red, 16 copies, {args.timesteps:,} timesteps, "
                       f"seed {args.seed}, win rate over {args.n_eval} evaluation games.", "",
                   "| option | untrained win rate | trained win rate | gain | learn seconds |", "|---|---|---|---|---|"]
-        for name, options in (("defaults (per_drone, float32)", {}), ("critic_dtype=bfloat16",
-                              {"critic_dtype": "bfloat16"}), ("actor_gradient=joint", {"actor_gradient": "joint"})):
+        for name, options in (LEARN[key] for key in args.learn):
             before, after, seconds = learning(args.timesteps, args.seed, args.n_eval, **options)
             print(f"{name}: {before:.3f} -> {after:.3f} in {seconds:.0f} s", flush=True)
             lines.append(f"| {name} | {before:.3f} | {after:.3f} | {after - before:+.3f} | {seconds:.0f} |")

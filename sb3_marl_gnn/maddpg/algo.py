@@ -312,7 +312,8 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
                 critic_loss, actor_loss = self._train_team(team, samples[team])
                 losses[f"{team}/critic_loss"].append(critic_loss)
                 losses[f"{team}/actor_loss"].append(actor_loss)
-                saturation[team].append(self._step_saturation[team])
+                # A subclass whose _train_team does not set it logs no saturation rather than a stale value.
+                saturation[team].append(self._step_saturation.pop(team, math.nan))
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/learning_rate", lr)
@@ -323,7 +324,9 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             self._last_losses[key] = float(np.mean(values))
             self.logger.record(f"train/{key}", self._last_losses[key])
         for team, values in saturation.items():
-            self._last_saturation[team] = float(np.mean(values))
+            if np.isnan(values).all():
+                continue
+            self._last_saturation[team] = float(np.nanmean(values))
             self.logger.record(f"train/{team}/action_saturation", self._last_saturation[team])
 
     def _critic_autocast(self) -> contextlib.AbstractContextManager:
