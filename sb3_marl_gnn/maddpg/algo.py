@@ -283,6 +283,17 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         return actions, actions  # the action space is already [-1, 1]: buffer and env actions agree
 
     # ------------------------------------------------------------------ training
+    def _get_algorithm_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        # The fraction of a gradient step owed (fractional updates_per_game_step) decides when the next
+        # update happens, so an exact resume needs it.
+        return {"update_carry": float(self._update_carry)}, {}
+
+    def _set_algorithm_state(self, state: dict[str, Any], arrays: dict[str, np.ndarray], where: str) -> None:
+        carry = state.get("update_carry", 0.0)
+        if isinstance(carry, bool) or not isinstance(carry, (int, float)) or not 0.0 <= carry < 1e9:
+            raise ValueError(f"{where}: training_state update_carry must be a number >= 0, got {carry!r}")
+        self._update_carry = float(carry)
+
     def collect_rollouts(self, *args: Any, **kwargs: Any) -> RolloutReturn:
         """SB3's rollout collection; with ``gradient_steps=-1`` the returned ``episode_timesteps`` (which
         SB3's ``learn`` passes to :meth:`train` as the number of gradient steps) becomes

@@ -172,3 +172,20 @@ def test_callback_names_and_clean_points(tmp_path):
         CheckpointCallback(save_freq=0, save_path=tmp_path)
     with pytest.raises(ValueError, match="name_prefix"):
         CheckpointCallback(save_freq=1, save_path=tmp_path, name_prefix="a/b")
+
+
+def test_fractional_update_ratio_resumes_exactly(tmp_path):
+    """``gradient_steps=-1`` with ``updates_per_game_step=0.3`` owes fractions of a gradient step between
+    rounds; the owed fraction is part of the checkpoint, so the resumed run updates when the straight one does."""
+    kw = {"gradient_steps": -1, "updates_per_game_step": 0.3}
+    straight = _model(_env(), **kw)
+    straight.learn(17 * ROWS)
+    split = _model(_env(), **kw)
+    split.learn(9 * ROWS)
+    split.checkpoint(tmp_path / "ckpt")
+    assert 0.0 < split._update_carry < 1.0  # the case this test is about
+    resumed = MADDPG.resume(tmp_path / "ckpt.zip", _env())
+    assert resumed._update_carry == split._update_carry
+    resumed.learn(8 * ROWS, reset_num_timesteps=False)
+    assert resumed._n_updates == straight._n_updates
+    assert _same(_weights(resumed), _weights(straight))
