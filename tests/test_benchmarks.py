@@ -17,6 +17,8 @@ TABLE_HEADER = {
     "critic_throughput.py": "| n | batch | model |",
     "env_throughput.py": "| config | n_envs | env-steps/s |",
     "learning_curve.py": "| timesteps |",
+    "mappo_curves.py": "| timesteps | MAPPO | MADDPG |",
+    "ppo_throughput.py": "| algorithm | env-steps/s | x SB3 PPO |",
     "scripted_outcomes.py": "| blue | red | size |",
     "train_throughput.py": "| algorithm | env-steps/s |",
 }

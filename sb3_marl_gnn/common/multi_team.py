@@ -11,6 +11,8 @@ Hooks an algorithm defines:
     - ``_learning_team_actions(obs, explore) -> np.ndarray``: actions ``(n_rows, action_dim)`` of the
       rows of the learning teams (other rows are overwritten by the drivers).
     - ``_on_env_layout(layout)``: build what depends on the env's copies (a replay or rollout buffer).
+    - ``_schedule_params`` (class attribute): constructor arguments besides ``learning_rate`` that may
+      be schedules (PPO's ``clip_range``); saved as schedules (see ``SafeSaveMixin``).
     - ``_get_torch_save_params()`` and ``policy_aliases``, as in SB3.
 """
 
@@ -27,7 +29,8 @@ from stable_baselines3.common.utils import safe_mean
 from ..envs.config import DefenceConfig
 from .layout import TeamLayout
 from .opponents import TeamDriver, make_driver, register_algorithm, resolve_opponent
-from .persistence import SafeSaveMixin
+from .persistence import SafeSaveMixin, load_state_dicts
+from .save_util import load_zip
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 
@@ -175,6 +178,28 @@ class MultiTeamMixin(SafeSaveMixin):
         if diff:
             raise ValueError(f"the env's game differs from the model's in {'; '.join(diff)} (model != env); build "
                              "the env with the model's parameters, or pass allow_other_game=True")
+
+    def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: Any = "auto",
+                       allow_pickle: bool = False) -> None:
+        """Load weights from a dict of state dicts (as ``get_parameters`` returns) or a model file.
+
+        Args:
+            load_path_or_dict: the dict, or a model file (read safely: nothing is unpickled unless
+                ``allow_pickle``).
+            exact_match: require every module and optimiser of ``_get_torch_save_params``; each state
+                dict given must fit its module exactly either way.
+            device: unused (the weights go to the model's device), as SB3's signature.
+            allow_pickle: read a file whose weights need unpickling (only for files you trust).
+
+        Raises:
+            ValueError: when weights are missing (with ``exact_match``) or do not fit the model.
+        """
+        if isinstance(load_path_or_dict, dict):
+            params, where = load_path_or_dict, "the given parameters"
+        else:
+            _, params, _ = load_zip(load_path_or_dict, allow_pickle=allow_pickle, device="cpu")
+            where = str(load_path_or_dict)
+        load_state_dicts(self, params, where, exact_match=exact_match)
 
     # ------------------------------------------------------------------ acting
     def _learning_team_actions(self, obs: Any, explore: bool) -> np.ndarray:

@@ -38,8 +38,13 @@ class SafeSaveMixin:
     """``save`` / ``load`` for algorithms that record their constructor arguments in ``_init_params``.
 
     The class must define ``policy_aliases``, ``_init_params`` (plain data), ``_team_sizes`` and
-    ``_get_torch_save_params`` (names of the modules and optimisers to save).
+    ``_get_torch_save_params`` (names of the modules and optimisers to save). Constructor arguments
+    that may be schedules besides ``learning_rate`` (PPO's ``clip_range``) are named in
+    ``_schedule_params``: they are saved as top-level schedule entries, like ``learning_rate``, and
+    passed back to the constructor on load (``custom_objects`` may replace them).
     """
+
+    _schedule_params: tuple[str, ...] = ()
 
     def save(self, path: PathLike, exclude: list[str] | None = None, include: list[str] | None = None) -> None:
         """Write the model to ``path`` (``.zip`` added), atomically: a crash leaves any old file intact.
@@ -71,6 +76,10 @@ class SafeSaveMixin:
             "n_updates": int(self._n_updates),
             "seed": self.seed,
         }
+        for name in self._schedule_params:
+            if name not in set(exclude or ()):
+                value = getattr(self, name)
+                data[name] = None if value is None else schedule_to_data(value)
         config = getattr(self, "_config", None)
         if isinstance(config, DefenceConfig):
             data["game"] = config.to_dict()
@@ -154,6 +163,12 @@ class SafeSaveMixin:
         # Names, types and sizes checked before anything is built; machine paths never come from a file.
         params = validate_init_params(cls, params, where, overrides=kwargs)
         params["learning_rate"] = kwargs.get("learning_rate", schedule_from_data(data.get("learning_rate", 5e-4)))
+        for name in cls._schedule_params:
+            if name in data and name not in kwargs:
+                value = data[name]  # a callable only when given through custom_objects
+                if value is not None and not callable(value):
+                    value = schedule_from_data(value, f"{where}: {name}")
+                params[name] = value
         if params.get("opponent", "heuristic") is None:
             raise ValueError(f"{where} was trained against an opponent model that was not saved with it; pass "
                              "opponent=<model or path> (or 'heuristic') to load()")

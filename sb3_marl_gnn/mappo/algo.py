@@ -1,5 +1,9 @@
 """MAPPO (Yu et al., 2022, https://arxiv.org/abs/2103.01955) for teams of drones, on SB3's ``PPO``:
 decentralised Gaussian actors per drone, one centralised (graph) value per team (docs/mappo.md).
+
+What is not MAPPO's (row layout, opponents, ``predict``, team statistics, ``set_env``, save / load)
+comes from :class:`~sb3_marl_gnn.common.multi_team.MultiTeamMixin` (``docs/design.md``, "The multi-team
+base"); this module keeps the team rollouts, the value normalisation and the PPO update.
 """
 
 from __future__ import annotations
@@ -18,11 +22,11 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import FloatSchedule, explained_variance
 from stable_baselines3.common.vec_env import VecEnv
 
-from ..common.persistence import SafeSaveMixin, plain_init_params
-from ..common.save_util import schedule_from_data, schedule_to_data
+from ..common.layout import TeamLayout
+from ..common.multi_team import MultiTeamMixin
+from ..common.persistence import plain_init_params
 from ..common.team_rollout_buffer import TeamRolloutBuffer
 from ..envs.core import ObservationLayout
-from ._team_glue import TeamGlue, check_team_env
 from .policies import GnnCriticPolicy, MAPPOPolicy, MlpCriticPolicy, rows_status
 
 STATUS_IN_OWN = 4  # own features: position (2), velocity (2), status, comm state (envs/core.py)
@@ -34,7 +38,7 @@ def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
     return int(value)
 
 
-class MAPPO(TeamGlue, SafeSaveMixin, PPO):
+class MAPPO(MultiTeamMixin, PPO):
     """Multi-Agent PPO with a centralised value per team (SPEC §3 as in docs/design.md).
 
     A timestep is one VecEnv row step (one drone step), as in SB3. A rollout is ``n_steps`` VecEnv
@@ -91,6 +95,8 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
     }
     policy: MAPPOPolicy
     rollout_buffer: TeamRolloutBuffer
+    # Saved as top-level schedule entries of the file (as learning_rate), not as init_params.
+    _schedule_params: ClassVar[tuple[str, ...]] = ("clip_range", "clip_range_vf")
 
     def __init__(
         self,
@@ -126,7 +132,7 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
     ) -> None:
         if isinstance(policy, str) and policy not in self.policy_aliases:
             raise ValueError(f"unknown policy {policy!r}; {type(self).__name__} offers {sorted(self.policy_aliases)}")
-        check_team_env(env, type(self).__name__)
+        self._init_teams(env, learning_teams, opponent)
         if env is not None:
             if not isinstance(env.action_space, spaces.Box):
                 raise ValueError(f"MAPPO needs a Box action space (continuous Gaussian actions), got "
@@ -150,18 +156,9 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
             raise ValueError("need huber_delta > 0, max_grad_norm > 0, ent_coef >= 0 and vf_coef >= 0")
         if not 0 <= gamma <= 1 or not 0 <= gae_lambda <= 1:
             raise ValueError(f"need 0 <= gamma <= 1 and 0 <= gae_lambda <= 1, got {gamma}, {gae_lambda}")
-        if isinstance(clip_range, dict):  # as saved by save()
-            clip_range = schedule_from_data(clip_range, "clip_range")
-        if isinstance(clip_range_vf, dict):
-            clip_range_vf = schedule_from_data(clip_range_vf, "clip_range_vf")
         for name, value in (("clip_range", clip_range), ("clip_range_vf", clip_range_vf)):
             if isinstance(value, (int, float)) and value <= 0:
                 raise ValueError(f"{name} must be > 0 (pass clip_range_vf=None for no value clipping), got {value}")
-        learning_teams = tuple(learning_teams)
-        if not learning_teams or len(set(learning_teams)) != len(learning_teams):
-            raise ValueError(f"learning_teams must name at least one team, each once, got {learning_teams}")
-        self.learning_teams = learning_teams
-        self.opponent = opponent
         self.share_parameters = share_parameters
         self.normalize_value = normalize_value
         self.value_loss = value_loss
@@ -169,16 +166,14 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
         self.death_masking = death_masking
         self._init_params = plain_init_params({
             "n_steps": n_steps, "batch_size": batch_size, "n_epochs": n_epochs, "gamma": gamma,
-            "gae_lambda": gae_lambda, "clip_range": schedule_to_data(clip_range),
-            "clip_range_vf": None if clip_range_vf is None else schedule_to_data(clip_range_vf),
-            "normalize_advantage": normalize_advantage, "normalize_value": normalize_value,
+            "gae_lambda": gae_lambda, "normalize_advantage": normalize_advantage, "normalize_value": normalize_value,
             "value_loss": value_loss, "huber_delta": huber_delta, "ent_coef": ent_coef, "vf_coef": vf_coef,
             "max_grad_norm": max_grad_norm, "target_kl": target_kl, "death_masking": death_masking,
-            "learning_teams": learning_teams, "opponent": opponent if isinstance(opponent, str) else None,
+            "learning_teams": self.learning_teams,
+            "opponent": self.opponent if isinstance(self.opponent, str) else None,
             "share_parameters": share_parameters, "policy_kwargs": policy_kwargs,
             "stats_window_size": stats_window_size,
         })
-        self._team_sizes: dict[str, int] = dict(env.team_layout.team_sizes) if env is not None else {}
         rows = env.num_envs * n_steps if env is not None else 2
         with warnings.catch_warnings():
             # PPO checks its batch size against rows; MAPPO's batches count (step, copy) pairs (checked above).
@@ -197,9 +192,9 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
 
     # ------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
-        unknown = [t for t in self.learning_teams if t not in self._team_sizes]
-        if unknown:
-            raise ValueError(f"learning_teams {unknown} do not exist; the env's teams are {list(self._team_sizes)}")
+        """PPO's set-up (schedules, seed, policy) with the team policy; the rollout buffer is sized by
+        the env's team layout (:meth:`_on_env_layout`)."""
+        self._check_teams()
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self.policy = self.policy_class(
@@ -211,16 +206,19 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
             self.clip_range = FloatSchedule(self.clip_range)
         if self.clip_range_vf is not None and not isinstance(self.clip_range_vf, FloatSchedule):
             self.clip_range_vf = FloatSchedule(self.clip_range_vf)
-        self._reset_team_stats()
+        self._setup_teams()
         self._last_losses: dict[str, float] = {}
         if self.env is not None:
             self._setup_env_parts(self.env)
 
-    def _setup_env_parts(self, env: Any) -> None:
-        """Team parts (glue) and the rollout buffer, which depends on the env's number of copies."""
-        self._setup_team_parts(env)
-        layout = env.team_layout
-        lay = ObservationLayout(self._config.n_landmarks, max(self._config.n_blue, self._config.n_red))
+    def _on_env_layout(self, layout: TeamLayout) -> None:
+        """The multi-team base's hook: the rollout buffer, sized by the env's copies (rebuilt by ``set_env``).
+
+        Raises:
+            ValueError: if ``n_steps * n_copies`` is smaller than one minibatch.
+        """
+        game = self._game()
+        lay = ObservationLayout(game.n_landmarks, max(game.n_blue, game.n_red))
         self._status_index = lay.own.start + STATUS_IN_OWN
         self.rollout_buffer = TeamRolloutBuffer(
             self.n_steps, self.observation_space, self.action_space, layout, self.policy.learning_teams,
@@ -236,9 +234,19 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
         return ["policy", "policy.optimizer"], []
 
     # ------------------------------------------------------------------ acting
-    def _learning_actions(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
+    def _learning_team_actions(self, obs: Any, explore: bool) -> np.ndarray:
+        """The multi-team base's hook: the learning teams' Gaussian actions, clipped into the action box.
+
+        Args:
+            obs: VecEnv rows ``(n_rows, D)``, whole games (copy-major).
+            explore: sample from the Gaussians; ``False`` gives the clipped means.
+
+        Returns:
+            Actions ``(n_rows, action_dim)`` (zeros on the rows of teams that do not learn).
+        """
         with th.no_grad():
-            return self.policy._predict(th.as_tensor(obs, device=self.device), deterministic).cpu().numpy()
+            obs_t = self.policy.obs_to_tensor_rows(obs)
+            return self.policy._predict(obs_t, deterministic=not explore).cpu().numpy()
 
     def _raw_obs(self) -> np.ndarray:
         """The unnormalised observation (scripted drivers and death masking read raw values)."""
@@ -288,7 +296,6 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
         rollout_buffer.reset()
         callback.on_rollout_start()
         buf = rollout_buffer
-        layout, row_drone = self._layout, self._row_drone
         n_steps = 0
         while n_steps < n_rollout_steps:
             raw = self._raw_obs()
@@ -298,7 +305,7 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
             actions = actions_t.cpu().numpy()
             env_actions = np.zeros((env.num_envs, self.action_space.shape[0]), dtype=np.float32)
             env_actions[self._team_order] = np.clip(actions, self.action_space.low, self.action_space.high)
-            self._drive_opponents(env_actions, raw, layout, row_drone)
+            self._override_opponents(env_actions, raw)
             active = rows_status(buf.group(raw), self._status_index)
 
             new_obs, rewards, dones, infos = env.step(env_actions)
@@ -430,11 +437,7 @@ class MAPPO(TeamGlue, SafeSaveMixin, PPO):
         if clip_vf is not None:
             self.logger.record("train/clip_range_vf", clip_vf)
 
-    # ------------------------------------------------------------------ logging / learn
-    def dump_logs(self, iteration: int = 0) -> None:
-        self._record_team_statistics()
-        super().dump_logs(iteration)
-
+    # ------------------------------------------------------------------ learn
     def learn(self, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 1,
               tb_log_name: str = "MAPPO", reset_num_timesteps: bool = True, progress_bar: bool = False,
               ) -> MAPPO:

@@ -357,6 +357,11 @@ class MAPPOPolicy(BasePolicy):
         return out
 
     # ------------------------------------------------------------ acting on VecEnv rows
+    def obs_to_tensor_rows(self, obs: Any) -> th.Tensor:
+        """VecEnv rows ``(N, D)`` as a float tensor on the policy's device (the multi-team base's and
+        ``common.opponents.ModelDriver``'s interface)."""
+        return th.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
+
     def team_actions(self, team: str, obs: th.Tensor, drone: th.Tensor, deterministic: bool = True) -> th.Tensor:
         """Clipped actions ``(N, A)`` of ``team``'s drones ``drone`` ``(N,)`` for rows ``obs`` ``(N, D)``
         (the interface of ``common.opponents.ModelDriver``); no gradients."""

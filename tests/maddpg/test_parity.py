@@ -1,11 +1,11 @@
-"""SB3 parity of MADDPG through the multi-team base: predict, save / load, replay buffer files, set_env,
-VecNormalize, opponents and logging, and the game held in the model file."""
+"""SB3 parity of MADDPG through the multi-team base: save / load arguments, replay buffer files, class
+paths, evaluation specs, logging and init_params checks. The parity every algorithm shares (predict's
+signature, the game in the file, set_env after load, opponent paths, VecNormalize) is tested in
+``tests/test_run.py`` and ``tests/test_save_load.py``."""
 
 from __future__ import annotations
 
-import inspect
 import json
-import os
 import pathlib
 import zipfile
 
@@ -18,13 +18,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_marl_gnn import MADDPG, evaluate_teams, make_defence_vec_env
 from sb3_marl_gnn.common.team_buffer import TeamReplayBuffer
-from sb3_marl_gnn.envs.heuristics import scripted_actions, scripted_red
-
-
-def test_predict_signature_is_sb3s():
-    sig = inspect.signature(MADDPG.predict)
-    assert list(sig.parameters)[1:] == ["observation", "state", "episode_start", "deterministic"]
-    assert sig.parameters["deterministic"].default is False
+from sb3_marl_gnn.envs.heuristics import scripted_actions
 
 
 def test_replay_buffer_path_without_extension(tmp_path):
@@ -65,74 +59,8 @@ def test_class_paths_outside_the_allow_list_are_refused(tmp_path):
         MADDPG.load(tmp_path / "evil.zip")
 
 
-def test_newer_format_is_refused(tmp_path):
-    model, _ = small_model()
-    model.save(tmp_path / "m")
-    raw = zipfile.ZipFile(tmp_path / "m.zip")
-    data = json.loads(raw.read("data"))
-    data["format_version"] = 99
-    with zipfile.ZipFile(tmp_path / "new.zip", "w") as dst:
-        for item in raw.infolist():
-            dst.writestr(item, json.dumps(data) if item.filename == "data" else raw.read(item.filename))
-    with pytest.raises(ValueError, match="newer"):
-        MADDPG.load(tmp_path / "new.zip")
-
-
-def test_model_file_holds_its_game(tmp_path):
-    game = dict(n_blue=1, n_red=1, max_cycles=10, n_landmarks=2, restricted_radius=0.3, intercept_radius=0.6)
-    env = make_defence_vec_env(n_envs=2, seed=0, **game)
-    model = MADDPG("MlpCriticPolicy", env, learning_teams=("blue",), seed=4, learning_starts=0, batch_size=8,
-                   policy_kwargs={"net_arch": [8]})
-    model.save(tmp_path / "m")
-    loaded = MADDPG.load(tmp_path / "m")  # no env: the exact game is rebuilt from the file
-    assert loaded._game() == env.config and loaded.seed == 4
-    obs = env.reset()
-    red = env.team_layout.rows["red"].reshape(-1)
-    np.testing.assert_allclose(loaded.predict(obs, deterministic=True)[0][red], scripted_red(obs[red], env.config))
-    other = make_defence_vec_env(n_envs=2, seed=0, **{**game, "restricted_radius": 0.25})
-    with pytest.raises(ValueError, match="restricted_radius"):
-        MADDPG.load(tmp_path / "m", env=other)
-    with pytest.raises(ValueError, match="restricted_radius"):
-        loaded.set_env(other)
-    assert MADDPG.load(tmp_path / "m", env=other, allow_other_game=True)._game() == other.config
-
-
-def test_load_without_env_then_set_env_with_other_copies_and_learn(tmp_path):
-    model, env = small_model(n_envs=2)
-    model.learn(6 * env.num_envs)
-    model.save(tmp_path / "m")
-    loaded = MADDPG.load(tmp_path / "m")
-    bigger = make_defence_vec_env(n_envs=3, n_blue=1, n_red=1, seed=1, max_cycles=10)
-    loaded.set_env(bigger)
-    loaded.learn(5 * bigger.num_envs, reset_num_timesteps=False)
-    assert loaded.replay_buffer.team_layout.n_copies == 3
-    assert loaded.num_timesteps == model.num_timesteps + 5 * bigger.num_envs
-    with pytest.raises(ValueError, match="observation space"):
-        loaded.set_env(make_defence_vec_env(n_envs=2, n_blue=1, n_red=1, max_cycles=10, n_landmarks=1))
-
-
-def test_relative_opponent_path_is_stored_resolved(tmp_path, monkeypatch):
-    red, _ = small_model(learning_teams=("red",))
-    red.save(tmp_path / "red")
-    monkeypatch.chdir(tmp_path)
-    model, _ = small_model(learning_teams=("blue",), opponent=pathlib.Path("red"))
-    assert model.opponent == str((tmp_path / "red.zip").resolve())
-    model.save(tmp_path / "blue")
-    monkeypatch.chdir(os.path.dirname(tmp_path))
-    assert MADDPG.load(tmp_path / "blue").opponent == model.opponent
-
-
-def test_vec_normalize_scripted_opponent_reads_raw_observations():
-    raw_env = make_defence_vec_env(n_envs=2, n_blue=1, n_red=1, seed=0, max_cycles=10)
-    env = VecNormalize(raw_env, norm_reward=False)
-    model, _ = small_model(learning_teams=("blue",))
-    model.set_env(env)
-    model.learn(6 * env.num_envs)
-    obs = env.reset()
-    raw = env.get_original_obs()
-    red = raw_env.team_layout.rows["red"].reshape(-1)
-    expected = scripted_red(raw[red], raw_env.config)
-    np.testing.assert_allclose(model.predict(obs, deterministic=True)[0][red], expected, atol=1e-4)
+def test_evaluate_teams_scripted_specs_read_raw_observations_under_vec_normalize():
+    env = VecNormalize(make_defence_vec_env(n_envs=2, n_blue=1, n_red=1, seed=0, max_cycles=10), norm_reward=False)
     res = evaluate_teams({"blue": "heuristic", "red": "heuristic"}, env, n_episodes=20)
     plain = evaluate_teams({"blue": "heuristic", "red": "heuristic"},
                            make_defence_vec_env(n_envs=2, n_blue=1, n_red=1, seed=0, max_cycles=10), n_episodes=20)

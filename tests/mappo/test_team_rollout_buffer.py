@@ -7,13 +7,12 @@ import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+from mappo_utils import small_model
 
 from sb3_marl_gnn import make_defence_vec_env
 from sb3_marl_gnn.common.layout import TeamLayout
 from sb3_marl_gnn.common.team_rollout_buffer import TeamRolloutBuffer
 from sb3_marl_gnn.envs.core import ObservationLayout
-
-from .mappo_utils import small_model
 
 OBS = spaces.Box(-np.inf, np.inf, (4,), np.float32)
 ACT = spaces.Box(-1, 1, (3,), np.float32)
