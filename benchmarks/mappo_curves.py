@@ -1,6 +1,6 @@
 """MAPPO vs MADDPG learning curves in 1v1: blue against the scripted red, at equal timesteps and at equal time.
 
-Each algorithm uses the set-up of its slow learning check (``tests/mappo/test_learning.py``: 32 copies,
+Each algorithm uses the set-up of its slow learning check (``tests/mappo/test_mappo_learning.py``: 32 copies,
 ``n_steps`` 64, SPEC defaults; ``tests/maddpg/test_learning.py``: 16 copies, one gradient step per VecEnv
 step, SPEC defaults) and is evaluated every ``--chunk`` timesteps (drone steps) over 200 deterministic
 games on a VecEnv seeded ``1000 + seed``. The runs of one seed are interleaved (MAPPO, then MADDPG), so
@@ -13,6 +13,7 @@ the wall-clock time the run would take alone, which wall-clock time itself is no
     python benchmarks/mappo_curves.py --seeds 0 1 2            # ~10 minutes on one core
     python benchmarks/mappo_curves.py --n-blue 3 --n-red 3     # 3v3 (hours on a shared 2-core CPU)
     python benchmarks/mappo_curves.py --quick                  # seconds, a smoke test
+    python benchmarks/mappo_curves.py --tables-from curves.json  # the tables of a run saved with --json
 
 One torch thread; prints the per-seed curves and two markdown tables (mean ± std over seeds).
 """
@@ -83,8 +84,10 @@ def tables(runs: dict[str, dict[int, list]], chunk: int, chunks: int) -> str:
     for k in range(chunks + 1):
         cells = [mean_sd([runs[a][s][k][3] for s in seeds]) for a in ALGOS]
         lines.append(f"| {k * chunk:,} | " + " | ".join(cells) + " |")
-    longest = max(p[1] for a in ALGOS for s in seeds for p in runs[a][s][-1:])
-    grid = [longest * i / 6 for i in range(1, 7)]
+    # time budgets on both algorithms' scales: quarters of the faster one's run, sixths of the slower one's
+    ends = [np.mean([runs[a][s][-1][1] for s in seeds]) for a in ALGOS]
+    grid = sorted({round(min(ends) * i / 4, 1) for i in range(1, 5)} | {round(max(ends) * i / 6, 1)
+                                                                       for i in range(1, 7)})
     lines += ["", "(`*`: that algorithm's runs had all ended, its last evaluation is shown)", "",
               "| training CPU seconds | " + " | ".join(ALGOS) + " |", "|---|" + "---|" * len(ALGOS)]
     for seconds in grid:
@@ -104,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n-blue", type=int, default=1)
     parser.add_argument("--n-red", type=int, default=1)
     parser.add_argument("--json", default=None, help="also write the raw curves to this file")
+    parser.add_argument("--tables-from", default=None, metavar="JSON",
+                        help="print the tables of curves written earlier with --json (no training)")
     parser.add_argument("--quick", action="store_true",
                         help="tiny run (seconds): one seed, 2 chunks of 256 timesteps, 20 evaluation games")
     args = parser.parse_args(argv)
@@ -112,8 +117,13 @@ def main(argv: list[str] | None = None) -> int:
         args.seeds, args.chunk, args.chunks, n_eval = args.seeds[:1], 256, 2, 20
     if args.chunk < 1 or args.chunks < 1:
         parser.error("--chunk and --chunks must be >= 1")
+    if args.tables_from:
+        with open(args.tables_from, encoding="utf-8") as f:
+            runs = {a: {int(s): pts for s, pts in r.items()} for a, r in json.load(f).items()}
+        print(tables(runs, args.chunk, args.chunks))
+        return 0
     torch.set_num_threads(1)
-    runs: dict[str, dict[int, list]] = {a: {} for a in ALGOS}
+    runs = {a: {} for a in ALGOS}
     for seed in args.seeds:
         for algo in ALGOS:
             runs[algo][seed] = curve(algo, seed, args.chunk, args.chunks, args.n_blue, args.n_red, n_eval,
