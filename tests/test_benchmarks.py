@@ -18,6 +18,7 @@ TABLE_HEADER = {
     "env_throughput.py": "| config | n_envs | env-steps/s |",
     "learning_curve.py": "| timesteps |",
     "maddpg_options.py": "| option (actor_gradient, critic_dtype) |",
+    "mappo_curves.py": "| timesteps | MAPPO | MADDPG |",
     "ppo_throughput.py": "| algorithm | env-steps/s | x SB3 PPO |",
     "scripted_outcomes.py": "| blue | red | size |",
     "train_throughput.py": "| algorithm | env-steps/s |",

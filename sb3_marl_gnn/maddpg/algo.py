@@ -25,7 +25,7 @@ from stable_baselines3.common.utils import polyak_update
 
 from ..common.layout import TeamLayout
 from ..common.multi_team import MultiTeamMixin, warn_dropped_buffer
-from ..common.persistence import load_state_dicts, plain_init_params
+from ..common.persistence import plain_init_params
 from ..common.team_buffer import TeamReplayBuffer
 from .policies import GnnCriticPolicy, MlpCriticPolicy, MultiTeamPolicy, map_obs
 
@@ -447,19 +447,6 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         return super().learn(total_timesteps=total_timesteps, callback=callback, log_interval=log_interval * n_agents,
                              tb_log_name=tb_log_name, reset_num_timesteps=reset_num_timesteps,
                              progress_bar=progress_bar)
-
-    def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: th.device | str = "auto",
-                       allow_pickle: bool = False) -> None:
-        """Load weights from a dict of state dicts (as ``get_parameters`` returns) or a model file (read
-        safely: see :meth:`load`)."""
-        if isinstance(load_path_or_dict, dict):
-            params, where = load_path_or_dict, "the given parameters"
-        else:
-            from ..common.save_util import load_zip
-
-            _, params, _ = load_zip(load_path_or_dict, allow_pickle=allow_pickle, device="cpu")
-            where = str(load_path_or_dict)
-        load_state_dicts(self, params, where, exact_match=exact_match)
 
     def save_replay_buffer(self, path: Any) -> None:
         """Save the team replay buffer (arrays + JSON metadata, no pickle).
