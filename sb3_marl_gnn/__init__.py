@@ -2,7 +2,8 @@
 
 from .common.evaluation import evaluate_teams
 from .maddpg import MADDPG
+from .maddpgv2 import MADDPGv2
 from .vec import make_defence_vec_env
 from .version import __version__
 
-__all__ = ["MADDPG", "evaluate_teams", "make_defence_vec_env", "__version__"]
+__all__ = ["MADDPG", "MADDPGv2", "evaluate_teams", "make_defence_vec_env", "__version__"]

@@ -103,14 +103,19 @@ class TeamPolicy(nn.Module):
         super().__init__()
         self.n_drones = n_drones
         self.actors = TeamActors(n_drones, obs_dim, action_dim, share_parameters, net_arch)
-        self.critic = make_critic(critic, obs_dim=obs_dim, action_dim=action_dim, n_nodes=n_drones,
-                                  **critic_kwargs)
+        self.critic = self.make_team_critic(critic, obs_dim, action_dim, n_drones, critic_kwargs)
         self.actors_target = copy.deepcopy(self.actors)
         self.critic_target = copy.deepcopy(self.critic)
         for module in (self.actors_target, self.critic_target):
             module.requires_grad_(False)
         self.actor_optimizer: th.optim.Optimizer | None = None
         self.critic_optimizer: th.optim.Optimizer | None = None
+
+    def make_team_critic(self, kind: str, obs_dim: int, action_dim: int, n_drones: int,
+                         critic_kwargs: dict[str, Any]) -> nn.Module:
+        """Hook: build the team critic (MADDPG: :func:`~sb3_marl_gnn.nn.make_critic` on the drones'
+        observations and actions; a goal-conditioned subclass adds the goal)."""
+        return make_critic(kind, obs_dim=obs_dim, action_dim=action_dim, n_nodes=n_drones, **critic_kwargs)
 
     def actor_obs(self, obs: Obs) -> th.Tensor:
         """Hook: what an actor reads from an observation (MADDPG: the flat observation itself)."""
