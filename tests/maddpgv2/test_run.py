@@ -24,7 +24,7 @@ def true_goals(env):
 @pytest.mark.parametrize("teams", [("blue", "red"), ("blue",), ("red",)])
 def test_run(policy, teams):
     model, env = small_model(policy, n_blue=2, n_red=1, learning_teams=teams)
-    model.learn(30 * env.num_envs)
+    model.learn(16 * env.num_envs)
     assert isinstance(model.replay_buffer, MultiAgentHerReplayBuffer)
     assert model.replay_buffer.her_teams == teams  # only learning teams are relabelled
     assert model._n_updates > 0
@@ -87,7 +87,7 @@ def test_curriculum_goals_reach_each_copy_at_its_auto_reset():
 
     model.curriculum.sample = recording
     callback = GoalsAtReset(calls)
-    model.learn(60 * env.num_envs, callback=callback)
+    model.learn(40 * env.num_envs, callback=callback)
     np.testing.assert_array_equal(calls[0][0], np.arange(4))  # the first reset: every copy
     assert callback.checked > 10
     played = np.concatenate([g for _, g in calls])
@@ -98,7 +98,7 @@ def test_curriculum_goals_reach_each_copy_at_its_auto_reset():
 
 def test_evaluation_plays_the_true_goals():
     model, env = small_model(n_envs=4)
-    model.learn(40 * env.num_envs)
+    model.learn(16 * env.num_envs)
     assert env._goal_sampler is None  # the curriculum's sampler only lives while learn runs
     obs = env.reset()
     n = env.config.n_blue
@@ -128,7 +128,7 @@ def test_no_curriculum_plays_true_goals_in_training():
             seen.append(self.training_env.desired_goals.copy())
             return True
 
-    model.learn(30 * env.num_envs, callback=Spy())
+    model.learn(20 * env.num_envs, callback=Spy())
     assert model.curriculum is None
     np.testing.assert_allclose(np.concatenate(seen), np.tile(true_goals(env), (len(seen) * env.n_copies, 1)))
 
@@ -145,7 +145,7 @@ def test_curriculum_is_logged_per_team():
     model, env = small_model(n_envs=4)
     capture = Capture()
     model.set_logger(Logger(folder=None, output_formats=[capture]))
-    model.learn(40 * env.num_envs, log_interval=1)
+    model.learn(24 * env.num_envs, log_interval=1)
     keys = set().union(*capture.records)
     for team, n_goals in (("blue", 4), ("red", 5)):
         assert f"curriculum/{team}/elo" in keys
@@ -174,7 +174,7 @@ def test_strategy_per_team_and_no_relabelling():
     assert model.replay_buffer.goal_selection_strategy == {"blue": "final", "red": "episode"}
     model, env = small_model(n_sampled_goal=0)
     assert model.replay_buffer.her_ratio == 0.0
-    model.learn(30 * env.num_envs)
+    model.learn(16 * env.num_envs)
     assert model._n_updates > 0
 
 

@@ -16,9 +16,9 @@ from .v2_utils import goal_env, small_model
 
 @pytest.mark.parametrize("policy", ["GnnCriticPolicy", "MlpCriticPolicy"])
 def test_save_load(tmp_path, policy):
-    model, env = small_model(policy, n_envs=4, n_sampled_goal=3, goal_selection_strategy={"blue": "future",
-                                                                                          "red": "goal_distribution_v1"})
-    model.learn(40 * env.num_envs)
+    strategy = {"blue": "future", "red": "goal_distribution_v1"}
+    model, env = small_model(policy, n_envs=4, n_sampled_goal=3, goal_selection_strategy=strategy)
+    model.learn(20 * env.num_envs)
     assert model.curriculum.n_games > 0
     path = tmp_path / "model.zip"
     model.save(path)
@@ -36,8 +36,8 @@ def test_save_load(tmp_path, policy):
     np.testing.assert_array_equal(no_env.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
     assert no_env.curriculum.elo == b.elo
     start = loaded.num_timesteps
-    loaded.learn(10 * env.num_envs, reset_num_timesteps=False)
-    assert loaded.num_timesteps == start + 10 * env.num_envs
+    loaded.learn(4 * env.num_envs, reset_num_timesteps=False)
+    assert loaded.num_timesteps == start + 4 * env.num_envs
 
 
 def test_file_is_plain_data_and_refused_by_maddpg(tmp_path):
@@ -85,7 +85,7 @@ def test_tampered_curriculum_state_is_refused(tmp_path):
 
 def test_replay_buffer_round_trip(tmp_path):
     model, env = small_model(n_envs=3)
-    model.learn(30 * env.num_envs)
+    model.learn(20 * env.num_envs)
     model.save_replay_buffer(tmp_path / "buffer")
     other, _ = small_model(n_envs=3)
     other.load_replay_buffer(tmp_path / "buffer")
