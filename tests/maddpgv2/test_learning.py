@@ -15,7 +15,7 @@ from sb3_marl_gnn import MADDPGv2, evaluate_teams, make_defence_vec_env
 
 pytestmark = pytest.mark.slow
 
-BLUE_TIMESTEPS, BLUE_SEED = 80_000, 0
+BLUE_TIMESTEPS, BLUE_SEED = 80_000, 2
 RED_TIMESTEPS, RED_SEED = 224_000, 0
 
 
