@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from sb3_marl_gnn import MADDPG, MAPPO, make_defence_vec_env
+from sb3_marl_gnn import MADDPG, MAPPO, MADDPGv2, make_defence_vec_env
 
 POLICIES = ("GnnCriticPolicy", "MlpCriticPolicy")
 
@@ -25,6 +25,12 @@ def defence_env(n_envs: int = 2, n_blue: int = 1, n_red: int = 1, seed: int = 0,
     """The plain (not goal-conditioned) game with 10-step episodes."""
     game.setdefault("max_cycles", 10)
     return make_defence_vec_env(n_envs=n_envs, n_blue=n_blue, n_red=n_red, seed=seed, **game)
+
+
+def goal_env(n_envs: int = 2, n_blue: int = 1, n_red: int = 1, seed: int = 0, **game: Any) -> Any:
+    """The goal-conditioned game (MADDPGv2) with 10-step episodes."""
+    game.setdefault("max_cycles", 10)
+    return make_defence_vec_env(n_envs=n_envs, n_blue=n_blue, n_red=n_red, seed=seed, goal_conditioned=True, **game)
 
 
 @dataclass(frozen=True)
@@ -72,13 +78,21 @@ def _mappo_kwargs(policy: str, env: Any) -> dict[str, Any]:
             "policy_kwargs": {"net_arch": [32, 32], "critic_kwargs": critic}}
 
 
+def _maddpgv2_kwargs(policy: str, env: Any) -> dict[str, Any]:
+    # Training starts once whole episodes exist (HER samples complete episodes only): 10-step games.
+    return {**_maddpg_kwargs(policy, env), "learning_starts": 11 * env.num_envs}
+
+
 MADDPG_CASE = AlgoCase(MADDPG, defence_env, _maddpg_kwargs, round_steps=6, loss_keys=("critic_loss", "actor_loss"))
 MAPPO_CASE = AlgoCase(MAPPO, defence_env, _mappo_kwargs, round_steps=8,
                       loss_keys=("policy_gradient_loss", "value_loss", "entropy_loss", "approx_kl",
                                  "clip_fraction", "explained_variance"))
 
-#: Every algorithm of the shared tests (MADDPGv2 joins with its goal-conditioned env factory).
-CASES = [MADDPG_CASE, MAPPO_CASE]
+MADDPGV2_CASE = AlgoCase(MADDPGv2, goal_env, _maddpgv2_kwargs, round_steps=12,
+                         loss_keys=("critic_loss", "actor_loss"))
+
+#: Every algorithm of the shared tests.
+CASES = [MADDPG_CASE, MADDPGV2_CASE, MAPPO_CASE]
 case_params = pytest.mark.parametrize("case", CASES, ids=lambda c: c.name)
 policy_params = pytest.mark.parametrize("policy", POLICIES)
 

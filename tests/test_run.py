@@ -10,7 +10,7 @@ import pathlib
 import numpy as np
 import pytest
 import torch
-from algo_cases import CASES, _one_thread, case_params, plain_obs, policy_params, rows_of  # noqa: F401
+from algo_cases import CASES, _one_thread, case_params, goal_env, plain_obs, policy_params, rows_of  # noqa: F401
 from gymnasium import make as gym_make
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback
 from stable_baselines3.common.logger import configure
@@ -72,20 +72,29 @@ def test_frozen_team_is_driven_by_heuristic_or_passive(case):
 @pytest.mark.parametrize("learner", CASES, ids=lambda c: c.name)
 @pytest.mark.parametrize("frozen", CASES, ids=lambda c: c.name)
 def test_opponent_is_a_saved_model_of_any_algorithm(tmp_path, learner, frozen):
-    """A model file of either algorithm drives the other's (or its own) opponent team: by path, as a
-    pathlib.Path, and as a loaded object; the class is the one named in the file."""
-    trained, env = frozen.model("MlpCriticPolicy", learning_teams=("red",))
-    trained.learn(frozen.round_steps * env.num_envs)
+    """A model file of any algorithm drives another's (or its own) opponent team: by path, as a
+    pathlib.Path, and as a loaded object; the class is the one named in the file. A model of the plain
+    game plays in the goal-mode game on the game part of the observation; a goal-mode model in the plain
+    game is refused with a clear error (it has no goals to read)."""
+    trained, _ = frozen.model("MlpCriticPolicy", learning_teams=("red",))
+    trained.learn(frozen.round_steps * trained.env.num_envs)
     trained.save(tmp_path / "red")
-    obs = env.reset()
-    red = env.team_layout.rows["red"].reshape(-1)
-    expected = trained.predict(obs, deterministic=True)[0][red]
+    goal_learner, goal_frozen = learner.make_env is goal_env, frozen.make_env is goal_env
     for opponent in (str(tmp_path / "red.zip"), tmp_path / "red", trained):
-        model, _ = learner.model("MlpCriticPolicy", learning_teams=("blue",), opponent=opponent)
+        model, env = learner.model("MlpCriticPolicy", learning_teams=("blue",), opponent=opponent)
+        obs = env.reset()
+        red = env.team_layout.rows["red"].reshape(-1)
+        if goal_frozen and not goal_learner:
+            with pytest.raises(ValueError, match="goal-conditioned game"):
+                model.predict(obs, deterministic=True)
+            continue
+        expected = trained.predict(obs if goal_frozen else plain_obs(obs), deterministic=True)[0][red]
         np.testing.assert_allclose(model.predict(obs, deterministic=True)[0][red], expected, atol=1e-6)
         # and during training the env receives the frozen model's actions for red
         np.testing.assert_allclose(model._override_opponents(np.zeros((env.num_envs, 3), np.float32), obs)[red],
                                    expected, atol=1e-6)
+    if goal_frozen and not goal_learner:
+        return
     model.learn(learner.round_steps * env.num_envs)
     assert model.num_timesteps == learner.round_steps * env.num_envs
 

@@ -12,6 +12,7 @@ from typing import Any, Protocol
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 
 from ..envs.config import DefenceConfig
 from ..envs.heuristics import passive, scripted_actions
@@ -98,6 +99,14 @@ class ModelDriver:
 
     def act(self, obs: Any, drone: np.ndarray) -> np.ndarray:
         policy = self.model.policy
+        reads_dict = isinstance(getattr(policy, "observation_space", None), spaces.Dict)
+        if isinstance(obs, dict) and not reads_dict:
+            # A model of the plain game playing in the goal-mode game: its observation is the game part.
+            obs = obs["observation"]
+        elif reads_dict and not isinstance(obs, dict):
+            raise ValueError(f"the opponent model of team {self.team!r} was trained on the goal-conditioned game "
+                             "and needs its Dict observations; play it in make_defence_vec_env(..., "
+                             "goal_conditioned=True)")
         with th.no_grad():
             obs_t = policy.obs_to_tensor_rows(obs)
             drone_t = th.as_tensor(drone, device=policy.device)

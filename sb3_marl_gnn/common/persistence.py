@@ -229,6 +229,9 @@ class SafeSaveMixin:
         model.num_timesteps = int(data.get("num_timesteps", 0))
         model._episode_num = int(data.get("episode_num", 0))
         model._n_updates = int(data.get("n_updates", 0))
+        # Included attributes may depend on the game (a goal curriculum's goal lists): tell their setters
+        # whether the caller accepted another game than the file's.
+        model._allow_other_game = bool(allow_other_game)
         for name, value in dict(data.get("included") or {}).items():
             setattr(model, name, value)
         model.policy.to(model.device)
