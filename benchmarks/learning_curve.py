@@ -1,7 +1,7 @@
 """Learning curve of one MADDPG or MADDPGv2 team against a fixed opponent: win rate every ``--chunk`` timesteps.
 
 The set-up of ``tests/maddpg/test_learning.py`` and ``tests/maddpgv2/test_learning.py`` (16 copies, one
-gradient step per VecEnv step, SPEC defaults, 200 deterministic evaluation games on a VecEnv seeded
+gradient step per VecEnv step, the study's defaults, 200 deterministic evaluation games on a VecEnv seeded
 ``1000 + seed``), evaluated as it goes. ``--algo maddpgv2`` trains on the goal-mode env
 (``goal_conditioned=True``, Elo curriculum, HER with ``goal_distribution_v2``, k = 4) and evaluates on a
 goal-mode env without a goal sampler, i.e. with the true goals, so both algorithms play the same game.

@@ -1,8 +1,8 @@
 """MAPPO vs MADDPG learning curves in 1v1: blue against the scripted red, at equal timesteps and at equal time.
 
 Each algorithm uses the set-up of its slow learning check (``tests/mappo/test_mappo_learning.py``: 32 copies,
-``n_steps`` 64, SPEC defaults; ``tests/maddpg/test_learning.py``: 16 copies, one gradient step per VecEnv
-step, SPEC defaults) and is evaluated every ``--chunk`` timesteps (drone steps) over 200 deterministic
+``n_steps`` 64, the study's defaults; ``tests/maddpg/test_learning.py``: 16 copies, one gradient step per VecEnv
+step, the study's defaults) and is evaluated every ``--chunk`` timesteps (drone steps) over 200 deterministic
 games on a VecEnv seeded ``1000 + seed``. The runs of one seed are interleaved (MAPPO, then MADDPG), so
 a change in the machine's load hits both.
 

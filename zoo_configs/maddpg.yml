@@ -1,6 +1,6 @@
 # MADDPG hyperparameters, rl-baselines3-zoo's format: env id (or default) -> constructor arguments plus
 # the zoo's keys (n_envs, n_timesteps, env_kwargs, normalize, callback, vec_env_wrapper). Read with
-# yaml.safe_load; every key is checked against MADDPG's constructor. Values are the study's (SPEC §3:
+# yaml.safe_load; every key is checked against MADDPG's constructor. Values are the study's (docs/design.md "Algorithms":
 # lr 5e-4, tau 0.01, gamma 0.99, batch 128, replay 10,000 team transitions, grad-norm clip 1,
 # exploration std 1 decaying by 2e-4 per episode). Timesteps are drone steps (one VecEnv row step).
 default: &default

@@ -1,6 +1,6 @@
 # MADDPGv2 hyperparameters (MADDPG + goal-conditioned actors/critics + multi-agent HER), rl-baselines3-zoo's
 # format; every key is checked against MADDPGv2's constructor (the tests skip while sb3_marl_gnn.MADDPGv2
-# does not exist). Values are the study's (SPEC §3): MADDPG's, with a replay memory of 100,000 team
+# does not exist). Values are the study's (docs/design.md "Algorithms"): MADDPG's, with a replay memory of 100,000 team
 # transitions; the study's HER set-up is goal_distribution_v2 with k = 4 additional goals for both teams,
 # which is MultiAgentHerReplayBuffer's default (n_sampled_goal=4, goal_selection_strategy=goal_distribution_v2).
 # Not measured yet: no block below has been trained to 1,000 evaluation games.

@@ -1,5 +1,5 @@
 # MAPPO hyperparameters, rl-baselines3-zoo's format; every key is checked against MAPPO's constructor (the
-# tests skip while sb3_marl_gnn.MAPPO does not exist). Values are the study's (SPEC §3): clipped surrogate
+# tests skip while sb3_marl_gnn.MAPPO does not exist). Values are the study's (docs/design.md "Algorithms"): clipped surrogate
 # (clip 0.2) and clipped value loss, GAE lambda 0.99, 5 epochs, entropy bonus, Huber value loss (delta 10)
 # with value normalisation (the study's PopArt), advantage normalisation and death masking (Yu et al., 2022).
 # Not measured yet: no block below has been trained to 1,000 evaluation games.

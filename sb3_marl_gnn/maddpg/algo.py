@@ -70,7 +70,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             actors saturating at +-1.
         target_policy_noise: std of TD3's target policy smoothing: Gaussian noise, clipped to
             ``+-target_noise_clip``, added to the target actors' actions in the critic target, which are
-            then clipped to ``[-1, 1]`` (0: off, the SPEC's MADDPG).
+            then clipped to ``[-1, 1]`` (0: off, the study's MADDPG).
         target_noise_clip: the clip of that noise (0.5, TD3's); must be > 0.
         actor_gradient: ``"per_drone"`` (Lowe et al.: the policy gradient of drone ``i`` replaces only its
             own action by its actor's, the others are replayed; ``n`` critic calls, batched) or ``"joint"``

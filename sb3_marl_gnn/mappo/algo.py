@@ -39,7 +39,7 @@ def _positive_int(name: str, value: Any, minimum: int = 1) -> int:
 
 
 class MAPPO(MultiTeamMixin, PPO):
-    """Multi-Agent PPO with a centralised value per team (SPEC §3 as in docs/design.md).
+    """Multi-Agent PPO with a centralised value per team (docs/design.md, "Algorithms").
 
     A timestep is one VecEnv row step (one drone step), as in SB3. A rollout is ``n_steps`` VecEnv
     steps of every copy; minibatches are drawn over (step, copy) pairs, each a whole team graph
@@ -57,9 +57,9 @@ class MAPPO(MultiTeamMixin, PPO):
         n_steps: VecEnv steps per copy per rollout (128).
         batch_size: (step, copy) pairs per minibatch; ``None`` (default): a quarter of the rollout, i.e.
             4 large minibatches (Yu et al.: large batches, few minibatches).
-        n_epochs: passes over each rollout (5, SPEC §3).
+        n_epochs: passes over each rollout (5, docs/design.md "Algorithms").
         gamma: discount factor (0.99).
-        gae_lambda: GAE λ (0.99, SPEC §3).
+        gae_lambda: GAE λ (0.99, docs/design.md "Algorithms").
         clip_range: PPO's ratio clip ε (0.2), or a schedule.
         clip_range_vf: value clip ε_v (0.2; in normalised units when ``normalize_value``), ``None``
             for no value clipping.

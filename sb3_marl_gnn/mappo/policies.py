@@ -107,7 +107,7 @@ class GaussianTeamActors(nn.Module):
         n_drones: drones in the team.
         obs_dim, action_dim: sizes of a drone's observation and action.
         share_parameters: one actor for the team (True) or one per drone.
-        net_arch: hidden sizes (3 x 128, SPEC §2), ReLU.
+        net_arch: hidden sizes (3 x 128, docs/design.md "Models"), ReLU.
         log_std_init: initial log std of every action value.
 
     Shapes:
@@ -386,7 +386,7 @@ class MAPPOPolicy(BasePolicy):
 
 
 class GnnCriticPolicy(MAPPOPolicy):
-    """MAPPO team policies whose values read the team graph (GATv2 + GMT, SPEC §2 item 4)."""
+    """MAPPO team policies whose values read the team graph (GATv2 + GMT, docs/design.md "Models")."""
 
     critic_kind = "gnn_v"
 

@@ -1,4 +1,4 @@
-"""The game of SPEC §1 through its PettingZoo front end."""
+"""The game of docs/design.md "The game" through its PettingZoo front end."""
 
 from __future__ import annotations
 

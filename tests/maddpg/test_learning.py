@@ -1,7 +1,7 @@
 """Slow learning checks (``pytest -m slow``): MADDPG actually learns the 1v1 game.
 
 Budgets (timesteps are drone steps; 16 copies of 1v1 = 32 rows per VecEnv step, one gradient step per
-VecEnv step, SPEC defaults otherwise), measured on a 2-core CPU with one torch thread:
+VecEnv step, the study's defaults otherwise), measured on a 2-core CPU with one torch thread:
 - blue against the scripted red: 80,000 timesteps (2,500 gradient steps), about 1 minute;
 - red against the scripted blue: 224,000 timesteps (7,000 gradient steps), about 3 minutes. Red first
   learns to leave the screen rather than be tagged, then (after ~100,000-160,000 timesteps) to take a

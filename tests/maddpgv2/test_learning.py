@@ -1,6 +1,6 @@
 """Slow learning checks (``pytest -m slow``): MADDPGv2 actually learns the 1v1 game.
 
-Set-up of ``tests/maddpg/test_learning.py`` (16 copies, one gradient step per VecEnv step, SPEC defaults:
+Set-up of ``tests/maddpg/test_learning.py`` (16 copies, one gradient step per VecEnv step, the study's defaults:
 HER with ``goal_distribution_v2`` and k = 4, the Elo curriculum, 100,000 team transitions of replay),
 evaluated on 200 games of a goal-mode env without a goal sampler, i.e. on the true goals. Budgets and
 the measured curves: docs/maddpgv2.md, "Learning check and curves".

@@ -1,7 +1,7 @@
 """Slow learning check (``pytest -m slow``): MAPPO's blue learns to beat the scripted red in 1v1.
 
 Budget: 32 copies of 1v1 (64 rows per VecEnv step), n_steps 64 (4,096 drone steps per rollout),
-SPEC defaults otherwise; 36,864 timesteps (9 rollouts), about 20 s on a shared 2-core CPU with one
+the study's defaults otherwise; 36,864 timesteps (9 rollouts), about 20 s on a shared 2-core CPU with one
 torch thread. Measured win rates over 200 evaluation games (docs/mappo.md, "Learning check"):
 seeds 0, 1, 2 went from 0.11, 0.10, 0.11 (untrained) to 0.985, 0.98, 0.975 at 36,864 timesteps
 (0.995, 1.0, 1.0 at 49,152).

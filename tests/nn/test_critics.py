@@ -1,4 +1,4 @@
-"""QCritic / VCritic (graph) and MlpQCritic / MlpVCritic (baselines): the interface SPEC §2 promises."""
+"""QCritic / VCritic (graph) and MlpQCritic / MlpVCritic (baselines): the interface docs/design.md "Models" promises."""
 
 from __future__ import annotations
 
