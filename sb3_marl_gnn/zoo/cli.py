@@ -14,16 +14,16 @@ from .registry import ALGOS
 
 DESCRIPTION = """rl-zoo-style command line of sb3_marl_gnn (docs/zoo.md).
 
-  python -m sb3_marl_gnn.zoo train                        # MADDPG, Defence-1v1-v0, logs/ (~2 min)
-  python -m sb3_marl_gnn.zoo enjoy --algo maddpg --env Defence-1v1-v0 -f logs
-  python -m sb3_marl_gnn.zoo record-video --algo maddpg --env Defence-1v1-v0 -f logs -n 2
-  python -m sb3_marl_gnn.zoo plot -f logs --algo maddpg --env Defence-1v1-v0
-  python -m sb3_marl_gnn.zoo tune --algo maddpg --env Defence-1v1-v0 --n-trials 20
+  python -m sb3_marl_gnn.zoo train                        # MADDPGv2, Defence-1v1-v0, logs/ (~2-3 min)
+  python -m sb3_marl_gnn.zoo enjoy --algo maddpgv2 --env Defence-1v1-v0 -f logs
+  python -m sb3_marl_gnn.zoo record-video --algo maddpgv2 --env Defence-1v1-v0 -f logs -n 2
+  python -m sb3_marl_gnn.zoo plot -f logs --algo maddpgv2 --env Defence-1v1-v0
+  python -m sb3_marl_gnn.zoo tune --algo maddpgv2 --env Defence-1v1-v0 --n-trials 20
 """
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--algo", default="maddpg", type=str.lower, choices=list(ALGOS), help="algorithm")
+    p.add_argument("--algo", default="maddpgv2", type=str.lower, choices=list(ALGOS), help="algorithm")
     p.add_argument("--env", default="Defence-1v1-v0", help="env id Defence-<N>v<M>-v0")
     p.add_argument("-f", "--log-folder", default="logs", help="log folder")
     p.add_argument("--seed", type=int, default=0, help="random seed (-1: random)")
@@ -88,7 +88,7 @@ def _enjoy_flags(p: argparse.ArgumentParser, video: bool = False) -> None:
 
 def _plot_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("-f", "--log-folder", default="logs")
-    p.add_argument("--algo", "--algos", dest="algos", nargs="+", default=["maddpg"], type=str.lower)
+    p.add_argument("--algo", "--algos", dest="algos", nargs="+", default=["maddpgv2"], type=str.lower)
     p.add_argument("--env", "--envs", dest="envs", nargs="+", default=["Defence-1v1-v0"])
     p.add_argument("--exp-ids", type=int, nargs="+", default=None, help="runs to use (default: all)")
     p.add_argument("--kind", default="all", choices=["curves", "bars", "all"])

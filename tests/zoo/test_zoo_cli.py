@@ -95,7 +95,7 @@ def test_enjoy_without_display_prints_table(run, capsys, monkeypatch):
     assert results["blue"]["win_rate"] + results["red"]["win_rate"] + results["blue"]["exit_rate"] + \
         results["red"]["exit_rate"] == pytest.approx(1.0)
     with pytest.raises(ValueError, match="rl_model_7_steps.zip not found"):
-        main(["enjoy", "--env", ENV, "-f", str(folder), "--load-checkpoint", "7", "--no-render"])
+        main(["enjoy", "--algo", "maddpg", "--env", ENV, "-f", str(folder), "--load-checkpoint", "7", "--no-render"])
 
 
 @pytest.mark.parametrize("fmt", ["gif", "mp4"])
