@@ -18,7 +18,6 @@ setup(
     python_requires=">=3.10",
     install_requires=[
         "stable-baselines3>=2.9",
-        "sb3-contrib",
         "pettingzoo>=1.27",
         "supersuit>=3.11",
         "gymnasium>=1.0",
