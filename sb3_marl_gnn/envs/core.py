@@ -24,6 +24,7 @@ NONE, RED_WIN, BLUE_EXIT, RED_EXIT, BLUE_WIN = range(5)
 _SPAWN_CANDIDATES = 8  # candidate positions per overlapping entity and redraw round
 _SPAWN_RESTART = 16  # rounds after which an unfinished copy redraws its whole spawn
 _SPAWN_MAX_ROUNDS = 100_000
+_SPAWN_LOOKAHEAD = 3  # redraw rounds drawn ahead in one block (most spawns need 1-3)
 
 WORLD_BOX = 10.0
 """Reset options must place entities in ``|x|, |y| <= WORLD_BOX * screen_radius`` (finite but absurd
@@ -130,6 +131,8 @@ class DefenceCore:
         self.pair_size = self.size[:, None] + self.size[None, :]
         self.vision_sq = (self.vision**2)[:, None]
         self._slot_flat = self._make_slots()
+        self._obs_index = self._make_observation_index()
+        self._src_size = 1 + 2 * cfg.n_landmarks + OWN_FEATURES * A + OTHER_FEATURES * A * A + 1
         std = np.array([cfg.radar_pos_noise] * 2 + [cfg.radar_vel_noise] * 2 + [0.0, cfg.comm_noise])
         scale = np.broadcast_to(std[:, None, None], (OTHER_FEATURES, A, A)).copy()
         scale[5] *= self.same_team  # no comm is heard across teams, so no comm noise either
@@ -267,41 +270,68 @@ class DefenceCore:
         entities (the next round re-checks, since two entities may have moved onto each other). A copy's
         spawn thus depends only on its own seed and counter (the ParallelEnv == VecEnv contract); a copy
         still unfinished after ``_SPAWN_RESTART`` rounds redraws everything (a jammed packing).
+
+        Only the candidates of overlapping entities are computed (:meth:`BatchedRandom.uniform_words`:
+        candidate ``k`` of entity ``e`` is word ``k * (A + L) + e`` of the round's stream call, as if the
+        call had drawn them all); each copy then advances its stream by the calls it made.
         """
-        points = self._spawn_points(rows, 1)[:, 0]
+        N = self.n_agents + self.n_landmarks
+        points = self._spawn_points(self.rng.uniform((1, N, 2), rows)[:, 0])  # (R, N) complex; 1 call made
+        used = np.zeros(len(rows), dtype=np.int64)  # redraw calls made, per copy
         todo = np.arange(len(rows))
+        entities = np.arange(N)
         for round_ in range(_SPAWN_MAX_ROUNDS):
             bad = self._spawn_conflicts(points[todo])
             unfinished = bad.any(axis=1)
             todo, bad = todo[unfinished], bad[unfinished]
             if not len(todo):
                 break
-            cand = self._spawn_points(rows[todo], _SPAWN_CANDIDATES)  # (r, K, N, 2)
-            if (round_ + 1) % _SPAWN_RESTART == 0:
-                points[todo] = cand[:, 0]
+            used[todo] = round_ + 1
+            if (round_ + 1) % _SPAWN_RESTART == 0:  # a jammed packing: every entity takes candidate 0
+                points[todo] = self._spawn_points(self.rng.uniform_words(rows[todo, None], round_, entities))
                 continue
-            current = points[todo]
-            delta = as_complex(cand)[:, :, :, None] - as_complex(current)[:, None, None, :]  # (r, K, N, N)
-            clear = ~((delta.real**2 + delta.imag**2) < self._spawn_min_sq).any(axis=3)  # (r, K, N)
+            # One row per overlapping (copy, entity): its K candidates, checked against the entities'
+            # positions at the start of the round.
+            which, entity = np.nonzero(bad)
+            copy = todo[which]
+            words = np.arange(_SPAWN_CANDIDATES) * N + entity[:, None]  # (b, K)
+            cand = self._spawn_points(self.rng.uniform_words(rows[copy, None], round_, words),
+                                      entity[:, None])  # (b, K)
+            delta = cand[:, :, None] - points[copy][:, None, :]  # (b, K, N)
+            clear = ~((delta.real**2 + delta.imag**2) < self._spawn_min_sq[entity][:, None, :]).any(axis=2)
             first = clear.argmax(axis=1)  # the first clear candidate (0 when none is)
-            chosen = np.take_along_axis(cand, first[:, None, :, None], axis=1)[:, 0]
-            points[todo] = np.where(bad[..., None], chosen, current)
+            points[copy, entity] = cand[np.arange(len(copy)), first]
         else:  # unreachable under the config's spawn-density cap
             raise RuntimeError(f"spawn rejection sampling did not finish in {_SPAWN_MAX_ROUNDS} rounds")
-        self.pos[rows] = points[:, : self.n_agents]
-        self.landmarks[rows] = points[:, self.n_agents:]
+        self.rng.advance(rows, used)
+        xy = points[..., None].view(np.float64)  # (R, N, 2): x, y
+        self.pos[rows] = xy[:, : self.n_agents]
+        self.landmarks[rows] = xy[:, self.n_agents:]
 
-    def _spawn_points(self, rows: np.ndarray, k: int) -> np.ndarray:
-        """``k`` uniform-by-area draws of every entity of copies ``rows``: ``(R, k, A + L, 2)``."""
-        u = self.rng.uniform((k, self.n_agents + self.n_landmarks, 2), rows)
+    def _spawn_points(self, u: np.ndarray, entity: np.ndarray | None = None) -> np.ndarray:
+        """Uniform-by-area points of entities from their (radius, angle) uniforms ``u`` ``(..., 2)``.
+
+        Args:
+            u: uniforms in ``[0, 1)``, last axis (radius draw, angle draw).
+            entity: ``(b, 1)`` entity index of each row of a ``(b, K, 2)`` ``u``; None when ``u``'s
+                second-to-last axis runs over all ``A + L`` entities.
+
+        Returns:
+            complex ``x + iy``, shape ``u.shape[:-1]``.
+        """
+        r0_sq, span_sq = self._spawn_r0_sq, self._spawn_span_sq
+        if entity is not None:
+            r0_sq, span_sq = r0_sq[entity], span_sq[entity]
         # Uniform by area: r = sqrt(r0^2 + u (r1^2 - r0^2)).
-        radius = np.sqrt(self._spawn_r0_sq + u[..., 0] * self._spawn_span_sq)
+        radius = np.sqrt(r0_sq + u[..., 0] * span_sq)
         angle = 2.0 * np.pi * u[..., 1]
-        return np.stack([radius * np.cos(angle), radius * np.sin(angle)], axis=-1)
+        z = np.empty(radius.shape, dtype=np.complex128)
+        z.real = radius * np.cos(angle)
+        z.imag = radius * np.sin(angle)
+        return z
 
-    def _spawn_conflicts(self, points: np.ndarray) -> np.ndarray:
-        """``(R, A + L)``: the entity overlaps an earlier entity of its copy."""
-        z = as_complex(points)
+    def _spawn_conflicts(self, z: np.ndarray) -> np.ndarray:
+        """``(R, A + L)``: the entity (complex positions ``(R, A + L)``) overlaps an earlier one of its copy."""
         delta = z[:, :, None] - z[:, None, :]
         return ((delta.real**2 + delta.imag**2) < self._spawn_min_sq).any(axis=2)
 
@@ -658,49 +688,73 @@ class DefenceCore:
         """Observations ``(R, A, D)`` float32 of copies ``rows`` (see :class:`ObservationLayout`).
 
         ``rel`` (relative positions) and ``dist_sq`` come from :meth:`_pairwise` for the same rows.
+        Every value is written once into a flat per-copy source row (time, landmarks, each drone's own
+        features, every (observer, target) pair feature-major, one zero for empty slots) and one gather
+        with a fixed index (:meth:`_make_observation_index`) lays them out as observations.
         """
         cfg = self.config
         sel = slice(None) if rows is None else rows
         pos, vel, active = self.pos[sel], self.vel[sel], self.active[sel]
-        claim, comm_state, t = self.comm_claim[sel], self.comm_state[sel], self.t[sel]
         R, A = pos.shape[:2]
+        AA, F = A * A, OTHER_FEATURES
+        L2 = 2 * self.n_landmarks
         status = active.astype(np.float32)
-
-        # Every (observer, target) pair, feature-major: (R, feature, i * A + j), plus one zero column
-        # that empty slots point to. Feature-major keeps every mask broadcast on a long contiguous
-        # axis (a trailing axis of 6 makes numpy's broadcasting several times slower).
-        AA = A * A
-        other = np.empty((R, OTHER_FEATURES, AA + 1), dtype=np.float32)
-        other[:, :, AA] = 0.0
-        pairs = other[:, :, :AA]
-        pairs[:, 0] = rel.real.reshape(R, AA)
-        pairs[:, 1] = rel.imag.reshape(R, AA)
-        zv = as_complex(vel)
-        rel_vel = (zv[:, None, :] - zv[:, :, None]).reshape(R, AA)
-        pairs[:, 2] = rel_vel.real
-        pairs[:, 3] = rel_vel.imag
-        pairs[:, 4] = np.broadcast_to(status[:, None, :], (R, A, A)).reshape(R, AA)
-        pairs[:, 5] = (claim[:, None, :] * self.same_team).reshape(R, AA)  # nobody hears the other team
-        outside = (dist_sq > self.vision_sq).reshape(R, 1, AA)
-        if self._use_noise:
-            noise = self.rng.normal((OTHER_FEATURES, AA), rows)
-            noise *= self._noise_scale  # zero std on status and on cross-team comm
-            noise *= outside
-            pairs += noise
-        # Red has no radar: blue drones beyond red's own drone zone are unseen (all zeros).
-        pairs *= ~(self.red_sees_blue.reshape(1, 1, AA) & outside)
-
-        head = np.empty((R, A, self.layout.own.stop), dtype=np.float32)
-        head[..., 0] = (t / cfg.max_cycles)[:, None]
-        if self.n_landmarks:
-            head[..., self.layout.landmarks] = self.landmarks[sel].reshape(R, 1, -1)
-        own = head[..., self.layout.own]
+        src = np.empty((R, self._src_size), dtype=np.float32)
+        src[:, 0] = self.t[sel] / cfg.max_cycles
+        if L2:
+            src[:, 1:1 + L2] = self.landmarks[sel].reshape(R, L2)
+        own = src[:, 1 + L2:1 + L2 + 6 * A].reshape(R, A, OWN_FEATURES)
         own[..., 0:2] = pos
         own[..., 2:4] = vel
         own[..., 4] = status
-        own[..., 5] = comm_state
-        slots = other[:, :, self._slot_flat].reshape(R, OTHER_FEATURES, A, -1).transpose(0, 2, 3, 1)
-        return np.concatenate([head, slots.reshape(R, A, -1)], axis=2)
+        own[..., 5] = self.comm_state[sel]
+        src[:, -1] = 0.0  # what empty slots point to
+
+        # Every (observer i, target j) pair, feature-major: (R, feature, i, j). Feature-major keeps every
+        # mask broadcast on a long contiguous axis (a trailing axis of 6 makes numpy's broadcasting
+        # several times slower); the final gather puts the features of a slot next to each other.
+        p0 = 1 + L2 + 6 * A
+        pairs = src[:, p0:p0 + F * AA].reshape(R, F, A, A)
+        pairs[:, 0] = rel.real
+        pairs[:, 1] = rel.imag
+        vx, vy = vel[..., 0], vel[..., 1]
+        np.subtract(vx[:, None, :], vx[:, :, None], out=pairs[:, 2])  # float64 maths, stored as float32
+        np.subtract(vy[:, None, :], vy[:, :, None], out=pairs[:, 3])
+        pairs[:, 4] = status[:, None, :]
+        np.multiply(self.comm_claim[sel][:, None, :], self.same_team, out=pairs[:, 5])  # no cross-team comm
+        outside = dist_sq > self.vision_sq
+        if self._use_noise:
+            noise = self.rng.normal((F, AA), rows)
+            noise *= self._noise_scale  # zero std on status and on cross-team comm
+            noise *= outside.reshape(R, 1, AA)
+            pairs.reshape(R, F, AA)[...] += noise
+        obs = src[:, self._obs_index].reshape(R, A, self.obs_dim)
+        # Red has no radar: blue drones beyond red's own drone zone are unseen (all zeros). Only red
+        # observers' blue slots can be hidden, so only they are multiplied.
+        nb, opp = self.n_blue, self.layout.opponents.start
+        hidden = obs[:, nb:, opp:opp + F * nb].reshape(R, self.n_red, nb, F)
+        hidden *= ~outside[:, nb:, :nb, None]
+        return obs
+
+    def _make_observation_index(self) -> np.ndarray:
+        """Where each observation entry comes from in :meth:`_observe`'s per-copy source row, ``(A * D,)``.
+
+        Source row: time (1), landmarks (2L), own features ``(A, 6)``, pair features ``(6, A, A)``
+        (observer, target), one zero.
+        """
+        A, L2, F = self.n_agents, 2 * self.n_landmarks, OTHER_FEATURES
+        p0 = 1 + L2 + 6 * A
+        zero = p0 + F * A * A
+        lay = self.layout
+        index = np.empty((A, self.obs_dim), dtype=np.intp)
+        index[:, 0] = 0
+        index[:, lay.landmarks] = 1 + np.arange(L2)
+        index[:, lay.own] = 1 + L2 + 6 * np.arange(A)[:, None] + np.arange(OWN_FEATURES)
+        pair = self._slot_flat  # (A, 2M - 1) flat pair index i * A + j, A * A for an empty slot
+        source = p0 + np.arange(F) * A * A + pair[..., None]  # (A, 2M - 1, F)
+        source[pair == A * A] = zero
+        index[:, lay.own.stop:] = source.reshape(A, -1)
+        return index.reshape(-1)
 
     def episode_stats(self, rows: np.ndarray) -> list[dict[str, dict[str, Any]]]:
         """The study's metrics of the episodes just ended in copies ``rows``, per team.

@@ -58,7 +58,7 @@ class BatchedRandom:
 
     Shapes:
         - ``uniform(shape, rows)``: ``(len(rows), *shape)`` float64 in ``[0, 1)``
-        - ``normal(shape, rows)``: ``(len(rows), *shape)`` float64, standard normal
+        - ``normal(shape, rows)``: ``(len(rows), *shape)`` float32, standard normal
     """
 
     def __init__(self, n: int) -> None:
@@ -85,14 +85,43 @@ class BatchedRandom:
             self.counters[rows] += np.uint64(1)
         return _mix(z)
 
+    @staticmethod
+    def _to_uniform(words: np.ndarray, size: int) -> np.ndarray:
+        """``(..., n_words)`` words to ``(..., size)`` float64 uniforms: two 32-bit halves per word."""
+        u = np.empty((*words.shape[:-1], 2 * words.shape[-1]), dtype=np.float64)
+        u[..., 0::2] = words & np.uint64(0xFFFFFFFF)
+        u[..., 1::2] = words >> np.uint64(32)
+        u = u[..., :size]
+        u *= _INV_2_32
+        return u
+
     def uniform(self, shape: tuple[int, ...], rows: np.ndarray | None = None) -> np.ndarray:
         size = int(np.prod(shape))
         words = self._bits((size + 1) // 2, rows)
-        # Two 32-bit uniforms per 64-bit word.
-        lo = (words & np.uint64(0xFFFFFFFF)).astype(np.float64)
-        hi = (words >> np.uint64(32)).astype(np.float64)
-        u = np.stack([lo, hi], axis=-1).reshape(len(words), -1)[:, :size] * _INV_2_32
-        return u.reshape((len(words), *shape))
+        return self._to_uniform(words, size).reshape((len(words), *shape))
+
+    def uniform_words(self, rows: np.ndarray, calls: np.ndarray | int, words: np.ndarray) -> np.ndarray:
+        """Single words of future ``uniform`` calls, without advancing: the two uniforms of word ``words``
+        of the call at counter ``counters[rows] + calls``.
+
+        ``uniform(shape)`` puts word ``w``'s low half at flat index ``2 w`` of a copy's draw and its high
+        half at ``2 w + 1``, so this is any pair ``(2 w, 2 w + 1)`` of a later call's draw. A draw is a pure
+        function of (key, counter, word), so rejection sampling can compute just the candidates it needs,
+        for every copy at once, and :meth:`advance` each copy by the calls it used.
+
+        Args:
+            rows, calls, words: broadcastable integer arrays (``calls`` counts from the copy's counter).
+
+        Returns:
+            ``(*broadcast shape, 2)`` float64 in ``[0, 1)``.
+        """
+        counters = self.counters[rows] + np.asarray(calls, dtype=np.uint64)
+        z = (self.keys[rows] ^ (counters * _STREAM)) + (np.asarray(words, dtype=np.uint64) + np.uint64(1)) * _GOLDEN
+        return self._to_uniform(_mix(z)[..., None], 2)
+
+    def advance(self, rows: np.ndarray, n_calls: np.ndarray | int) -> None:
+        """Advance the counters of ``rows`` by ``n_calls`` (per copy, or one for all) draws."""
+        self.counters[rows] += np.asarray(n_calls, dtype=np.uint64)
 
     def normal(self, shape: tuple[int, ...], rows: np.ndarray | None = None) -> np.ndarray:
         size = int(np.prod(shape))
