@@ -130,6 +130,8 @@ class DefenceCore:
         self.red_sees_blue = ~blue[:, None] & blue[None, :]
         self.pair_size = self.size[:, None] + self.size[None, :]
         self.vision_sq = (self.vision**2)[:, None]
+        self._vision_sq_pairs = np.ascontiguousarray(np.broadcast_to(self.vision_sq, (A, A)))
+        self._same_team_f32 = self.same_team.astype(np.float32)
         self._slot_flat = self._make_slots()
         self._obs_index = self._make_observation_index()
         self._src_size = 1 + 2 * cfg.n_landmarks + OWN_FEATURES * A + OTHER_FEATURES * A * A + 1
@@ -196,7 +198,7 @@ class DefenceCore:
 
     # ------------------------------------------------------------------ reset
     def reset(self, rows: np.ndarray | None = None, seeds: list[int] | None = None,
-              options: dict[str, Any] | None = None) -> np.ndarray:
+              options: dict[str, Any] | None = None, *, keep_old_observations: bool = True) -> np.ndarray:
         """Start new episodes in copies ``rows`` (all if None) and return their first observations.
 
         Everything (rows, seeds, options) is validated before any state changes, so a call that raises
@@ -210,6 +212,10 @@ class DefenceCore:
                 ``positions`` / ``velocities`` (``(A, 2)`` or ``(R, A, 2)``, or a dict agent -> (x, y)),
                 ``landmarks`` (``(L, 2)`` or ``(R, L, 2)``), ``active`` (``(A,)`` bools or a dict
                 agent -> bool) and ``goals`` (``{"blue": steps, "red": radius}``, goal mode only).
+            keep_old_observations: True: the new observations go into a fresh copy of the observation
+                array, so arrays handed out earlier (by ``step``) do not change. False: they overwrite
+                the reset copies' rows in place (for a caller that keeps nothing of the last step's
+                observations but copies, as the VecEnv's auto-reset; saves copying every copy's rows).
 
         Returns:
             The observations of the reset copies.
@@ -255,8 +261,8 @@ class DefenceCore:
         self.comm_state[rows] = self._comm_state(rows, pair[1])
         if self._goal_mode:  # achieved goals are only observed (and paid for) in goal mode
             self._achieved[rows] = self._achieved_goals(rows, np.full(R, NONE, dtype=np.int8))
-        # A fresh array: observations handed out earlier (views of the old one) must not change.
-        self._obs = self._obs.copy()
+        if keep_old_observations:  # observations handed out earlier (views of the old array) must not change
+            self._obs = self._obs.copy()
         self._obs[rows] = self._observe(rows, *pair)
         return self._obs[rows]
 
@@ -717,12 +723,15 @@ class DefenceCore:
         pairs = src[:, p0:p0 + F * AA].reshape(R, F, A, A)
         pairs[:, 0] = rel.real
         pairs[:, 1] = rel.imag
-        vx, vy = vel[..., 0], vel[..., 1]
-        np.subtract(vx[:, None, :], vx[:, :, None], out=pairs[:, 2])  # float64 maths, stored as float32
-        np.subtract(vy[:, None, :], vy[:, :, None], out=pairs[:, 3])
+        zv = as_complex(vel)
+        rel_vel = zv[:, None, :] - zv[:, :, None]  # contiguous (R, A, A): long inner loops below
+        pairs[:, 2] = rel_vel.real
+        pairs[:, 3] = rel_vel.imag
         pairs[:, 4] = status[:, None, :]
-        np.multiply(self.comm_claim[sel][:, None, :], self.same_team, out=pairs[:, 5])  # no cross-team comm
-        outside = dist_sq > self.vision_sq
+        # Nobody hears the other team (claims are >= +0, so float32 first gives the same values).
+        pairs[:, 5] = self.comm_claim[sel].astype(np.float32)[:, None, :]
+        pairs[:, 5] *= self._same_team_f32
+        outside = dist_sq > self._vision_sq_pairs
         if self._use_noise:
             noise = self.rng.normal((F, AA), rows)
             noise *= self._noise_scale  # zero std on status and on cross-team comm
@@ -732,8 +741,8 @@ class DefenceCore:
         # Red has no radar: blue drones beyond red's own drone zone are unseen (all zeros). Only red
         # observers' blue slots can be hidden, so only they are multiplied.
         nb, opp = self.n_blue, self.layout.opponents.start
-        hidden = obs[:, nb:, opp:opp + F * nb].reshape(R, self.n_red, nb, F)
-        hidden *= ~outside[:, nb:, :nb, None]
+        # The mask repeated over the 6 features: one long inner loop instead of a broadcast one.
+        obs[:, nb:, opp:opp + F * nb] *= np.repeat(~outside[:, nb:, :nb], F, axis=2)
         return obs
 
     def _make_observation_index(self) -> np.ndarray:
@@ -763,24 +772,22 @@ class DefenceCore:
         screen), ``outcome``, ``tags``, ``length`` and the per-drone means ``collisions_opponents`` and
         ``collisions_teammates`` (overlap counts summed over the episode's steps).
         """
-        nb = self.n_blue
+        nb, A = self.n_blue, self.n_agents
         rows = np.asarray(rows, dtype=np.int64)
-        opp, team = self.ep_collisions_opp[rows], self.ep_collisions_team[rows]
-        columns = {
-            "outcome": [OUTCOMES[o] for o in self.outcome[rows].tolist()],
-            "tags": self.ep_tags[rows].tolist(), "length": self.ep_length[rows].tolist(),
-            "blue_opp": opp[:, :nb].mean(axis=1).tolist(), "red_opp": opp[:, nb:].mean(axis=1).tolist(),
-            "blue_team": team[:, :nb].mean(axis=1).tolist(), "red_team": team[:, nb:].mean(axis=1).tolist(),
-        }
+        counts = np.concatenate([self.ep_collisions_opp[rows], self.ep_collisions_team[rows]], axis=1)
+        # Per-team means of whole counts in one reduction: the sums are exact, so any order gives the
+        # values np.mean gives.
+        sums = np.add.reduceat(counts, [0, nb, A, A + nb], axis=1, dtype=np.float64)
+        means = (sums / np.array([nb, self.n_red, nb, self.n_red])).tolist()
         out = []
-        for outcome, tags, length, b_opp, r_opp, b_team, r_team in zip(  # only copies whose episode ended
-                columns["outcome"], columns["tags"], columns["length"], columns["blue_opp"], columns["red_opp"],
-                columns["blue_team"], columns["red_team"]):
+        for o, tags, length, (b_opp, r_opp, b_team, r_team) in zip(  # only copies whose episode ended
+                self.outcome[rows].tolist(), self.ep_tags[rows].tolist(), self.ep_length[rows].tolist(), means):
+            outcome = OUTCOMES[o]
             out.append({
-                "blue": {"win": outcome == "blue_win", "exit": outcome == "blue_exit", "outcome": outcome,
+                "blue": {"win": o == BLUE_WIN, "exit": o == BLUE_EXIT, "outcome": outcome,
                          "tags": tags, "length": length, "collisions_opponents": b_opp,
                          "collisions_teammates": b_team},
-                "red": {"win": outcome == "red_win", "exit": outcome == "red_exit", "outcome": outcome,
+                "red": {"win": o == RED_WIN, "exit": o == RED_EXIT, "outcome": outcome,
                         "tags": tags, "length": length, "collisions_opponents": r_opp,
                         "collisions_teammates": r_team},
             })

@@ -5,7 +5,9 @@ One VecEnv row is one drone; rows are copy-major (docs/design.md, "Rows and team
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Callable, Sequence
+from itertools import repeat
 from typing import Any
 
 import numpy as np
@@ -283,12 +285,14 @@ class DefenceVecEnv(VecEnv):
             free = info["goal_free_reward"].reshape(-1).tolist()
             infos = [{"team": t, "goal_free_reward": f} for t, f in zip(self._row_team, free)]
         else:
-            infos = [{} for _ in range(self.num_envs)]
+            infos = [{} for _ in repeat(None, self.num_envs)]
         ended = np.flatnonzero(terminated)
         if len(ended):
             self._finish_episodes(ended, rows_obs, infos)
             goals = self._sample_goals(ended)
-            core.reset(ended)
+            # In place: this step's observations that leave the env are the terminal ones, copied above,
+            # and the rows returned below are the core's array after the reset.
+            core.reset(ended, keep_old_observations=False)
             if goals is not None:
                 core.set_goals(ended, goals)
             # The core's new observation array holds the fresh episodes' first observations in the
@@ -317,8 +321,8 @@ class DefenceVecEnv(VecEnv):
             for n, (info, row) in enumerate(zip(new, rows_list)):
                 info.update(infos[row])
                 info["episode_goals"] = played[n // A]
-        for row, info in zip(rows_list, new):  # only rows of ended copies
-            infos[row] = info
+        # Only rows of ended copies; map() runs the assignments without a Python-level loop body.
+        deque(map(infos.__setitem__, rows_list, new), maxlen=0)
 
     def close(self) -> None:
         if self._window is not None:
