@@ -131,6 +131,10 @@ class DefenceCore:
         self.pair_size = self.size[:, None] + self.size[None, :]
         self.vision_sq = (self.vision**2)[:, None]
         self._vision_sq_pairs = np.ascontiguousarray(np.broadcast_to(self.vision_sq, (A, A)))
+        # Thresholds with -inf where a pair never counts (x < -inf and x <= -inf are False for every
+        # distance): one comparison instead of a comparison and a mask.
+        self._vision_sq_opponents = np.where(self.same_team, -np.inf, self._vision_sq_pairs)
+        self._overlap_sq = np.where(np.eye(A, dtype=bool), -np.inf, self.pair_size**2)
         self._same_team_f32 = self.same_team.astype(np.float32)
         self._slot_flat = self._make_slots()
         self._obs_index = self._make_observation_index()
@@ -541,8 +545,7 @@ class DefenceCore:
         self.ep_length += 1
 
         rel, dist_sq = self._pairwise(None)
-        overlap = dist_sq < self.pair_size**2
-        np.einsum("eii->ei", overlap)[...] = False
+        overlap = dist_sq < self._overlap_sq  # -inf on the diagonal: no drone overlaps itself
         # Tag: an active blue overlapping an active red disables the red.
         nb = self.n_blue
         tagged = (overlap[:, :nb, nb:] & active[:, :nb, None]).any(axis=1) & active[:, nb:]
@@ -584,7 +587,7 @@ class DefenceCore:
     def _comm_state(self, rows: np.ndarray | None, dist_sq: np.ndarray) -> np.ndarray:
         """True number of active opponents inside each active drone's zone, ``(R, A)``."""
         active = self.active if rows is None else self.active[rows]
-        seen = (dist_sq <= self.vision_sq) & ~self.same_team & active[:, None, :]
+        seen = (dist_sq <= self._vision_sq_opponents) & active[:, None, :]  # -inf for teammates
         return seen.sum(axis=2, dtype=np.float64) * active  # float64 always: one dtype in get_state()
 
     def _outcome(self, radius: np.ndarray) -> np.ndarray:

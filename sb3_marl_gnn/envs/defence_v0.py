@@ -112,6 +112,7 @@ class DefenceParallelEnv(ParallelEnv):
         self.observation_spaces = {a: observation_space_for(self.core) for a in self.possible_agents}
         self.action_spaces = {a: action_space() for a in self.possible_agents}
         self.state_space = spaces.Box(-np.inf, np.inf, shape=(self.core.state_dim,), dtype=np.float32)
+        self._teams = ["blue" if b else "red" for b in self.core.is_blue.tolist()]
         self._renderer = None
         self._window = None
         self._seeded = False
@@ -148,41 +149,43 @@ class DefenceParallelEnv(ParallelEnv):
     def step(self, actions: dict[str, Any]):
         if not self.agents:
             raise RuntimeError("the episode is over: call reset() before step()")
-        missing = [a for a in self.agents if a not in actions]
-        unknown = [a for a in actions if a not in self.possible_agents]
-        if missing or unknown:
+        agents = self.possible_agents
+        if len(actions) != len(agents) or not all(a in actions for a in agents):
+            missing = [a for a in self.agents if a not in actions]
+            unknown = [a for a in actions if a not in agents]
             raise ValueError(f"step() needs one action per live agent; missing {missing}, unknown {unknown}")
-        joint = np.zeros((1, self.core.n_agents, 3), dtype=np.float64)
-        for i, agent in enumerate(self.possible_agents):
-            a = np.asarray(actions[agent], dtype=np.float64)
-            if a.shape != (3,):
-                raise ValueError(f"action of {agent} must have shape (3,) [force_x, force_y, comm], got {a.shape}")
-            joint[0, i] = a
-        obs, rewards, terminated, info = self.core.step(joint)
+        try:
+            joint = np.array([actions[a] for a in agents], dtype=np.float64)
+        except (ValueError, TypeError):  # ragged or non-numeric: find the agent to name below
+            joint = None
+        if joint is None or joint.shape != (len(agents), 3):
+            for agent in agents:
+                a = np.asarray(actions[agent], dtype=np.float64)
+                if a.shape != (3,):
+                    raise ValueError(f"action of {agent} must have shape (3,) [force_x, force_y, comm], "
+                                     f"got {a.shape}")
+        obs, rewards, terminated, info = self.core.step(joint[None])
         done = bool(terminated[0])
-        outcome = OUTCOMES[int(info["outcome"][0])]
         core = self.core
-        rew, term, trunc, infos = {}, {}, {}, {}
-        stats = core.episode_stats(np.array([0]))[0] if done else None
-        for i, agent in enumerate(self.possible_agents):
-            team = "blue" if core.is_blue[i] else "red"
-            rew[agent] = float(rewards[0, i])
-            term[agent] = done
-            trunc[agent] = False
-            item = {
-                "team": team,
-                "collisions_opponents": int(info["collisions_opponents"][0, i]),
-                "collisions_teammates": int(info["collisions_teammates"][0, i]),
-                "comm_state": float(core.comm_state[0, i]),
-                "comm_claim": float(core.comm_claim[0, i]),
-                "goal_free_reward": float(info["goal_free_reward"][0, i]),
-                "tags": int(info["tags"][0]),
-            }
-            if done:
+        # One tolist() per array, then plain Python: far cheaper than indexing numpy scalars per agent.
+        rew = dict(zip(agents, rewards[0].tolist()))
+        term = dict.fromkeys(agents, done)
+        trunc = dict.fromkeys(agents, False)
+        tags = int(info["tags"][0])
+        columns = zip(self._teams, info["collisions_opponents"][0].tolist(),
+                      info["collisions_teammates"][0].tolist(), core.comm_state[0].tolist(),
+                      core.comm_claim[0].tolist(), info["goal_free_reward"][0].tolist())
+        infos = {agent: {"team": team, "collisions_opponents": c_opp, "collisions_teammates": c_team,
+                         "comm_state": c_state, "comm_claim": c_claim, "goal_free_reward": free, "tags": tags}
+                 for agent, (team, c_opp, c_team, c_state, c_claim, free) in zip(agents, columns)}
+        if done:
+            outcome = OUTCOMES[int(info["outcome"][0])]
+            stats = core.episode_stats(np.array([0]))[0]
+            for item in infos.values():
+                team = item["team"]
                 item["outcome"] = outcome
                 item["is_success"] = outcome == f"{team}_win"
                 item["episode_team"] = stats[team]
-            infos[agent] = item
         observations = self._agent_obs(obs)
         if done:
             self.agents = []

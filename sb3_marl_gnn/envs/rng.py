@@ -15,6 +15,8 @@ different steps and copies start at independent random offsets; that is ample fo
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -65,6 +67,7 @@ class BatchedRandom:
         self.keys = np.zeros(n, dtype=np.uint64)
         self.counters = np.zeros(n, dtype=np.uint64)
         self._windows: dict[int, np.ndarray] = {}
+        self._offsets: dict[int, np.ndarray] = {}  # per number of words: the word offsets, made once
 
     def seed(self, seeds: np.ndarray | list[int], rows: np.ndarray | None = None) -> None:
         """Restart the streams of ``rows`` (all copies if None) from the given integer seeds."""
@@ -78,7 +81,10 @@ class BatchedRandom:
         counters = self.counters if rows is None else self.counters[rows]
         # A distinct 64-bit input per (copy, call, word); SplitMix64 turns it into well-mixed bits.
         base = keys ^ (counters * _STREAM)
-        z = base[:, None] + (np.arange(1, n_words + 1, dtype=np.uint64) * _GOLDEN)[None, :]
+        offsets = self._offsets.get(n_words)
+        if offsets is None:
+            offsets = self._offsets[n_words] = np.arange(1, n_words + 1, dtype=np.uint64) * _GOLDEN
+        z = base[:, None] + offsets
         if rows is None:
             self.counters += np.uint64(1)
         else:
@@ -96,7 +102,7 @@ class BatchedRandom:
         return u
 
     def uniform(self, shape: tuple[int, ...], rows: np.ndarray | None = None) -> np.ndarray:
-        size = int(np.prod(shape))
+        size = math.prod(shape)
         words = self._bits((size + 1) // 2, rows)
         return self._to_uniform(words, size).reshape((len(words), *shape))
 
@@ -124,7 +130,7 @@ class BatchedRandom:
         self.counters[rows] += np.asarray(n_calls, dtype=np.uint64)
 
     def normal(self, shape: tuple[int, ...], rows: np.ndarray | None = None) -> np.ndarray:
-        size = int(np.prod(shape))
+        size = math.prod(shape)
         # Blocks larger than a quarter of the table (huge teams) are read as several chunks, each at its
         # own hashed offset; smaller blocks, every game size in practice, are one chunk.
         n_chunks = -(-size // _MAX_BLOCK)
@@ -146,4 +152,4 @@ class BatchedRandom:
 
     def __setstate__(self, state: dict) -> None:
         self.keys, self.counters = state["keys"], state["counters"]
-        self._windows = {}
+        self._windows, self._offsets = {}, {}
