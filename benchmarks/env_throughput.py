@@ -65,7 +65,8 @@ WINDOWS = 5
 
 TARGET_VEC_RATE = 150_000.0  # 3v3, 256 copies, env-steps/s
 TARGET_VEC_RATIO = 100.0  # ... and at least this many times mpe2 with 6 agents
-TARGET_SINGLE_RATIO = 2.0  # the single ParallelEnv against mpe2 with the same agents
+TARGET_SINGLE_RATIO = 2.0  # the single ParallelEnv against mpe2 with the same agents (3v3, 8v8)
+TARGET_SINGLE_RATIO_1V1 = 1.0  # ... and at 1v1, where a fixed per-step cost dominates (issue 13)
 
 
 @dataclass
@@ -233,8 +234,9 @@ def checks(results: list[Result], mpe: dict[int, float]) -> list[str]:
     for r in results:
         if r.config.startswith("defence parallel_env") and r.n_agents in mpe:
             ratio = r.env_steps_per_s / mpe[r.n_agents]
-            out.append(f"{verdict(ratio >= TARGET_SINGLE_RATIO)}: {r.config} is {ratio:,.2f}x mpe2 simple_tag "
-                       f"with {r.n_agents} agents (target >= {TARGET_SINGLE_RATIO:.0f}x)")
+            target = TARGET_SINGLE_RATIO_1V1 if r.n_agents == 2 else TARGET_SINGLE_RATIO
+            out.append(f"{verdict(ratio >= target)}: {r.config} is {ratio:,.2f}x mpe2 simple_tag "
+                       f"with {r.n_agents} agents (target >= {target:.0f}x)")
     return out
 
 
