@@ -15,6 +15,8 @@ different steps and copies start at independent random offsets; that is ample fo
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
@@ -58,13 +60,14 @@ class BatchedRandom:
 
     Shapes:
         - ``uniform(shape, rows)``: ``(len(rows), *shape)`` float64 in ``[0, 1)``
-        - ``normal(shape, rows)``: ``(len(rows), *shape)`` float64, standard normal
+        - ``normal(shape, rows)``: ``(len(rows), *shape)`` float32, standard normal
     """
 
     def __init__(self, n: int) -> None:
         self.keys = np.zeros(n, dtype=np.uint64)
         self.counters = np.zeros(n, dtype=np.uint64)
         self._windows: dict[int, np.ndarray] = {}
+        self._offsets: dict[int, np.ndarray] = {}  # per number of words: the word offsets, made once
 
     def seed(self, seeds: np.ndarray | list[int], rows: np.ndarray | None = None) -> None:
         """Restart the streams of ``rows`` (all copies if None) from the given integer seeds."""
@@ -78,24 +81,56 @@ class BatchedRandom:
         counters = self.counters if rows is None else self.counters[rows]
         # A distinct 64-bit input per (copy, call, word); SplitMix64 turns it into well-mixed bits.
         base = keys ^ (counters * _STREAM)
-        z = base[:, None] + (np.arange(1, n_words + 1, dtype=np.uint64) * _GOLDEN)[None, :]
+        offsets = self._offsets.get(n_words)
+        if offsets is None:
+            offsets = self._offsets[n_words] = np.arange(1, n_words + 1, dtype=np.uint64) * _GOLDEN
+        z = base[:, None] + offsets
         if rows is None:
             self.counters += np.uint64(1)
         else:
             self.counters[rows] += np.uint64(1)
         return _mix(z)
 
+    @staticmethod
+    def _to_uniform(words: np.ndarray, size: int) -> np.ndarray:
+        """``(..., n_words)`` words to ``(..., size)`` float64 uniforms: two 32-bit halves per word."""
+        u = np.empty((*words.shape[:-1], 2 * words.shape[-1]), dtype=np.float64)
+        u[..., 0::2] = words & np.uint64(0xFFFFFFFF)
+        u[..., 1::2] = words >> np.uint64(32)
+        u = u[..., :size]
+        u *= _INV_2_32
+        return u
+
     def uniform(self, shape: tuple[int, ...], rows: np.ndarray | None = None) -> np.ndarray:
-        size = int(np.prod(shape))
+        size = math.prod(shape)
         words = self._bits((size + 1) // 2, rows)
-        # Two 32-bit uniforms per 64-bit word.
-        lo = (words & np.uint64(0xFFFFFFFF)).astype(np.float64)
-        hi = (words >> np.uint64(32)).astype(np.float64)
-        u = np.stack([lo, hi], axis=-1).reshape(len(words), -1)[:, :size] * _INV_2_32
-        return u.reshape((len(words), *shape))
+        return self._to_uniform(words, size).reshape((len(words), *shape))
+
+    def uniform_words(self, rows: np.ndarray, calls: np.ndarray | int, words: np.ndarray) -> np.ndarray:
+        """Single words of future ``uniform`` calls, without advancing: the two uniforms of word ``words``
+        of the call at counter ``counters[rows] + calls``.
+
+        ``uniform(shape)`` puts word ``w``'s low half at flat index ``2 w`` of a copy's draw and its high
+        half at ``2 w + 1``, so this is any pair ``(2 w, 2 w + 1)`` of a later call's draw. A draw is a pure
+        function of (key, counter, word), so rejection sampling can compute just the candidates it needs,
+        for every copy at once, and :meth:`advance` each copy by the calls it used.
+
+        Args:
+            rows, calls, words: broadcastable integer arrays (``calls`` counts from the copy's counter).
+
+        Returns:
+            ``(*broadcast shape, 2)`` float64 in ``[0, 1)``.
+        """
+        counters = self.counters[rows] + np.asarray(calls, dtype=np.uint64)
+        z = (self.keys[rows] ^ (counters * _STREAM)) + (np.asarray(words, dtype=np.uint64) + np.uint64(1)) * _GOLDEN
+        return self._to_uniform(_mix(z)[..., None], 2)
+
+    def advance(self, rows: np.ndarray, n_calls: np.ndarray | int) -> None:
+        """Advance the counters of ``rows`` by ``n_calls`` (per copy, or one for all) draws."""
+        self.counters[rows] += np.asarray(n_calls, dtype=np.uint64)
 
     def normal(self, shape: tuple[int, ...], rows: np.ndarray | None = None) -> np.ndarray:
-        size = int(np.prod(shape))
+        size = math.prod(shape)
         # Blocks larger than a quarter of the table (huge teams) are read as several chunks, each at its
         # own hashed offset; smaller blocks, every game size in practice, are one chunk.
         n_chunks = -(-size // _MAX_BLOCK)
@@ -117,4 +152,4 @@ class BatchedRandom:
 
     def __setstate__(self, state: dict) -> None:
         self.keys, self.counters = state["keys"], state["counters"]
-        self._windows = {}
+        self._windows, self._offsets = {}, {}
