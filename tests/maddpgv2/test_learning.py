@@ -16,13 +16,17 @@ from sb3_marl_gnn import MADDPGv2, evaluate_teams, make_defence_vec_env
 pytestmark = pytest.mark.slow
 
 BLUE_TIMESTEPS, BLUE_SEED = 80_000, 2
-RED_TIMESTEPS, RED_SEED = 224_000, 0
+# Red first learns to flee the screen (an exit costs what a loss costs but avoids the tag penalties) and
+# leaves that trap only with Lowe et al.'s actor regulariser: with actor_reg=1e-3, seed 0, red's win rate
+# is 0.0 up to 224k timesteps, then 0.29, 0.54, 0.31, 0.68, 0.67, 0.77 at 256k ... 416k (docs/maddpgv2.md);
+# without it, 0.0 at 224k.
+RED_TIMESTEPS, RED_SEED, RED_KWARGS = 384_000, 0, {"actor_reg": 1e-3}
 
 
-def win_rate_gain(team: str, timesteps: int, seed: int) -> tuple[float, float]:
+def win_rate_gain(team: str, timesteps: int, seed: int, **kwargs) -> tuple[float, float]:
     torch.set_num_threads(1)
     env = make_defence_vec_env(n_envs=16, n_blue=1, n_red=1, seed=seed, goal_conditioned=True)
-    model = MADDPGv2("GnnCriticPolicy", env, learning_teams=(team,), opponent="heuristic", seed=seed)
+    model = MADDPGv2("GnnCriticPolicy", env, learning_teams=(team,), opponent="heuristic", seed=seed, **kwargs)
     eval_env = make_defence_vec_env(n_envs=50, n_blue=1, n_red=1, seed=1000 + seed, goal_conditioned=True)
     before = evaluate_teams(model, eval_env, n_episodes=200)[team]["win_rate"]
     model.learn(timesteps)
@@ -36,5 +40,5 @@ def test_blue_learns_to_beat_scripted_red():
 
 
 def test_red_learns_to_beat_scripted_blue():
-    before, after = win_rate_gain("red", RED_TIMESTEPS, seed=RED_SEED)
+    before, after = win_rate_gain("red", RED_TIMESTEPS, seed=RED_SEED, **RED_KWARGS)
     assert after >= before + 0.30, (before, after)
