@@ -35,7 +35,8 @@ default: &default
 # Measured (seed 0, 1,000 evaluation games each, deterministic actions, true goals): blue's win rate against
 # the scripted red 0.099 +- 0.009 before training -> 0.973 +- 0.005 after 80,000 timesteps (no screen exits);
 # evaluations during the run (100 games): 0.23, 0.51, 0.80, 0.93 at 20k, 40k, 60k, 80k. 206 s wall on a
-# 2-core machine shared with other jobs (load average ~3), one torch thread:
+# 2-core machine shared with other jobs (load average ~3), one torch thread; rerun idle: the same numbers,
+# 76 s of training:
 #   OMP_NUM_THREADS=1 python -m sb3_marl_gnn.zoo train --algo maddpgv2 --env Defence-1v1-v0 -f logs
 Defence-1v1-v0:
   <<: *default
