@@ -8,10 +8,11 @@ true goals, so both algorithms play the same game.
 
 ``--kwargs`` takes constructor arguments and ``--env-kwargs`` game options, both as rl-zoo's
 ``key:value`` items parsed safely (``--kwargs gradient_steps:-1 "exploration_std:(1.0, 0.5)"``).
-``--out`` appends one JSON line per evaluation (timesteps, games played, training seconds, win and exit
-rates, action saturation) for docs/learning.md and the zoo's plots. ``--checkpoint-dir`` writes an exact
-checkpoint after every chunk and, when one is there, resumes from it, so a long curve can span sessions
-(processes end with them): run the same command again.
+``--out`` appends one JSON line per evaluation (timesteps, games played, training seconds of wall-clock
+and of this process's CPU time, win and exit rates, action saturation) for docs/learning.md and
+``plot_curves.py``. ``--checkpoint-dir`` writes an exact checkpoint after every chunk and, when one is
+there, resumes from it, so a long curve can span sessions (processes end with them): run the same
+command again.
 
     python benchmarks/learning_curve.py --team red --opponent heuristic --seeds 0 1   # ~4 min per seed
     python benchmarks/learning_curve.py --algo maddpgv2 --team blue --chunk 16000 --chunks 5 --seeds 0 1 2
@@ -66,11 +67,11 @@ def curve(team: str, opponent: str, seed: int, chunk: int, chunks: int, policy: 
     tag = f"{algo} {team} seed {seed}"
     ckpt = checkpoint_dir / f"seed{seed}.zip" if checkpoint_dir else None
     rates: list[float] = []
-    train_s = 0.0
+    train_s = train_cpu_s = 0.0
     if ckpt is not None and ckpt.exists():
         model = ALGOS[algo].resume(ckpt, env)
-        train_s = float(json.loads(ckpt.with_suffix(".json").read_text())["train_s"])
-        rates = json.loads(ckpt.with_suffix(".json").read_text())["rates"]
+        saved = json.loads(ckpt.with_suffix(".json").read_text())
+        train_s, train_cpu_s, rates = float(saved["train_s"]), float(saved.get("train_cpu_s", 0.0)), saved["rates"]
         print(f"{tag}: resumed at {model.num_timesteps} timesteps ({train_s:.0f} s trained)", flush=True)
     else:
         model = ALGOS[algo](policy, env, learning_teams=(team,), opponent=opponent, seed=seed, **model_kwargs)
@@ -80,6 +81,7 @@ def curve(team: str, opponent: str, seed: int, chunk: int, chunks: int, policy: 
         rates.append(result["win_rate"])
         row = {"algo": algo, "team": team, "seed": seed, "policy": policy, "n_blue": n_blue, "n_red": n_red,
                "timesteps": int(model.num_timesteps), "games": _games(model), "train_s": round(train_s, 1),
+               "train_cpu_s": round(train_cpu_s, 1),
                "win_rate": result["win_rate"], "win_rate_se": result["win_rate_se"],
                "exit_rate": result["exit_rate"], "saturation": getattr(model, "_last_saturation", {}).get(team),
                "kwargs": {k: repr(v) for k, v in model_kwargs.items()}, "env_kwargs": env_kwargs}
@@ -93,14 +95,16 @@ def curve(team: str, opponent: str, seed: int, chunk: int, chunks: int, policy: 
     if not rates:
         record()
     while len(rates) <= chunks:
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         model.learn(chunk, reset_num_timesteps=False)
         train_s += time.perf_counter() - start
+        train_cpu_s += time.process_time() - start_cpu
         record()
         if ckpt is not None:
             ckpt.parent.mkdir(parents=True, exist_ok=True)
             model.checkpoint(ckpt)
-            ckpt.with_suffix(".json").write_text(json.dumps({"train_s": train_s, "rates": rates}))
+            ckpt.with_suffix(".json").write_text(json.dumps({"train_s": train_s, "train_cpu_s": train_cpu_s,
+                                                                  "rates": rates}))
     return rates
 
 

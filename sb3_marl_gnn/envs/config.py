@@ -54,6 +54,13 @@ class DefenceConfig:
             screen (0 in the study; > 0 makes fleeing worse than losing on time, docs/game.md §1).
         red_survival_reward: paid to the red team on every step, times the share of red drones still
             active after it (0 in the study; rewards staying in the game untagged).
+        blue_pursuit_shaping: scale of blue's potential-based shaping (Ng et al., 1999) with potential
+            ``-sum over active reds of the distance to the nearest blue`` (0 in the study; docs/game.md
+            "Reward shaping"). It leaves the optimal policies unchanged and does not change outcomes.
+        red_approach_shaping: scale of red's potential-based shaping with potential ``-min over active
+            reds of the distance to the origin`` (0 in the study).
+        shaping_gamma: the discount in the shaping term ``scale * (shaping_gamma * phi(s') - phi(s))``;
+            set it to the algorithm's ``gamma`` (both 0.99 by default) for exact policy invariance.
         far_distance: value of red's ``achieved_goal`` when no red drone is active (finite, so
             ``VecCheckNan`` stays quiet).
     """
@@ -99,6 +106,9 @@ class DefenceConfig:
     hindsight_reward: float = 1.0
     exit_penalty: float = 0.0
     red_survival_reward: float = 0.0
+    blue_pursuit_shaping: float = 0.0
+    red_approach_shaping: float = 0.0
+    shaping_gamma: float = 0.99
     far_distance: float = 10.0
 
     def __post_init__(self) -> None:
@@ -130,10 +140,13 @@ class DefenceConfig:
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         non_negative = ["contact_force", "radar_pos_noise", "radar_vel_noise", "comm_noise", "big_reward",
-                        "tag_reward", "hindsight_reward", "exit_penalty", "red_survival_reward"]
+                        "tag_reward", "hindsight_reward", "exit_penalty", "red_survival_reward",
+                        "blue_pursuit_shaping", "red_approach_shaping"]
         for name in non_negative:
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0 < self.shaping_gamma <= 1:
+            raise ValueError(f"shaping_gamma must be in (0, 1] (the algorithm's gamma), got {self.shaping_gamma}")
         if not 0 <= self.damping < 1:
             raise ValueError(f"damping must be in [0, 1), got {self.damping}")
         if not self.restricted_radius < self.intercept_radius < self.screen_radius:

@@ -534,6 +534,8 @@ class DefenceCore:
                                f"{np.flatnonzero(~self._started).tolist()[:10]} have never been reset")
         cfg = self.config
         a = self.check_actions(actions)
+        shaping = cfg.blue_pursuit_shaping > 0 or cfg.red_approach_shaping > 0
+        phi_before = self._potentials() if shaping else None
         active = self.active
         force = (a[..., 0] + 1j * a[..., 1]) * (self.force_scale * active)
         force += contact_forces(self.pos, self.size, self.landmarks, self.landmark_sizes,
@@ -567,13 +569,44 @@ class DefenceCore:
         if self._goal_mode:
             self._achieved = self._achieved_goals(None, outcome, radius)
         rewards, goal_free = self._rewards(outcome, n_tags)
-        self._obs = self._observe(None, rel, dist_sq)
         terminated = outcome != NONE
+        if phi_before is not None:
+            # Potential-based shaping: scale * (gamma * phi(s') - phi(s)), phi(terminal) = 0 (docs/game.md).
+            phi_after = self._potentials(dist_sq, radius) * ~terminated[:, None]
+            shaped = (cfg.shaping_gamma * phi_after - phi_before) * self._shaping_scale
+            bonus = np.where(self.is_blue[None, :], shaped[:, :1], shaped[:, 1:]).astype(np.float32)
+            rewards += bonus
+            goal_free += bonus
+        self._obs = self._observe(None, rel, dist_sq)
         info = {
             "outcome": outcome, "tags": n_tags, "collisions_opponents": collisions_opp,
             "collisions_teammates": collisions_team, "goal_free_reward": goal_free,
         }
         return self._obs, rewards, terminated, info
+
+    @property
+    def _shaping_scale(self) -> np.ndarray:
+        """``(1, 2)``: the blue and red shaping scales."""
+        return np.array([[self.config.blue_pursuit_shaping, self.config.red_approach_shaping]])
+
+    def _potentials(self, dist_sq: np.ndarray | None = None, radius: np.ndarray | None = None) -> np.ndarray:
+        """The shaping potentials of every copy's current state, ``(E, 2)`` (blue, red).
+
+        Blue's is minus the sum, over active red drones, of the distance to the nearest blue drone (the
+        pursuit an assignment of blues to reds would close); red's is minus the smallest distance of an
+        active red drone to the origin (0 when none is active).
+        """
+        nb = self.n_blue
+        if dist_sq is None:
+            dist_sq = self._pairwise(None)[1]
+        if radius is None:
+            radius = np.abs(as_complex(self.pos))
+        red_active = self.active[:, nb:]
+        nearest_blue = np.sqrt(dist_sq[:, :nb, nb:].min(axis=1))  # (E, n_red)
+        blue = -(nearest_blue * red_active).sum(axis=1)
+        red = -np.where(red_active, radius[:, nb:], np.inf).min(axis=1)
+        red[~red_active.any(axis=1)] = 0.0
+        return np.stack([blue, red], axis=1)
 
     def _pairwise(self, rows: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
         """Relative positions as complex numbers, target minus observer, and squared distances.

@@ -350,3 +350,45 @@ def test_reward_options_default_to_the_study_and_reject_a_win_paying_less_than_a
     DefenceConfig(red_survival_reward=0.6)  # 18 - 10 < 10: allowed
     with pytest.raises(ValueError, match="exit_penalty must be >= 0"):
         DefenceConfig(exit_penalty=-1.0)
+
+
+def test_pursuit_shaping_pays_gamma_phi_next_minus_phi_for_blue():
+    # Nobody moves (zero actions; red's scripted driver is not involved in the raw env): phi is unchanged,
+    # so blue's shaping is (gamma - 1) * phi with phi = -(distance of each red to its nearest blue).
+    pos = {"blue_0": (0.0, 0.0), "blue_1": (-0.19, 0.0), "red_0": (0.8, 0.0), "red_1": (0.0, -0.9)}
+    _, (_, base, _, _, _) = run_case(pos, n_blue=2, n_red=2)
+    _, (_, rew, term, _, _) = run_case(pos, n_blue=2, n_red=2, blue_pursuit_shaping=2.0, shaping_gamma=0.9)
+    phi = -(0.8 + 0.9)
+    assert not any(term.values())
+    assert rew["blue_0"] == rew["blue_1"] == pytest.approx(base["blue_0"] + 2.0 * (0.9 - 1.0) * phi, abs=1e-5)
+    assert rew["red_0"] == base["red_0"]  # red's shaping is off
+
+
+def test_approach_shaping_telescopes_to_minus_phi_of_the_first_state_with_gamma_one():
+    # Red flies in and wins: phi(terminal) = 0, so the summed shaping is -phi(s0) = the closest red's radius.
+    pos = {"blue_0": (0.0, 0.6), "red_0": (-0.5, 0.0), "red_1": (0.0, -0.9)}
+    towards = {"red_0": np.array([1.0, 0.0, 0.0], dtype=np.float32)}
+    env = quiet(n_blue=1, n_red=2, red_approach_shaping=1.5, shaping_gamma=1.0)
+    plain = quiet(n_blue=1, n_red=2)
+    total, total_plain = 0.0, 0.0
+    for e in (env, plain):
+        e.reset(seed=0, options={"positions": pos})
+    for _ in range(30):
+        acts = {**zero_actions(env), **towards}
+        _, rew, term, _, infos = env.step(acts)
+        _, rew_plain, _, _, _ = plain.step(acts)
+        total += rew["red_0"]
+        total_plain += rew_plain["red_0"]
+        if all(term.values()):
+            break
+    assert infos["red_0"]["outcome"] == "red_win"
+    assert total == pytest.approx(total_plain + 1.5 * 0.5, abs=1e-4)
+
+
+def test_shaping_options_default_to_the_study_and_reject_bad_values():
+    cfg = DefenceConfig()
+    assert (cfg.blue_pursuit_shaping, cfg.red_approach_shaping, cfg.shaping_gamma) == (0.0, 0.0, 0.99)
+    with pytest.raises(ValueError, match="blue_pursuit_shaping must be >= 0"):
+        DefenceConfig(blue_pursuit_shaping=-0.5)
+    with pytest.raises(ValueError, match="shaping_gamma must be in"):
+        DefenceConfig(shaping_gamma=0.0)

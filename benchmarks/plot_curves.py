@@ -1,0 +1,153 @@
+"""Plot and tabulate the evaluation curves that ``learning_curve.py --out`` writes (one JSON line per evaluation).
+
+Each ``--group LABEL=FILE[,FILE...]`` is one curve: its runs (one per seed) are put on a common grid and
+drawn as the mean with a 95 % band across seeds (``sb3_marl_gnn.zoo.plots.mean_band``), against
+timesteps, games played, and training wall-clock seconds, so curves compare at equal samples and at equal
+time. The table gives, per group, the mean ± standard deviation over seeds of the win rate at the grid
+points every group reached, and each group's final figures.
+
+    python benchmarks/plot_curves.py --group "MADDPG MLP=runs/a.jsonl" --group "MADDPGv2 MLP=runs/b.jsonl" \\
+        --team blue --out docs/img/3v3_blue
+    python benchmarks/plot_curves.py --quick     # synthetic curves in a temporary folder (a smoke test)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import sys
+import tempfile
+from collections import defaultdict
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+import numpy as np  # noqa: E402
+
+from sb3_marl_gnn.zoo.plots import mean_band  # noqa: E402
+
+AXES = {"timesteps": "timesteps (drone steps)", "games": "training games", "train_s": "training seconds (wall)"}
+
+
+def read_runs(files: list[pathlib.Path], team: str) -> dict[int, list[dict]]:
+    """The evaluation rows of ``team`` in ``files``, per seed, in timestep order.
+
+    Raises:
+        ValueError: if a file is missing or holds no row for ``team``.
+    """
+    runs: dict[int, list[dict]] = defaultdict(list)
+    for file in files:
+        if not file.is_file():
+            raise ValueError(f"{file} does not exist: pass the --out file of a learning_curve.py run")
+        for line in file.read_text().splitlines():
+            if line.strip():
+                row = json.loads(line)
+                if row.get("team") == team:
+                    runs[int(row["seed"])].append(row)
+    if not runs:
+        raise ValueError(f"no evaluations of team {team!r} in {[str(f) for f in files]}")
+    for rows in runs.values():
+        rows.sort(key=lambda r: r["timesteps"])
+    return dict(runs)
+
+
+def series(rows: list[dict], x: str, y: str = "win_rate") -> tuple[np.ndarray, np.ndarray]:
+    """``(x values, y values)`` of one run, shapes ``(n_evaluations,)``."""
+    return (np.array([float(r[x]) for r in rows]), np.array([float(r[y]) for r in rows]))
+
+
+def plot(groups: dict[str, dict[int, list[dict]]], out: pathlib.Path, title: str = "") -> list[pathlib.Path]:
+    """Win and exit rates against the three axes, one curve (mean ± 95 % band) per group; PNG and SVG."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, len(AXES), figsize=(4.3 * len(AXES), 6.4), squeeze=False)
+    for label, runs in groups.items():
+        for col, x in enumerate(AXES):
+            for row, y in enumerate(("win_rate", "exit_rate")):
+                xs, ys = zip(*(series(rows, x, y) for rows in runs.values()))
+                grid, mean, half = mean_band(list(xs), list(ys))
+                line, = axes[row][col].plot(grid, mean, label=f"{label} ({len(runs)} seeds)")
+                axes[row][col].fill_between(grid, mean - half, mean + half, color=line.get_color(), alpha=0.2)
+    for col, x in enumerate(AXES):
+        for row, y in enumerate(("win rate", "screen-exit rate")):
+            axes[row][col].set_xlabel(AXES[x])
+            axes[row][col].set_ylabel(y)
+            axes[row][col].grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    paths = [out.with_name(out.name + ".png"), out.with_name(out.name + ".svg")]
+    for p in paths:
+        fig.savefig(p, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    return paths
+
+
+def table(groups: dict[str, dict[int, list[dict]]], x: str, n_points: int = 5) -> str:
+    """Markdown: the win rate (mean ± sd over seeds) of every group at ``n_points`` shared ``x`` values."""
+    hi = min(min(rows[-1][x] for rows in runs.values()) for runs in groups.values())
+    grid = np.linspace(0.0, float(hi), n_points)
+    head = " | ".join(f"{g:,.0f}" for g in grid)
+    lines = [f"| {x} | {head} | final: games, seconds, win rate |", "|---|" + "---|" * (n_points + 1)]
+    for label, runs in groups.items():
+        curves = np.stack([np.interp(grid, *series(rows, x)) for rows in runs.values()])
+        cells = " | ".join(f"{m:.2f} ± {s:.2f}" for m, s in zip(curves.mean(0), curves.std(0)))
+        finals = [rows[-1] for rows in runs.values()]
+        final = (f"{np.mean([r['games'] for r in finals]):,.0f}, {np.mean([r['train_s'] for r in finals]):,.0f} s, "
+                 f"{np.mean([r['win_rate'] for r in finals]):.2f} ± {np.std([r['win_rate'] for r in finals]):.2f}")
+        lines.append(f"| {label} ({len(runs)} seeds) | {cells} | {final} |")
+    return "\n".join(lines)
+
+
+def _synthetic(folder: pathlib.Path) -> list[str]:
+    """Two groups of two seeds of made-up rows (for --quick)."""
+    specs = []
+    for g, slope in enumerate((0.5, 1.0)):
+        file = folder / f"g{g}.jsonl"
+        with file.open("w") as f:
+            for seed in (0, 1):
+                for k in range(4):
+                    f.write(json.dumps({"team": "blue", "seed": seed, "timesteps": 1000 * k, "games": 20 * k,
+                                        "train_s": 3.0 * k * (g + 1), "win_rate": min(1.0, 0.1 + slope * k / 4),
+                                        "exit_rate": 0.0}) + "\n")
+        specs.append(f"group {g}={file}")
+    return specs
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--group", action="append", default=[], help="LABEL=FILE[,FILE...] (repeat)")
+    parser.add_argument("--team", choices=("blue", "red"), default="blue")
+    parser.add_argument("--out", type=pathlib.Path, help="image path without suffix (.png and .svg)")
+    parser.add_argument("--title", default="")
+    parser.add_argument("--quick", action="store_true", help="synthetic data in a temporary folder")
+    args = parser.parse_args(argv)
+    tmp = tempfile.TemporaryDirectory() if args.quick else None
+    if tmp is not None:
+        args.group, args.out = _synthetic(pathlib.Path(tmp.name)), pathlib.Path(tmp.name) / "curves"
+    if not args.group:
+        parser.error("give at least one --group LABEL=FILE")
+    groups = {}
+    for spec in args.group:
+        label, sep, files = spec.partition("=")
+        if not sep or not files:
+            parser.error(f"--group takes LABEL=FILE[,FILE...], got {spec!r}")
+        try:
+            groups[label] = read_runs([pathlib.Path(f) for f in files.split(",")], args.team)
+        except ValueError as err:
+            parser.error(str(err))
+    if args.out is not None:
+        print("wrote", ", ".join(str(p) for p in plot(groups, args.out, args.title)))
+    for x in ("timesteps", "games", "train_s"):
+        print(f"\n{table(groups, x)}")
+    if tmp is not None:
+        tmp.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
