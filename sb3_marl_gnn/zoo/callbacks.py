@@ -2,6 +2,8 @@
 
 See docs/zoo.md, "Run folder". Both read only public parts of the model and the VecEnv: the callback's
 ``locals`` (``rewards``, ``dones``, ``infos`` of the VecEnv step), ``team_layout`` and ``num_timesteps``.
+Under ``VecNormalize`` the best model and each checkpoint get their statistics file beside them
+(``.npz``, no pickle: :func:`~sb3_marl_gnn.common.persistence.save_vec_normalize`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,9 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+
+from ..common.persistence import default_vec_normalize_path, save_vec_normalize
 
 #: Per-team columns of the game CSV (``<team>_<column>``), after ``t, timesteps, game, copy, outcome, length``.
 TEAM_COLUMNS = ("win", "exit", "return", "tags", "collisions_opponents", "collisions_teammates")
@@ -100,6 +104,8 @@ class GameCSVCallback(BaseCallback):
 class TeamEvalCallback(BaseCallback):
     """Evaluates the learning teams every ``eval_freq`` timesteps; saves ``evaluations.npz`` and the best model.
 
+    Under ``VecNormalize`` the best model's statistics go to ``best_model_vecnormalize.npz`` beside it.
+
     ``evaluate`` (see :func:`sb3_marl_gnn.zoo.evaluation.evaluate_vs_scripted`) returns ``{team: metrics}``
     for each learning team; the *score* is the mean of their win rates. ``evaluations.npz`` holds
     ``timesteps (n_evals,)``, ``teams``, ``score (n_evals,)`` and per team ``<team>_<metric>`` and
@@ -160,6 +166,10 @@ class TeamEvalCallback(BaseCallback):
             self.best_score = score
             if self.best_model_save_path is not None:
                 self.model.save(self.best_model_save_path / "best_model")
+                vec_normalize = self.model.get_vec_normalize_env()
+                if vec_normalize is not None:
+                    path = default_vec_normalize_path(self.best_model_save_path / "best_model.zip")
+                    save_vec_normalize(vec_normalize, path)
         if self.report is not None and self.report(score, len(self.history) - 1):
             self.pruned = True
             return False
@@ -179,3 +189,28 @@ class TeamEvalCallback(BaseCallback):
                 data[f"{team}_{metric}_se"] = np.array([r[team][f"{metric}_se"] for _, r in self.history])
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez(path, **data)
+
+
+class SafeCheckpointCallback(CheckpointCallback):
+    """SB3's ``CheckpointCallback`` (``rl_model_<steps>_steps.zip``) whose VecNormalize statistics are saved
+    without pickle: ``rl_model_vecnormalize_<steps>_steps.npz`` (SB3 would pickle ``.pkl``).
+
+    Args:
+        save_freq: VecEnv steps between checkpoints (as SB3's).
+        save_path: the folder.
+        name_prefix: file name prefix (``rl_model``).
+        save_replay_buffer: also save the replay buffer (as SB3's).
+        verbose: SB3 verbosity.
+    """
+
+    def __init__(self, save_freq: int, save_path: str, name_prefix: str = "rl_model", save_replay_buffer: bool = False,
+                 verbose: int = 0) -> None:
+        super().__init__(save_freq, save_path, name_prefix, save_replay_buffer=save_replay_buffer,
+                         save_vecnormalize=False, verbose=verbose)
+
+    def _on_step(self) -> bool:
+        result = super()._on_step()
+        vec_normalize = self.model.get_vec_normalize_env()
+        if self.n_calls % self.save_freq == 0 and vec_normalize is not None:
+            save_vec_normalize(vec_normalize, self._checkpoint_path("vecnormalize_", extension="npz"))
+        return result

@@ -1,7 +1,9 @@
 """``enjoy`` (watch a trained run, or print its outcome table) and ``record-video`` (MP4 or GIF per game).
 
 See docs/zoo.md, "enjoy" and "record-video". Frames are the env's ``rgb_array`` render of copy 0
-(team colours, zones drawn by :mod:`sb3_marl_gnn.envs.render`).
+(team colours, zones drawn by :mod:`sb3_marl_gnn.envs.render`). A run trained with ``normalize`` plays
+in a ``VecNormalize`` holding the statistics saved beside the selected model file, frozen
+(``training=False``, ``norm_reward=False``); its scripted teams read the raw game.
 """
 
 from __future__ import annotations
@@ -14,7 +16,9 @@ from typing import Any
 import numpy as np
 
 from ..common.evaluation import evaluate_teams, format_table
-from .exp_manager import read_run_config, run_folder
+from ..common.persistence import load_vec_normalize
+from .evaluation import play_as_trained
+from .exp_manager import read_run_config, run_folder, vecnormalize_path
 from .registry import get_algo_class, make_env
 
 
@@ -38,7 +42,16 @@ def model_path(args: argparse.Namespace) -> tuple[pathlib.Path, pathlib.Path]:
 
 
 def load_run(args: argparse.Namespace, n_envs: int, render_mode: str | None = None) -> tuple[Any, Any]:
-    """The selected model and an env of the run's game (its ``env_kwargs``, plus ``--env-kwargs``)."""
+    """The selected model and an env of the run's game (its ``env_kwargs``, plus ``--env-kwargs``).
+
+    When the run was trained with ``normalize`` (its ``config.yml`` says so, or the model file has a
+    statistics file beside it, see :func:`~sb3_marl_gnn.zoo.exp_manager.vecnormalize_path`) the env is
+    wrapped in a frozen ``VecNormalize`` with those statistics.
+
+    Raises:
+        ValueError: if the model file is missing, the run normalised but its statistics file is missing,
+            or the statistics do not fit the env.
+    """
     from .hyperparams import parse_key_values
 
     folder, path = model_path(args)
@@ -48,6 +61,13 @@ def load_run(args: argparse.Namespace, n_envs: int, render_mode: str | None = No
     if render_mode is not None:
         env_kwargs["render_mode"] = render_mode
     env = make_env(args.env, n_envs, seed=args.seed, **env_kwargs)
+    stats = vecnormalize_path(path, args.env)
+    if config.get("normalize") or stats.is_file():
+        if not stats.is_file():
+            raise ValueError(f"{folder} was trained with normalize (VecNormalize), but {stats}, the statistics of "
+                             f"{path.name}, is missing: without it the model would see raw observations. Restore "
+                             "it, or pick a model file that has one (--load-best, --load-checkpoint N)")
+        env = load_vec_normalize(stats, env, training=False, norm_reward=False)
     model = get_algo_class(args.algo).load(path, env=env, device=args.device)
     return model, env
 
@@ -67,10 +87,11 @@ def enjoy(args: argparse.Namespace) -> dict[str, dict[str, float]]:
     window = not args.no_render and has_display()
     if not window:
         model, env = load_run(args, n_envs=min(args.n_episodes, 50))
-        results = evaluate_teams(model, env, n_episodes=args.n_episodes, deterministic=args.deterministic)
+        results = evaluate_teams(play_as_trained(model, env), env, n_episodes=args.n_episodes,
+                                 deterministic=args.deterministic)
     else:
         model, env = load_run(args, n_envs=1, render_mode="human")
-        results = _play(model, env, args.n_episodes, args.deterministic, render=True)
+        results = _play(play_as_trained(model, env), env, args.n_episodes, args.deterministic, render=True)
     print(f"{args.algo} {args.env}: {args.n_episodes} games")
     print(format_table(results))
     env.close()
@@ -135,7 +156,7 @@ def record_video(args: argparse.Namespace) -> list[pathlib.Path]:
     """Record ``-n`` games of the selected model, one file per game in ``-o`` (``<EnvId>-game<k>.<ext>``)."""
     model, env = load_run(args, n_envs=1, render_mode="rgb_array")
     games: list[list[np.ndarray]] = []
-    results = _play(model, env, args.n_episodes, args.deterministic, frames=games)
+    results = _play(play_as_trained(model, env), env, args.n_episodes, args.deterministic, frames=games)
     out = pathlib.Path(args.output_folder) if args.output_folder else model_path(args)[0] / "videos"
     out.mkdir(parents=True, exist_ok=True)
     written = [write_video(frames, out / f"{args.env}-game{k}.{args.format}", args.fps)

@@ -2,7 +2,10 @@
 
 The run folder holds ``<EnvId>.zip`` (the final model), ``best_model.zip``, ``evaluations.npz``,
 ``rl_model_<steps>_steps.zip`` checkpoints, ``games.csv`` (one row per finished game), ``curves.png``
-/ ``.svg``, and ``<EnvId>/config.yml``, ``args.yml``, ``command.txt``.
+/ ``.svg``, and ``<EnvId>/config.yml``, ``args.yml``, ``command.txt``. With the ``normalize`` key the
+training env is wrapped in ``VecNormalize`` and its statistics are saved without pickle beside each
+model: ``<EnvId>/vecnormalize.npz``, ``best_model_vecnormalize.npz``,
+``rl_model_vecnormalize_<steps>_steps.npz`` (docs/zoo.md, "normalize").
 """
 
 from __future__ import annotations
@@ -13,14 +16,17 @@ import re
 import shlex
 import sys
 import time
+import warnings
 from typing import Any
 
 import numpy as np
 import yaml
+from stable_baselines3.common.vec_env import VecNormalize, unwrap_vec_normalize
 
+from ..common.persistence import default_vec_normalize_path, load_vec_normalize, save_vec_normalize
 from . import hyperparams as hp
-from .callbacks import GameCSVCallback, TeamEvalCallback
-from .evaluation import evaluate_vs_scripted, format_tables
+from .callbacks import GameCSVCallback, SafeCheckpointCallback, TeamEvalCallback
+from .evaluation import evaluate_vs_scripted, format_tables, sync_normalization
 from .registry import get_algo_class, make_env, parse_env_id
 
 #: Keys fixed by a model file; a continued run (``-i``) does not pass them to ``load``.
@@ -53,6 +59,20 @@ def run_folder(log_folder: str | pathlib.Path, algo: str, env_id: str, exp_id: i
         raise ValueError(f"no run {env_id}_{exp_id or '<N>'} of {algo} in {base}; train one first "
                          f"(python -m sb3_marl_gnn.zoo train --algo {algo} --env {env_id} -f {log_folder})")
     return path
+
+
+def vecnormalize_path(model_file: str | pathlib.Path, env_id: str) -> pathlib.Path:
+    """The VecNormalize statistics file that goes with a run's model file.
+
+    rl-zoo's place for the final model, ``<run>/<EnvId>.zip`` -> ``<run>/<EnvId>/vecnormalize.npz``
+    (``.npz`` for rl-zoo's pickled ``.pkl``); any other file as
+    :func:`~sb3_marl_gnn.common.persistence.default_vec_normalize_path`: ``best_model_vecnormalize.npz``,
+    ``rl_model_vecnormalize_<steps>_steps.npz``.
+    """
+    path = pathlib.Path(model_file)
+    if path.name == f"{env_id}.zip":
+        return path.parent / env_id / "vecnormalize.npz"
+    return default_vec_normalize_path(path)
 
 
 def read_run_config(path: pathlib.Path, env_id: str) -> dict[str, Any]:
@@ -89,27 +109,85 @@ class ExperimentManager:
         self.n_envs = int(self.hyperparams.get("n_envs", 8))
         self.n_timesteps = int(args.n_timesteps) if args.n_timesteps and args.n_timesteps > 0 \
             else int(self.hyperparams.get("n_timesteps", 100_000))
-        if self.hyperparams.get("normalize"):
-            raise ValueError("normalize is not supported yet: the scripted opponents and the evaluation read "
-                             "raw observations; remove 'normalize' from the config (docs/zoo.md)")
+        # VecNormalize arguments (None: off); the goal-conditioned game has Dict observations.
+        self.normalize = hp.normalize_kwargs(self.hyperparams.get("normalize"), self.algo_class, self.hyperparams,
+                                             dict_obs=bool(self.env_kwargs.get("goal_conditioned", False)))
+        self.trained_stats = self._trained_agent_stats()
         self.save_path: pathlib.Path | None = None
+
+    def _trained_agent_stats(self) -> pathlib.Path | None:
+        """The statistics file of the ``-i`` model when this run normalises (None: none, or fresh statistics).
+
+        Raises:
+            ValueError: if the ``-i`` run normalised and this config does not (or the reverse, and its
+                statistics file is missing): the model would otherwise see observations of another scale.
+        """
+        if not self.args.trained_agent:
+            return None
+        model_file = pathlib.Path(self.args.trained_agent)
+        stats = vecnormalize_path(model_file, self.env_id)
+        trained_config = read_run_config(model_file.parent, self.env_id)
+        trained_normalized = bool(trained_config.get("normalize")) or stats.is_file()
+        if self.normalize is None:
+            if trained_normalized:
+                raise ValueError(f"-i/--trained-agent {str(model_file)!r} was trained with normalize (VecNormalize"
+                                 f"{', statistics ' + str(stats) if stats.is_file() else ''}), this config has no "
+                                 "normalize: add it (-params normalize:True, or the run's normalize value) so the "
+                                 "model keeps seeing normalised observations")
+            return None
+        if stats.is_file():
+            return stats
+        if trained_config.get("normalize"):
+            raise ValueError(f"-i/--trained-agent {str(model_file)!r} was trained with normalize, but its statistics "
+                             f"file {stats} is missing; restore it (the model reads observations normalised with "
+                             "them), or continue from a model file that has one")
+        warnings.warn(f"-i/--trained-agent {str(model_file)!r} was trained without normalize: VecNormalize starts "
+                      "with fresh statistics", stacklevel=3)
+        return None
 
     # ------------------------------------------------------------------ pieces
     def create_env(self, n_envs: int, seed: int, eval_env: bool = False) -> Any:
         """The training env (with the ``vec_env_wrapper`` key applied) or an evaluation env.
 
+        With ``normalize``, the training env is wrapped in ``VecNormalize`` after ``vec_env_wrapper`` (as
+        rl-zoo), starting from the ``-i`` run's statistics when there is one; an evaluation env gets a
+        frozen ``VecNormalize`` (``training=False``, ``norm_reward=False``) whose statistics
+        :func:`~sb3_marl_gnn.zoo.evaluation.sync_normalization` copies from the training env.
+
         Args:
             n_envs: game copies.
             seed: seed of copy 0.
-            eval_env: skip the wrappers (evaluation plays the raw game).
+            eval_env: skip the wrappers (evaluation plays the raw game, normalised as in training).
 
         Returns:
             The VecEnv.
+
+        Raises:
+            ValueError: if ``vec_env_wrapper`` holds a ``VecNormalize`` (use ``normalize``), or the ``-i``
+                run's statistics do not fit this env or this ``normalize``.
         """
         env = make_env(self.env_id, n_envs, seed=seed, **self.env_kwargs)
         if not eval_env:
             env = hp.wrap_vec_env(env, self.hyperparams.get("vec_env_wrapper"), self.args.allow_import)
-        return env
+            if unwrap_vec_normalize(env) is not None:
+                raise ValueError("vec_env_wrapper holds a VecNormalize: use the normalize key instead (normalize: "
+                                 "\"dict(norm_reward=False)\"), so that its statistics are saved with the run and "
+                                 "used by the evaluations")
+        if self.normalize is None:
+            return env
+        if eval_env:
+            return VecNormalize(env, training=False, **{**self.normalize, "norm_reward": False})
+        wrapper = VecNormalize(env, training=True, **self.normalize)
+        if self.trained_stats is not None:
+            saved = load_vec_normalize(self.trained_stats, env)  # checked against this env's observations
+            if saved.norm_obs != wrapper.norm_obs or (saved.norm_obs and saved.norm_obs_keys != wrapper.norm_obs_keys):
+                raise ValueError(f"{self.trained_stats} normalises norm_obs={saved.norm_obs}, norm_obs_keys="
+                                 f"{saved.norm_obs_keys}; this config's normalize has norm_obs={wrapper.norm_obs}, "
+                                 f"norm_obs_keys={wrapper.norm_obs_keys}: make them agree to continue that run")
+            if wrapper.norm_obs:
+                wrapper.obs_rms = saved.obs_rms
+            wrapper.ret_rms = saved.ret_rms
+        return wrapper
 
     def algo_kwargs(self) -> dict[str, Any]:
         """The constructor arguments of the config block (with ``policy``)."""
@@ -161,11 +239,16 @@ class ExperimentManager:
         opponent = self.hyperparams.get("opponent", "heuristic")
 
         def evaluate(model: Any) -> dict[str, dict[str, float]]:
+            sync_normalization(model, env)  # the training statistics as they are now, frozen
             env.seed(seed)  # the same games at every evaluation, so curves compare like with like
             full = evaluate_vs_scripted(model, env, n_episodes, opponent=opponent)
             return {team: r[team] for team, r in full.items()}
 
-        evaluate.full = lambda model, n: evaluate_vs_scripted(model, env, n, opponent=opponent)  # type: ignore[attr-defined]
+        def full(model: Any, n: int) -> dict[str, dict[str, dict[str, float]]]:
+            sync_normalization(model, env)
+            return evaluate_vs_scripted(model, env, n, opponent=opponent)
+
+        evaluate.full = full  # type: ignore[attr-defined]
         return evaluate
 
     def make_run_folder(self) -> pathlib.Path:
@@ -216,10 +299,8 @@ class ExperimentManager:
                                        verbose=args.verbose)
             callbacks.append(eval_cb)
         if args.save_freq > 0:
-            from stable_baselines3.common.callbacks import CheckpointCallback
-
-            callbacks.append(CheckpointCallback(max(args.save_freq // env.num_envs, 1), str(path), "rl_model",
-                                                save_replay_buffer=args.save_replay_buffer))
+            callbacks.append(SafeCheckpointCallback(max(args.save_freq // env.num_envs, 1), str(path), "rl_model",
+                                                    save_replay_buffer=args.save_replay_buffer))
         callbacks += hp.make_callbacks(self.hyperparams.get("callback"), args.allow_import)
         start = time.perf_counter()
         model.learn(self.n_timesteps, callback=callbacks, progress_bar=args.progress,
@@ -228,6 +309,10 @@ class ExperimentManager:
         if eval_cb is not None and (not eval_cb.history or eval_cb.history[-1][0] != model.num_timesteps):
             eval_cb.run_evaluation()  # the final model is evaluated too, and may be the best one
         model.save(path / self.env_id)
+        vec_normalize = model.get_vec_normalize_env()
+        if vec_normalize is not None:
+            summary["vecnormalize"] = save_vec_normalize(vec_normalize, vecnormalize_path(path / f"{self.env_id}.zip",
+                                                                                          self.env_id))
         if args.save_replay_buffer and hasattr(model, "save_replay_buffer"):
             model.save_replay_buffer(path / "replay_buffer")
         print(f"trained {self.algo_class.__name__} on {self.env_id} for {model.num_timesteps} timesteps in "

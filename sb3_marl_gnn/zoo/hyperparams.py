@@ -27,6 +27,11 @@ ZOO_KEYS = ("n_envs", "n_timesteps", "normalize", "callback", "env_kwargs", "vec
 CLI_ONLY = ("env", "seed", "device", "tensorboard_log", "verbose", "_init_setup_model")
 #: Prefixes a dotted import path may start with unless ``--allow-import`` is given.
 SAFE_IMPORT_PREFIXES = ("sb3_marl_gnn.", "stable_baselines3.")
+#: ``VecNormalize`` arguments the ``normalize`` key may set (``venv`` and ``training`` are the zoo's).
+NORMALIZE_KEYS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma", "epsilon", "norm_obs_keys")
+#: ``norm_obs_keys`` of the goal-conditioned game (Dict observations) unless the config sets it: the
+#: goals stay in game units (steps to hold out, a radius), as HER's ``compute_reward`` reads them.
+GOAL_NORM_OBS_KEYS = ("observation",)
 #: Where the shipped files live (top of the repository).
 DEFAULT_CONFIG_DIR = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs"
 
@@ -223,7 +228,10 @@ def prepare_block(block: dict[str, Any], algo_class: type, where: str = "config"
         if key in out:
             out[key] = _maybe_literal(out[key], key)
     if isinstance(out.get("normalize"), str):
-        out["normalize"] = _maybe_literal(out["normalize"], "normalize")
+        text = out["normalize"].strip()
+        # -params normalize:true arrives as the bare word "true" (YAML would have read a bool).
+        out["normalize"] = {"true": True, "false": False}.get(text.lower()) if text.lower() in ("true", "false") \
+            else _maybe_literal(text, "normalize")
     for key, value in list(out.items()):
         if key not in ZOO_KEYS:
             out[key] = to_schedule(value)
@@ -258,3 +266,71 @@ def to_yaml_data(value: Any) -> Any:
     if value is None or isinstance(value, (bool, int, float, str)):
         return value
     return repr(value)
+
+
+def normalize_kwargs(value: Any, algo_class: type, hyperparams: dict[str, Any], dict_obs: bool,
+                     ) -> dict[str, Any] | None:
+    """The ``VecNormalize`` arguments of the ``normalize`` key, or ``None`` when it is off.
+
+    As rl-zoo: ``true`` means SB3's defaults, a mapping (or its ``dict(...)`` string, parsed by
+    :func:`prepare_block`) sets arguments, and ``gamma`` defaults to the algorithm's (the block's
+    ``gamma``, else the constructor's default). For Dict observations (the goal-conditioned game)
+    ``norm_obs_keys`` defaults to :data:`GOAL_NORM_OBS_KEYS`.
+
+    Args:
+        value: the key's value after :func:`prepare_block` (``None``, a bool or a dict).
+        algo_class: the algorithm (its ``gamma`` default).
+        hyperparams: the prepared block (its ``gamma``).
+        dict_obs: whether the env's observations are a Dict.
+
+    Returns:
+        Keyword arguments for ``VecNormalize`` (without ``venv`` / ``training``), or ``None``.
+
+    Raises:
+        ValueError: for a value that is neither, an unknown argument (naming the closest), or a
+            mistyped one.
+    """
+    if value is None or value is False:
+        return None
+    if value is True:
+        kwargs: dict[str, Any] = {}
+    elif isinstance(value, dict):
+        kwargs = dict(value)
+    else:
+        raise ValueError(f"normalize must be true, false or a mapping of VecNormalize arguments such as "
+                         f"\"dict(norm_obs=True, norm_reward=False)\", got {value!r}")
+    for key in kwargs:
+        if key not in NORMALIZE_KEYS:
+            close = difflib.get_close_matches(str(key), NORMALIZE_KEYS, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ValueError(f"normalize: unknown VecNormalize argument {key!r}{hint} Valid: "
+                             f"{', '.join(NORMALIZE_KEYS)} (training is set by the zoo: on for the training env, "
+                             "off for evaluation)")
+    for key in ("norm_obs", "norm_reward"):
+        if key in kwargs and not isinstance(kwargs[key], bool):
+            raise ValueError(f"normalize: {key} must be true or false, got {kwargs[key]!r}")
+    for key in ("clip_obs", "clip_reward", "gamma", "epsilon"):
+        if key in kwargs:
+            number = kwargs[key]
+            if isinstance(number, bool) or not isinstance(number, (int, float)) or number <= 0 \
+                    or (key == "gamma" and number > 1):
+                raise ValueError(f"normalize: {key} must be a number > 0{' and <= 1' if key == 'gamma' else ''}, "
+                                 f"got {number!r}")
+            kwargs[key] = float(number)
+    if "gamma" not in kwargs:
+        gamma = hyperparams.get("gamma", inspect.signature(algo_class.__init__).parameters.get("gamma"))
+        if isinstance(gamma, inspect.Parameter):
+            gamma = gamma.default
+        if isinstance(gamma, (int, float)) and not isinstance(gamma, bool):
+            kwargs["gamma"] = float(gamma)
+    keys = kwargs.get("norm_obs_keys")
+    if keys is not None:
+        if not dict_obs:
+            raise ValueError("normalize: norm_obs_keys is for Dict observations (the goal-conditioned game); "
+                             "remove it for this env")
+        if not isinstance(keys, (list, tuple)) or not all(isinstance(k, str) for k in keys):
+            raise ValueError(f"normalize: norm_obs_keys must be a list of observation keys, got {keys!r}")
+        kwargs["norm_obs_keys"] = list(keys)
+    elif dict_obs:
+        kwargs["norm_obs_keys"] = list(GOAL_NORM_OBS_KEYS)
+    return kwargs
