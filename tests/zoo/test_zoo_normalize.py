@@ -219,6 +219,32 @@ def test_trained_agent_continues_from_the_saved_stats(run, tmp_path, monkeypatch
         train(tmp_path, "-i", str(model_file))
 
 
+def test_trained_agent_without_stats_starts_fresh_ones_with_a_warning(tmp_path):
+    plain = train(tmp_path, n=240)
+    with pytest.warns(UserWarning, match="fresh statistics"):
+        again = train(tmp_path, "normalize:True", "-i", str(plain["path"] / f"{ENV}.zip"), n=240)
+    assert rms_of(again["model"].get_vec_normalize_env())[2] == pytest.approx(8 + 240)
+
+
+def test_record_video_plays_normalised(run, tmp_path, monkeypatch):
+    folder, summary = run
+    with np.load(summary["path"] / "best_model_vecnormalize.npz", allow_pickle=False) as data:
+        mean, var = data["obs_rms/mean"], data["obs_rms/var"]
+    seen = []
+    original = MADDPG.predict
+
+    def spy(self, observation, *args, **kwargs):
+        seen.append(np.array(observation))
+        return original(self, observation, *args, **kwargs)
+
+    monkeypatch.setattr(MADDPG, "predict", spy)
+    written = main(["record-video", "--algo", "maddpg", "--env", ENV, "-f", str(folder), "--exp-id", "1", "-n", "1",
+                    "--load-best", "-o", str(tmp_path), "--format", "gif"])
+    assert [p.name for p in written] == [f"{ENV}-game0.gif"]
+    raw = make_env(ENV, 1, seed=0, max_cycles=10).reset()
+    np.testing.assert_allclose(seen[0], np.clip((raw - mean) / np.sqrt(var + 1e-8), -10, 10), rtol=1e-6, atol=1e-6)
+
+
 def test_tune_trials_start_from_the_trained_agent_stats(run, tmp_path, monkeypatch):
     _, summary = run
     saved_mean = rms_of(load_vec_normalize(summary["vecnormalize"], make_env(ENV, 1, max_cycles=10)))[0]
