@@ -84,6 +84,7 @@ def curve(team: str, opponent: str, seed: int, chunk: int, chunks: int, policy: 
                "train_cpu_s": round(train_cpu_s, 1),
                "win_rate": result["win_rate"], "win_rate_se": result["win_rate_se"],
                "exit_rate": result["exit_rate"], "saturation": getattr(model, "_last_saturation", {}).get(team),
+               "q_mean": getattr(model, "_last_q_mean", {}).get(team),
                "kwargs": {k: repr(v) for k, v in model_kwargs.items()}, "env_kwargs": env_kwargs}
         print(f"{tag} {row['timesteps']:>8} timesteps, {row['games']:>6} games: win rate {row['win_rate']:.3f}, "
               f"exits {row['exit_rate']:.3f} ({train_s:.0f} s)", flush=True)

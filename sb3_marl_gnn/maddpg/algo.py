@@ -161,6 +161,8 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         self._update_carry = 0.0
         self._step_saturation: dict[str, float] = {}  # per team, of the latest gradient step
         self._last_saturation: dict[str, float] = {}  # per team, mean over the latest training round
+        self._step_q: dict[str, float] = {}  # per team, mean Q(s, a) of the latest critic batch
+        self._last_q_mean: dict[str, float] = {}  # per team, mean over the latest training round
         self.share_parameters = share_parameters
         self._init_params = plain_init_params({
             "buffer_size": buffer_size, "replay_buffer_class": replay_buffer_class,
@@ -317,6 +319,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         losses: dict[str, list[float]] = {f"{t}/{k}": [] for t in self.learning_teams for k in ("critic_loss",
                                                                                                  "actor_loss")}
         saturation: dict[str, list[float]] = {t: [] for t in self.learning_teams}
+        q_means: dict[str, list[float]] = {t: [] for t in self.learning_teams}
         for _ in range(gradient_steps):
             samples = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             for team in self.learning_teams:
@@ -325,6 +328,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
                 losses[f"{team}/actor_loss"].append(actor_loss)
                 # A subclass whose _train_team does not set it logs no saturation rather than a stale value.
                 saturation[team].append(self._step_saturation.pop(team, math.nan))
+                q_means[team].append(self._step_q.pop(team, math.nan))
         self._n_updates += gradient_steps
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/learning_rate", lr)
@@ -339,6 +343,13 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
                 continue
             self._last_saturation[team] = float(np.nanmean(values))
             self.logger.record(f"train/{team}/action_saturation", self._last_saturation[team])
+        for team, values in q_means.items():
+            if np.isnan(values).all():
+                continue
+            # Returns here are bounded (about +-big_reward + tags): a q_mean far outside that is a critic
+            # that diverged (overestimation), which the actor then chases into saturation (docs/learning.md).
+            self._last_q_mean[team] = float(np.nanmean(values))
+            self.logger.record(f"train/{team}/q_mean", self._last_q_mean[team])
 
     def _critic_autocast(self) -> contextlib.AbstractContextManager:
         """The context of every critic forward pass: bfloat16 autocast on the model's device with
@@ -418,13 +429,20 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             next_actions = self._target_actions(tp, batch.next_observations)
             with self._critic_autocast():
                 next_q = tp.q_value(batch.next_observations, next_actions, target=True)
+                if tp.n_critics == 2:  # TD3's clipped double Q: the smaller target curbs overestimation
+                    next_q = th.minimum(next_q, tp.q_value(batch.next_observations, next_actions, target=True,
+                                                           twin=True))
             target_q = batch.rewards + (1.0 - batch.dones) * self.gamma * next_q.float()
         with self._critic_autocast():
             q = tp.q_value(obs, actions)
+            q_twin = tp.q_value(obs, actions, twin=True) if tp.n_critics == 2 else None
         critic_loss = F.mse_loss(q.float(), target_q)
+        if q_twin is not None:
+            critic_loss = critic_loss + F.mse_loss(q_twin.float(), target_q)
+        self._step_q[team] = float(q.detach().float().mean())
         tp.critic_optimizer.zero_grad()
         critic_loss.backward()
-        th.nn.utils.clip_grad_norm_(tp.critic.parameters(), self.max_grad_norm)
+        th.nn.utils.clip_grad_norm_(tp.critic_parameters(), self.max_grad_norm)
         tp.critic_optimizer.step()
 
         actor_loss, own = self._actor_loss(tp, obs, actions)
@@ -435,6 +453,8 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         tp.actor_optimizer.step()
 
         polyak_update(tp.critic.parameters(), tp.critic_target.parameters(), self.tau)
+        if tp.critic_twin is not None:
+            polyak_update(tp.critic_twin.parameters(), tp.critic_twin_target.parameters(), self.tau)
         polyak_update(tp.actors.parameters(), tp.actors_target.parameters(), self.tau)
         return float(critic_loss.item()), float(actor_loss.item())
 

@@ -102,6 +102,8 @@ class TeamPolicy(nn.Module):
         net_arch: hidden sizes of each actor.
         critic: a critic kind of :func:`sb3_marl_gnn.nn.make_critic` (``"gnn_q"``, ``"mlp_q"``).
         critic_kwargs: its keyword arguments.
+        n_critics: 1, or 2 for TD3's clipped double Q (a second critic ``critic_twin`` and its target;
+            the critic target takes the smaller of the two, the actors follow the first).
 
     Shapes:
         - ``act(obs)``, ``pre_activation(obs)``: ``(*, n, obs_dim)`` -> ``(*, n, action_dim)``
@@ -109,15 +111,22 @@ class TeamPolicy(nn.Module):
     """
 
     def __init__(self, n_drones: int, obs_dim: int, action_dim: int, share_parameters: bool,
-                 net_arch: tuple[int, ...], critic: str, critic_kwargs: dict[str, Any]) -> None:
+                 net_arch: tuple[int, ...], critic: str, critic_kwargs: dict[str, Any], n_critics: int = 1,
+                 ) -> None:
         super().__init__()
         self.n_drones = n_drones
+        self.n_critics = n_critics
         self.actors = TeamActors(n_drones, obs_dim, action_dim, share_parameters, net_arch)
         self.critic = self.make_team_critic(critic, obs_dim, action_dim, n_drones, critic_kwargs)
+        # Built after the first critic, so that n_critics=1 draws exactly the random numbers it always did.
+        self.critic_twin = (self.make_team_critic(critic, obs_dim, action_dim, n_drones, critic_kwargs)
+                            if n_critics == 2 else None)
         self.actors_target = copy.deepcopy(self.actors)
         self.critic_target = copy.deepcopy(self.critic)
-        for module in (self.actors_target, self.critic_target):
-            module.requires_grad_(False)
+        self.critic_twin_target = copy.deepcopy(self.critic_twin) if self.critic_twin is not None else None
+        for module in (self.actors_target, self.critic_target, self.critic_twin_target):
+            if module is not None:
+                module.requires_grad_(False)
         self.actor_optimizer: th.optim.Optimizer | None = None
         self.critic_optimizer: th.optim.Optimizer | None = None
 
@@ -143,9 +152,24 @@ class TeamPolicy(nn.Module):
         """The current actors' outputs before the tanh (``act(obs) == tanh(pre_activation(obs))``)."""
         return self.actors.pre_activation(self.actor_obs(obs))
 
-    def q_value(self, obs: Obs, actions: th.Tensor, target: bool = False) -> th.Tensor:
-        """Q of the joint team action (of the target critic with ``target``)."""
-        return (self.critic_target if target else self.critic)(self.critic_obs(obs), actions)
+    def critic_module(self, target: bool = False, twin: bool = False) -> nn.Module:
+        """The critic (``twin``: the second one of ``n_critics=2``), or its target with ``target``."""
+        if twin:
+            if self.critic_twin is None:
+                raise ValueError("this team has one critic; build the policy with n_critics=2 for a twin")
+            return self.critic_twin_target if target else self.critic_twin
+        return self.critic_target if target else self.critic
+
+    def critic_parameters(self) -> list[nn.Parameter]:
+        """The trained critics' parameters (both with ``n_critics=2``): one optimiser and one clip."""
+        params = list(self.critic.parameters())
+        if self.critic_twin is not None:
+            params += list(self.critic_twin.parameters())
+        return params
+
+    def q_value(self, obs: Obs, actions: th.Tensor, target: bool = False, twin: bool = False) -> th.Tensor:
+        """Q of the joint team action (of the target critic with ``target``, of the twin with ``twin``)."""
+        return self.critic_module(target, twin)(self.critic_obs(obs), actions)
 
 
 class MultiTeamPolicy(BasePolicy):
@@ -160,9 +184,12 @@ class MultiTeamPolicy(BasePolicy):
         net_arch: hidden sizes of each actor.
         critic_kwargs: keyword arguments of the critic (sizes, ``impl``), see ``sb3_marl_gnn.nn``.
         optimizer_class, optimizer_kwargs: optimiser of actors and critics (Adam).
+        n_critics: critics per team: 1 (MADDPG) or 2 (TD3's clipped double Q, as SB3 TD3's
+            ``policy_kwargs=dict(n_critics=2)``; MATD3 of Ackermann et al., 2019).
 
     Raises:
-        ValueError: if the observation space is not one this policy reads (see ``check_observation_space``).
+        ValueError: if the observation space is not one this policy reads (see ``check_observation_space``),
+            or ``n_critics`` is not 1 or 2.
     """
 
     critic_kind = "gnn_q"
@@ -180,7 +207,10 @@ class MultiTeamPolicy(BasePolicy):
         critic_kwargs: dict[str, Any] | None = None,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 1,
     ) -> None:
+        if isinstance(n_critics, bool) or n_critics not in (1, 2):
+            raise ValueError(f"n_critics must be 1 or 2 (TD3's clipped double Q), got {n_critics!r}")
         optimizer_kwargs = dict(optimizer_kwargs or {})
         if optimizer_class in (th.optim.Adam, th.optim.AdamW) and not {"fused", "foreach"} & set(optimizer_kwargs):
             # The fused kernel steps all of a critic's small tensors at once: about 7x faster than the
@@ -194,6 +224,7 @@ class MultiTeamPolicy(BasePolicy):
         self.share_parameters = share_parameters
         self.net_arch = tuple(net_arch)
         self.critic_kwargs = dict(critic_kwargs or {})
+        self.n_critics = n_critics
         self.obs_dim = self.node_obs_dim(observation_space)
         self.action_dim = int(action_space.shape[0])
         self.n_agents = sum(self.team_sizes.values())
@@ -206,14 +237,14 @@ class MultiTeamPolicy(BasePolicy):
         self.agent_drone = np.array(drone)
         self.teams = nn.ModuleDict({
             team: self.team_policy_class(self.team_sizes[team], self.obs_dim, self.action_dim, share_parameters,
-                             self.net_arch, self.critic_kind, self.critic_kwargs)
+                             self.net_arch, self.critic_kind, self.critic_kwargs, n_critics)
             for team in self.learning_teams
         })
         for team_policy in self.teams.values():
             team_policy.actor_optimizer = self.optimizer_class(
                 team_policy.actors.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
             team_policy.critic_optimizer = self.optimizer_class(
-                team_policy.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
+                team_policy.critic_parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
     @staticmethod
     def check_observation_space(space: spaces.Space) -> None:

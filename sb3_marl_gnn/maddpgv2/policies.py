@@ -57,9 +57,8 @@ class GoalTeamPolicy(TeamPolicy):
         """The team's desired goal, scaled (every drone of a team transition holds the same one)."""
         return obs["desired_goal"][..., 0, :] * self.goal_scale  # type: ignore[index]
 
-    def q_value(self, obs: Obs, actions: th.Tensor, target: bool = False) -> th.Tensor:
-        critic = self.critic_target if target else self.critic
-        return critic(self.critic_obs(obs), actions, self.team_goal(obs))
+    def q_value(self, obs: Obs, actions: th.Tensor, target: bool = False, twin: bool = False) -> th.Tensor:
+        return self.critic_module(target, twin)(self.critic_obs(obs), actions, self.team_goal(obs))
 
 
 class GoalMultiTeamPolicy(MultiTeamPolicy):

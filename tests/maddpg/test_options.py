@@ -252,6 +252,21 @@ def test_action_saturation_is_logged_per_team():
     assert model._last_saturation["blue"] == 1.0
 
 
+def test_q_mean_is_logged_per_team_and_is_the_critics_mean_on_the_batch():
+    model, env = small_model("MlpCriticPolicy", learning_teams=("blue",))
+    model.set_logger(configure(None, ["csv"]))
+    seen = []
+    real = model.logger.record
+    model.logger.record = lambda key, value, exclude=None: seen.append((key, value)) or real(key, value, exclude)
+    model.learn(6 * env.num_envs)
+    assert [k for k, _ in seen if k == "train/blue/q_mean"] and "red" not in model._last_q_mean
+    # A critic whose output bias is shifted by 1000 reads a q_mean near 1000 (a diverged critic is visible).
+    with th.no_grad():
+        list(model.policy.teams["blue"].critic.parameters())[-1].add_(1000.0)
+    model.train(gradient_steps=1, batch_size=16)
+    assert model._last_q_mean["blue"] > 900.0
+
+
 # ---------------------------------------------------------------------------------------------- bfloat16
 @pytest.mark.parametrize("impl", ["dense", "pyg"])
 def test_bfloat16_critic_losses_stay_close_to_float32(impl):
@@ -269,3 +284,56 @@ def test_bfloat16_critic_losses_stay_close_to_float32(impl):
         assert np.isfinite(losses["bfloat16"][key])
         assert losses["bfloat16"][key] == pytest.approx(value, rel=0.05, abs=0.02)
     assert losses["bfloat16"] != losses["float32"]  # autocast really ran the critic in bfloat16
+
+
+# ---------------------------------------------------------------------------------------------- n_critics
+class ConstCritic(nn.Module):
+    """Q = c (a learnable constant), so the critic target is easy to compute by hand."""
+
+    def __init__(self, value: float) -> None:
+        super().__init__()
+        self.c = nn.Parameter(th.tensor(float(value)))
+
+    def forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        return self.c.expand(obs.shape[:-2] + (1,)) + 0.0 * actions.sum()
+
+
+def test_twin_critics_target_takes_the_smaller_q_and_train_both_critics():
+    model, _ = small_model("MlpCriticPolicy", n_blue=2, n_red=1, learning_teams=("blue",),
+                           policy_kwargs={"n_critics": 2})
+    tp = model.policy.teams["blue"]
+    assert tp.n_critics == 2 and tp.critic_twin is not None and tp.critic_twin_target is not None
+    tp.critic, tp.critic_twin = ConstCritic(1.0), ConstCritic(2.0)
+    tp.critic_target, tp.critic_twin_target = ConstCritic(7.0), ConstCritic(3.0)
+    tp.critic_optimizer = th.optim.SGD(tp.critic_parameters(), lr=0.1)
+    d = model.observation_space.shape[0]
+    g = th.Generator().manual_seed(0)
+    rewards = th.tensor([[1.0], [-2.0]])
+    samples = TeamSamples(th.rand(2, 2, d, generator=g), th.rand(2, 2, 3, generator=g) * 2 - 1,
+                          th.rand(2, 2, d, generator=g), th.zeros(2, 1), rewards)
+    critic_loss, _ = model._train_team("blue", samples)
+    target = rewards + model.gamma * 3.0  # min(7, 3): the twin target's Q
+    expected = float(((1.0 - target) ** 2).mean() + ((2.0 - target) ** 2).mean())
+    assert critic_loss == pytest.approx(expected, rel=1e-5)
+    # One SGD step on both constants: c <- c - 0.1 * 2 * mean(c - target) (gradient clipped to norm 1).
+    grads = th.tensor([2 * float((1.0 - target).mean()), 2 * float((2.0 - target).mean())])
+    step = 0.1 * grads * min(1.0, model.max_grad_norm / float(grads.norm()))
+    assert float(tp.critic.c) == pytest.approx(1.0 - float(step[0]), rel=1e-5)
+    assert float(tp.critic_twin.c) == pytest.approx(2.0 - float(step[1]), rel=1e-5)
+
+
+def test_twin_critics_save_load_and_bad_values(tmp_path):
+    model, env = small_model("MlpCriticPolicy", learning_teams=("blue",), policy_kwargs={"n_critics": 2})
+    model.learn(6 * env.num_envs)
+    twin = model.policy.teams["blue"].critic_twin
+    path = model.save(tmp_path / "twin")
+    loaded = MADDPG.load(path, env=env)
+    for a, b in zip(twin.state_dict().values(), loaded.policy.teams["blue"].critic_twin.state_dict().values()):
+        th.testing.assert_close(a, b)
+    with pytest.raises(ValueError, match="n_critics must be 1 or 2"):
+        small_model("MlpCriticPolicy", policy_kwargs={"n_critics": 3})
+    single, _ = small_model("MlpCriticPolicy", learning_teams=("blue",))
+    assert single.policy.teams["blue"].critic_twin is None
+    with pytest.raises(ValueError, match="n_critics=2"):
+        single.policy.teams["blue"].q_value(th.zeros(1, 1, env.observation_space.shape[0]), th.zeros(1, 1, 3),
+                                            twin=True)
