@@ -46,16 +46,32 @@ Defence-1v1-v0:
   actor_reg: 1.0e-3
 
 
-# Not measured yet. The study: 10,000 training episodes.
+# The study's set-up: both teams learn (10,000 training episodes), with the study's update ratio (one
+# gradient step per game step: gradient_steps -1, updates_per_game_step 1.0), its exploration noise
+# (1.0 on force, 0.5 on comm) and Lowe et al.'s actor_reg 1e-3. Not measured as a both-teams run. In
+# 3v3 against the scripted red these settings make the critic diverge (docs/learning.md, finding 1);
+# zoo_configs/learning_3v3.yml holds the guarded settings measured there.
 Defence-2v2-v0:
   <<: *default
+  gradient_steps: -1
+  updates_per_game_step: 1.0
+  exploration_std: [1.0, 0.5]
+  actor_reg: 1.0e-3
   n_envs: 8
   n_timesteps: 1200000
   learning_teams: [blue, red]
 
-# Not measured yet. The study: 10,000 training episodes.
+# The study's set-up: both teams learn (10,000 training episodes), with the study's update ratio (one
+# gradient step per game step: gradient_steps -1, updates_per_game_step 1.0), its exploration noise
+# (1.0 on force, 0.5 on comm) and Lowe et al.'s actor_reg 1e-3. Not measured as a both-teams run. In
+# 3v3 against the scripted red these settings make the critic diverge (docs/learning.md, finding 1);
+# zoo_configs/learning_3v3.yml holds the guarded settings measured there.
 Defence-3v3-v0:
   <<: *default
+  gradient_steps: -1
+  updates_per_game_step: 1.0
+  exploration_std: [1.0, 0.5]
+  actor_reg: 1.0e-3
   n_envs: 8
   n_timesteps: 1800000
   learning_teams: [blue, red]

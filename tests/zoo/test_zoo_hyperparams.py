@@ -17,8 +17,21 @@ CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs"
 CLASS_OF = {"maddpg": "MADDPG", "maddpgv2": "MADDPGv2", "mappo": "MAPPO"}
 
 
+#: Config files beyond one per algorithm (used with -conf), and the algorithm each is for.
+EXTRA_CONFIGS = {"learning_3v3": "maddpg"}
+
+
 def test_every_algorithm_ships_a_config():
-    assert sorted(p.stem for p in CONFIGS.glob("*.yml")) == sorted(ALGOS)
+    assert sorted(p.stem for p in CONFIGS.glob("*.yml")) == sorted([*ALGOS, *EXTRA_CONFIGS])
+
+
+@pytest.mark.parametrize("stem", sorted(EXTRA_CONFIGS))
+def test_extra_config_keys_are_constructor_names(stem):
+    cls = algo_class_or_skip(CLASS_OF[EXTRA_CONFIGS[stem]])
+    names = set(hp.constructor_keys(cls)) | set(hp.ZOO_KEYS)
+    for env_id, block in hp.load_config_file(CONFIGS / f"{stem}.yml").items():
+        assert set(block) <= names, (env_id, set(block) - names)
+        hp.prepare_block(block, cls, where=env_id)
 
 
 @pytest.mark.parametrize("algo", sorted(ALGOS))
