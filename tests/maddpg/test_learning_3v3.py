@@ -1,0 +1,50 @@
+"""Slow check in 3v3 (``pytest -m slow``): the guards of docs/learning.md keep MADDPG's critic and actors
+healthy where the study's settings do not.
+
+Both runs use ``benchmarks/learning_curve.py``'s own ``curve`` (so the figures are the ones in
+docs/learning.md): blue against the scripted red, 3v3, 16 copies, MLP critic, seed 0, one chunk of 60,000
+timesteps (~1,200 games, ~13,000 gradient steps at the study's ratio), 200 evaluation games.
+- the study's settings (ratio 1, exploration (1.0, 0.5), ``actor_reg=1e-3``): measured action saturation
+  0.41 (0.44 in a second run with other evaluation chunks); the critic goes on to diverge (Q ~5e6 by
+  6,600 games);
+- the guarded settings (zoo_configs/learning_3v3.yml: twin critics, target smoothing, ``actor_reg=1e-2``,
+  exploration 0.3, pursuit shaping): saturation 0.10, mean Q -5.9.
+About 5 minutes on one idle core. No 3v3 win-rate gain is pinned: none was shown over 3 seeds yet
+(docs/learning.md).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import pathlib
+
+import pytest
+import torch
+
+pytestmark = pytest.mark.slow
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+STUDY = {"gradient_steps": -1, "exploration_std": (1.0, 0.5), "actor_reg": 1e-3}
+GUARDED = {"gradient_steps": -1, "exploration_std": 0.3, "actor_reg": 1e-2, "target_policy_noise": 0.2,
+           "policy_kwargs": {"n_critics": 2}}
+
+
+def _last_row(tmp_path: pathlib.Path, name: str, env_kwargs: dict, kwargs: dict) -> dict:
+    spec = importlib.util.spec_from_file_location("learning_curve", ROOT / "benchmarks" / "learning_curve.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    torch.set_num_threads(1)
+    out = tmp_path / f"{name}.jsonl"
+    module.curve("blue", "heuristic", seed=0, chunk=60_000, chunks=1, policy="MlpCriticPolicy", n_eval=200,
+                 algo="maddpg", n_blue=3, n_red=3, env_kwargs=env_kwargs, out=out, **kwargs)
+    return json.loads(out.read_text().splitlines()[-1])
+
+
+def test_guards_keep_the_3v3_critic_bounded_and_the_actors_off_the_corners(tmp_path):
+    study = _last_row(tmp_path, "study", {}, STUDY)
+    guarded = _last_row(tmp_path, "guarded", {"blue_pursuit_shaping": 1.0}, GUARDED)
+    assert study["saturation"] > 0.3, study
+    assert guarded["saturation"] < 0.2, guarded
+    # Returns lie within about +-(10 + 3) plus the shaping: a bounded critic.
+    assert abs(guarded["q_mean"]) < 30.0, guarded
