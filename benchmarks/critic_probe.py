@@ -69,7 +69,7 @@ def probe(model: MADDPG, n_copies: int, seed: int) -> tuple[float, float]:
     direction = np.take_along_axis(to_red, nearest[..., None, None], 2)[:, :, 0]
     direction /= np.linalg.norm(direction, axis=-1, keepdims=True)
     unit = grad / (np.linalg.norm(grad, axis=-1, keepdims=True) + 1e-12)
-    return float(q.mean()), float((unit * direction).sum(-1).mean())
+    return float(q.detach().mean()), float((unit * direction).sum(-1).mean())
 
 
 def main(argv: list[str] | None = None) -> int:
