@@ -3,8 +3,9 @@
 Each ``--group LABEL=FILE[,FILE...]`` is one curve: its runs (one per seed) are put on a common grid and
 drawn as the mean with a 95 % band across seeds (``sb3_marl_gnn.zoo.plots.mean_band``), against
 timesteps, games played, and training wall-clock seconds, so curves compare at equal samples and at equal
-time. The table gives, per group, the mean ± standard deviation over seeds of the win rate at the grid
-points every group reached, and each group's final figures.
+time. The table gives, per group, the mean ± standard deviation over seeds of the win rate at evenly
+spaced points up to the longest run (blank where a group's runs had not got there), and each group's final
+figures.
 
     python benchmarks/plot_curves.py --group "MADDPG MLP=runs/a.jsonl" --group "MADDPGv2 MLP=runs/b.jsonl" \\
         --team blue --out docs/img/3v3_blue
@@ -87,18 +88,21 @@ def plot(groups: dict[str, dict[int, list[dict]]], out: pathlib.Path, title: str
     return paths
 
 
-def table(groups: dict[str, dict[int, list[dict]]], x: str, n_points: int = 5) -> str:
-    """Markdown: the win rate (mean ± sd over seeds) of every group at ``n_points`` shared ``x`` values."""
-    hi = min(min(rows[-1][x] for rows in runs.values()) for runs in groups.values())
+def table(groups: dict[str, dict[int, list[dict]]], x: str, n_points: int = 6) -> str:
+    """Markdown: the win rate (mean ± sd over seeds) of every group at ``n_points`` values of ``x`` up to
+    the longest run; a cell is blank where one of the group's runs had not got that far."""
+    hi = max(max(rows[-1][x] for rows in runs.values()) for runs in groups.values())
     grid = np.linspace(0.0, float(hi), n_points)
     head = " | ".join(f"{g:,.0f}" for g in grid)
     lines = [f"| {x} | {head} | final: games, seconds, win rate |", "|---|" + "---|" * (n_points + 1)]
     for label, runs in groups.items():
+        reach = min(rows[-1][x] for rows in runs.values())
         curves = np.stack([np.interp(grid, *series(rows, x)) for rows in runs.values()])
-        cells = " | ".join(f"{m:.2f} ± {s:.2f}" for m, s in zip(curves.mean(0), curves.std(0)))
+        cells = " | ".join(f"{m:.2f} ± {s:.2f}" if g <= reach + 1e-9 else ""
+                           for g, m, s in zip(grid, curves.mean(0), curves.std(0)))
         finals = [rows[-1] for rows in runs.values()]
         final = (f"{np.mean([r['games'] for r in finals]):,.0f}, {np.mean([r['train_s'] for r in finals]):,.0f} s, "
-                 f"{np.mean([r['win_rate'] for r in finals]):.2f} ± {np.std([r['win_rate'] for r in finals]):.2f}")
+                 f"{np.mean([r['win_rate'] for r in finals]):.3f} ± {np.std([r['win_rate'] for r in finals]):.3f}")
         lines.append(f"| {label} ({len(runs)} seeds) | {cells} | {final} |")
     return "\n".join(lines)
 
@@ -142,7 +146,10 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(str(err))
     if args.out is not None:
         print("wrote", ", ".join(str(p) for p in plot(groups, args.out, args.title)))
-    for x in ("timesteps", "games", "train_s"):
+    axes = ["timesteps", "games", "train_s"]
+    if all("train_cpu_s" in row for runs in groups.values() for rows in runs.values() for row in rows):
+        axes.append("train_cpu_s")  # CPU seconds: the time on a loaded machine that a run would take alone
+    for x in axes:
         print(f"\n{table(groups, x)}")
     if tmp is not None:
         tmp.cleanup()
