@@ -4,7 +4,7 @@
 # The best set-up found so far; it does NOT reach the 0.65 target (docs/learning.md). Use it with
 #   python -m sb3_marl_gnn.zoo train --algo maddpg -conf zoo_configs/learning_3v3.yml --env Defence-3v3-v0 -f logs
 # Measured (docs/learning.md, 3 seeds, 200 evaluation games each, deterministic): blue 0.12 +- 0.07 before
-# training -> 0.195 +- 0.004 after 540,000 timesteps (~10,800 games); no screen exits; the critic stays
+# training -> 0.195 +- 0.004 after 540,000 timesteps (~10,800 games); screen exits <= 0.01; the critic stays
 # bounded (mean Q -6.3 to -4.8). ~1,500 s of CPU per seed on one thread.
 Defence-3v3-v0:
   policy: MlpCriticPolicy
