@@ -236,12 +236,18 @@ def test_target_policy_smoothing_is_clipped_noise_on_the_target_actions():
 
 
 # ---------------------------------------------------------------------------------------------- saturation
-def test_action_saturation_is_logged_per_team():
-    model, env = small_model("MlpCriticPolicy", learning_teams=("blue",))
+def _recording_logger(model) -> list[tuple[str, float]]:
+    """Give ``model`` a logger and return the list every ``record(key, value)`` call is appended to."""
     model.set_logger(configure(None, ["csv"]))
-    seen = []
+    seen: list[tuple[str, float]] = []
     real = model.logger.record
     model.logger.record = lambda key, value, exclude=None: seen.append((key, value)) or real(key, value, exclude)
+    return seen
+
+
+def test_action_saturation_is_logged_per_team():
+    model, env = small_model("MlpCriticPolicy", learning_teams=("blue",))
+    seen = _recording_logger(model)
     model.learn(6 * env.num_envs)
     values = [v for k, v in seen if k == "train/blue/action_saturation"]
     assert values and all(0.0 <= v <= 1.0 for v in values)
@@ -254,10 +260,7 @@ def test_action_saturation_is_logged_per_team():
 
 def test_q_mean_is_logged_per_team_and_is_the_critics_mean_on_the_batch():
     model, env = small_model("MlpCriticPolicy", learning_teams=("blue",))
-    model.set_logger(configure(None, ["csv"]))
-    seen = []
-    real = model.logger.record
-    model.logger.record = lambda key, value, exclude=None: seen.append((key, value)) or real(key, value, exclude)
+    seen = _recording_logger(model)
     model.learn(6 * env.num_envs)
     assert [k for k, _ in seen if k == "train/blue/q_mean"] and "red" not in model._last_q_mean
     # A critic whose output bias is shifted by 1000 reads a q_mean near 1000 (a diverged critic is visible).
