@@ -8,6 +8,7 @@ next step, so a critic that learned the game shows a cosine near 1.
 
     python benchmarks/critic_probe.py                                   # MLP twin critic, ~5 min on one core
     python benchmarks/critic_probe.py --policy GnnCriticPolicy --rounds 2
+    python benchmarks/critic_probe.py --env-kwargs radar_pos_noise:0 radar_vel_noise:0 comm_noise:0
     python benchmarks/critic_probe.py --quick                           # seconds, a smoke test
 
 One torch thread; prints a markdown table.
@@ -26,6 +27,7 @@ from stable_baselines3.common.logger import configure  # noqa: E402
 
 from sb3_marl_gnn import MADDPG, make_defence_vec_env  # noqa: E402
 from sb3_marl_gnn.envs.heuristics import scripted_blue, scripted_red  # noqa: E402
+from sb3_marl_gnn.zoo.hyperparams import parse_key_values  # noqa: E402
 
 GUARDED = {"gradient_steps": -1, "exploration_std": 0.3, "actor_reg": 1e-2, "target_policy_noise": 0.2,
            "policy_kwargs": {"n_critics": 2}}
@@ -50,9 +52,9 @@ def fill(model: MADDPG, env, n_steps: int, noise: float, seed: int) -> None:
         obs = new_obs
 
 
-def probe(model: MADDPG, n_copies: int, seed: int) -> tuple[float, float]:
+def probe(model: MADDPG, n_copies: int, seed: int, env_kwargs: dict) -> tuple[float, float]:
     """``(mean Q, mean cosine of dQ/da at a = 0 with the direction to the nearest red)`` on fixed states."""
-    env = make_defence_vec_env(n_envs=n_copies, n_blue=3, n_red=3, seed=seed, blue_pursuit_shaping=1.0)
+    env = make_defence_vec_env(n_envs=n_copies, n_blue=3, n_red=3, seed=seed, **env_kwargs)
     obs = env.reset()
     for _ in range(2):
         obs, *_ = env.step(np.zeros((len(obs), 3), np.float32))
@@ -80,23 +82,30 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--noise", type=float, default=0.3, help="std of the noise on the scripted blue")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--env-kwargs", nargs="*", default=[],
+                        help="game options, key:value (e.g. radar_pos_noise:0 radar_vel_noise:0 comm_noise:0)")
     parser.add_argument("--quick", action="store_true", help="tiny run (seconds)")
     args = parser.parse_args(argv)
+    try:
+        env_kwargs = {"blue_pursuit_shaping": 1.0, **parse_key_values(args.env_kwargs, "--env-kwargs")}
+    except ValueError as err:
+        parser.error(str(err))
     if args.quick:
         args.fill_steps, args.steps, args.rounds = 20, 20, 1
     if min(args.fill_steps, args.steps, args.rounds) < 1 or args.noise < 0:
         parser.error("--fill-steps, --steps and --rounds must be >= 1 and --noise >= 0")
     th.set_num_threads(1)
-    env = make_defence_vec_env(n_envs=16, n_blue=3, n_red=3, seed=args.seed, blue_pursuit_shaping=1.0)
+    env = make_defence_vec_env(n_envs=16, n_blue=3, n_red=3, seed=args.seed, **env_kwargs)
     model = MADDPG(args.policy, env, learning_teams=("blue",), opponent="heuristic", seed=args.seed,
                    batch_size=128, **GUARDED)
     model.set_logger(configure(None, []))
     fill(model, env, args.fill_steps, args.noise, args.seed)
-    rows = [(0, *probe(model, 64, 1000 + args.seed))]
+    rows = [(0, *probe(model, 64, 1000 + args.seed, env_kwargs))]
     for k in range(1, args.rounds + 1):
         model.train(gradient_steps=args.steps, batch_size=128)
-        rows.append((k * args.steps, *probe(model, 64, 1000 + args.seed)))
-    print(f"\n{args.policy}, {args.fill_steps * 16} team transitions of the scripted blue (noise {args.noise})")
+        rows.append((k * args.steps, *probe(model, 64, 1000 + args.seed, env_kwargs)))
+    print(f"\n{args.policy}, {args.fill_steps * 16} team transitions of the scripted blue (noise {args.noise}), "
+          f"game options {env_kwargs}")
     print("| gradient steps | mean Q | cos(dQ/da, to nearest red) |\n|---|---|---|")
     for steps, q, cos in rows:
         print(f"| {steps} | {q:.2f} | {cos:.3f} |")
