@@ -866,12 +866,19 @@ def default_replay_buffer_path(model_path: PathLike) -> pathlib.Path:
     rl-zoo's names are kept: ``rl_model_<steps>_steps.zip`` -> ``rl_model_replay_buffer_<steps>_steps.npz``;
     any other ``<name>.zip`` -> ``<name>_replay_buffer.npz``.
     """
+    return _companion_path(model_path, "replay_buffer")
+
+
+def _companion_path(model_path: PathLike, kind: str) -> pathlib.Path:
+    """The ``.npz`` file of ``kind`` that goes with a model file, in rl-zoo's naming:
+    ``rl_model_<steps>_steps.zip`` -> ``rl_model_<kind>_<steps>_steps.npz``, ``<name>.zip`` ->
+    ``<name>_<kind>.npz``."""
     path = pathlib.Path(model_path)
     name = path.name[:-4] if path.name.endswith(".zip") else path.name
     match = re.fullmatch(r"(.*)_(\d+)_steps", name)
     if match:
-        return path.with_name(f"{match.group(1)}_replay_buffer_{match.group(2)}_steps.npz")
-    return path.with_name(f"{name}_replay_buffer.npz")
+        return path.with_name(f"{match.group(1)}_{kind}_{match.group(2)}_steps.npz")
+    return path.with_name(f"{name}_{kind}.npz")
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -894,12 +901,7 @@ def default_vec_normalize_path(model_path: PathLike) -> pathlib.Path:
     ``rl_model_<steps>_steps.zip`` -> ``rl_model_vecnormalize_<steps>_steps.npz``; any other
     ``<name>.zip`` -> ``<name>_vecnormalize.npz``.
     """
-    path = pathlib.Path(model_path)
-    name = path.name[:-4] if path.name.endswith(".zip") else path.name
-    match = re.fullmatch(r"(.*)_(\d+)_steps", name)
-    if match:
-        return path.with_name(f"{match.group(1)}_vecnormalize_{match.group(2)}_steps.npz")
-    return path.with_name(f"{name}_vecnormalize.npz")
+    return _companion_path(model_path, "vecnormalize")
 
 
 def save_vec_normalize(vec_normalize: VecNormalize, path: PathLike) -> pathlib.Path:

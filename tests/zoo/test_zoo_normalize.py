@@ -50,6 +50,19 @@ def enjoy_args(folder, *extra):
     return build_parser().parse_args(["enjoy", "--algo", "maddpg", "--env", ENV, "-f", str(folder), *extra])
 
 
+def _spy_on_predict(monkeypatch) -> list[np.ndarray]:
+    """Make ``MADDPG.predict`` record every observation batch it is given; returns that record."""
+    seen: list[np.ndarray] = []
+    original = MADDPG.predict
+
+    def spy(self, observation, *args, **kwargs):
+        seen.append(np.array(observation))
+        return original(self, observation, *args, **kwargs)
+
+    monkeypatch.setattr(MADDPG, "predict", spy)
+    return seen
+
+
 def test_saved_stats_equal_the_training_wrapper(run):
     folder, summary = run
     path = summary["path"]
@@ -173,14 +186,7 @@ def test_enjoy_plays_with_the_saved_frozen_stats(run, monkeypatch, capsys):
     assert isinstance(env, VecNormalize) and not env.training and not env.norm_reward
     np.testing.assert_array_equal(env.obs_rms.mean, mean)
     assert model.get_vec_normalize_env() is env
-    seen = []
-    original = MADDPG.predict
-
-    def spy(self, observation, *args, **kwargs):
-        seen.append(np.array(observation))
-        return original(self, observation, *args, **kwargs)
-
-    monkeypatch.setattr(MADDPG, "predict", spy)
+    seen = _spy_on_predict(monkeypatch)
     results = main(["enjoy", "--algo", "maddpg", "--env", ENV, "-f", str(folder), "--exp-id", "1", "-n", "4"])
     assert results["blue"]["episodes"] == 4
     # enjoy plays 4 copies seeded from --seed 0: the model's first rows are that reset, normalised.
@@ -230,14 +236,7 @@ def test_record_video_plays_normalised(run, tmp_path, monkeypatch):
     folder, summary = run
     with np.load(summary["path"] / "best_model_vecnormalize.npz", allow_pickle=False) as data:
         mean, var = data["obs_rms/mean"], data["obs_rms/var"]
-    seen = []
-    original = MADDPG.predict
-
-    def spy(self, observation, *args, **kwargs):
-        seen.append(np.array(observation))
-        return original(self, observation, *args, **kwargs)
-
-    monkeypatch.setattr(MADDPG, "predict", spy)
+    seen = _spy_on_predict(monkeypatch)
     written = main(["record-video", "--algo", "maddpg", "--env", ENV, "-f", str(folder), "--exp-id", "1", "-n", "1",
                     "--load-best", "-o", str(tmp_path), "--format", "gif"])
     assert [p.name for p in written] == [f"{ENV}-game0.gif"]
