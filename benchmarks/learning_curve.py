@@ -1,10 +1,10 @@
 """Learning curve of one MADDPG or MADDPGv2 team against a fixed opponent: win rate every ``--chunk`` timesteps.
 
 The set-up of ``tests/maddpg/test_learning.py`` and ``tests/maddpgv2/test_learning.py`` (16 copies, the
-study's defaults, 200 deterministic evaluation games on a VecEnv seeded ``1000 + seed``), evaluated as it
-goes. ``--algo maddpgv2`` trains on the goal-mode env (``goal_conditioned=True``, Elo curriculum, HER with
-``goal_distribution_v2``, k = 4) and evaluates on a goal-mode env without a goal sampler, i.e. with the
-true goals, so both algorithms play the same game.
+study's defaults, 200 deterministic evaluation games on a VecEnv seeded ``1000 + seed``, the same games at
+every evaluation), evaluated as it goes. ``--algo maddpgv2`` trains on the goal-mode env
+(``goal_conditioned=True``, Elo curriculum, HER with ``goal_distribution_v2``, k = 4) and evaluates on a
+goal-mode env without a goal sampler, i.e. with the true goals, so both algorithms play the same game.
 
 ``--kwargs`` takes constructor arguments and ``--env-kwargs`` game options, both as rl-zoo's
 ``key:value`` items parsed safely (``--kwargs gradient_steps:-1 "exploration_std:(1.0, 0.5)"``).
@@ -77,6 +77,9 @@ def curve(team: str, opponent: str, seed: int, chunk: int, chunks: int, policy: 
         model = ALGOS[algo](policy, env, learning_teams=(team,), opponent=opponent, seed=seed, **model_kwargs)
 
     def record() -> None:
+        # The same games at every evaluation (as the zoo's evaluator), so points of a curve compare like with
+        # like and a resumed run evaluates exactly as the straight one.
+        eval_env.seed(1000 + seed)
         result = evaluate_teams(model, eval_env, n_episodes=n_eval)[team]
         rates.append(result["win_rate"])
         row = {"algo": algo, "team": team, "seed": seed, "policy": policy, "n_blue": n_blue, "n_red": n_red,

@@ -1,0 +1,31 @@
+"""benchmarks/learning_curve.py's curve(): JSON lines per evaluation and an exact resume from its checkpoint."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import pathlib
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+TINY = {"learning_starts": 64, "batch_size": 32, "gradient_steps": -1}
+
+
+def _module():
+    spec = importlib.util.spec_from_file_location("learning_curve", ROOT / "benchmarks" / "learning_curve.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_curve_writes_rows_and_resumes_from_its_checkpoint(tmp_path):
+    curve = _module().curve
+    common = dict(team="blue", opponent="heuristic", seed=3, chunk=320, policy="MlpCriticPolicy", n_eval=20,
+                  n_envs=4, env_kwargs={"blue_pursuit_shaping": 1.0})
+    straight = curve(chunks=2, out=tmp_path / "straight.jsonl", **common, **TINY)
+    first = curve(chunks=1, out=tmp_path / "split.jsonl", checkpoint_dir=tmp_path / "ckpt", **common, **TINY)
+    resumed = curve(chunks=2, out=tmp_path / "split.jsonl", checkpoint_dir=tmp_path / "ckpt", **common, **TINY)
+    assert len(straight) == 3 and resumed[:2] == first and resumed == straight
+    rows = [json.loads(line) for line in (tmp_path / "split.jsonl").read_text().splitlines()]
+    assert [r["timesteps"] for r in rows] == [0, 320, 640]
+    assert rows[-1]["games"] > 0 and rows[-1]["train_cpu_s"] > 0 and rows[-1]["q_mean"] is not None
+    assert rows[-1]["env_kwargs"] == {"blue_pursuit_shaping": 1.0}
