@@ -1,10 +1,12 @@
-"""Learning curve of one MADDPG or MADDPGv2 team against a fixed opponent: win rate every ``--chunk`` timesteps.
+"""Learning curve of one MADDPG, MADDPGv2 or MAPPO team against a fixed opponent: win rate every ``--chunk`` timesteps.
 
 The set-up of ``tests/maddpg/test_learning.py`` and ``tests/maddpgv2/test_learning.py`` (16 copies, the
 study's defaults, 200 deterministic evaluation games on a VecEnv seeded ``1000 + seed``, the same games at
 every evaluation), evaluated as it goes. ``--algo maddpgv2`` trains on the goal-mode env
 (``goal_conditioned=True``, Elo curriculum, HER with ``goal_distribution_v2``, k = 4) and evaluates on a
 goal-mode env without a goal sampler, i.e. with the true goals, so both algorithms play the same game.
+``--algo mappo`` trains MAPPO (its learning check uses ``--n-envs 32 --kwargs n_steps:64``; ``learn`` rounds
+each chunk up to whole rollouts).
 
 ``--kwargs`` takes constructor arguments and ``--env-kwargs`` game options, both as rl-zoo's
 ``key:value`` items parsed safely (``--kwargs gradient_steps:-1 "exploration_std:(1.0, 0.5)"``).
@@ -18,6 +20,7 @@ command again.
     python benchmarks/learning_curve.py --algo maddpgv2 --team blue --chunk 16000 --chunks 5 --seeds 0 1 2
     python benchmarks/learning_curve.py --n-blue 3 --n-red 3 --team blue --policy MlpCriticPolicy \\
         --kwargs gradient_steps:-1 actor_reg:1e-3 --out runs/3v3.jsonl --checkpoint-dir runs/ckpt
+    python benchmarks/learning_curve.py --algo mappo --team blue --n-envs 32 --kwargs n_steps:64 --chunk 16384
     python benchmarks/learning_curve.py --quick                                        # seconds, a smoke test
 
 One torch thread; prints one markdown row per seed.
@@ -36,10 +39,10 @@ from typing import Any
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import torch  # noqa: E402
 
-from sb3_marl_gnn import MADDPG, MADDPGv2, evaluate_teams, make_defence_vec_env  # noqa: E402
+from sb3_marl_gnn import MADDPG, MAPPO, MADDPGv2, evaluate_teams, make_defence_vec_env  # noqa: E402
 from sb3_marl_gnn.zoo.hyperparams import parse_key_values  # noqa: E402
 
-ALGOS = {"maddpg": MADDPG, "maddpgv2": MADDPGv2}
+ALGOS = {"maddpg": MADDPG, "maddpgv2": MADDPGv2, "mappo": MAPPO}
 
 
 def _games(model: Any) -> int:
@@ -139,7 +142,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(err))
     if args.quick:
         args.seeds, args.chunk, args.chunks, args.n_eval = args.seeds[:1], 320, 1, 50
-        kwargs = {"learning_starts": 64, "batch_size": 32, **kwargs}
+        tiny = {"n_steps": 8, "batch_size": 32} if args.algo == "mappo" else {"learning_starts": 64, "batch_size": 32}
+        kwargs = {**tiny, **kwargs}
     if min(args.chunk, args.chunks, args.n_blue, args.n_red, args.n_envs, args.n_eval) < 1:
         parser.error("--chunk, --chunks, --n-blue, --n-red, --n-envs and --n-eval must be >= 1")
     torch.set_num_threads(1)

@@ -29,3 +29,21 @@ def test_curve_writes_rows_and_resumes_from_its_checkpoint(tmp_path):
     assert [r["timesteps"] for r in rows] == [0, 320, 640]
     assert rows[-1]["games"] > 0 and rows[-1]["train_cpu_s"] > 0 and rows[-1]["q_mean"] is not None
     assert rows[-1]["env_kwargs"] == {"blue_pursuit_shaping": 1.0}
+
+
+def test_mappo_curve_counts_games_and_resumes_exactly(tmp_path):
+    curve = _module().curve
+    common = dict(team="blue", opponent="heuristic", seed=1, chunk=256, policy="MlpCriticPolicy", n_eval=20,
+                  n_envs=4, algo="mappo", n_steps=32, batch_size=32)
+    straight = curve(chunks=2, out=tmp_path / "straight.jsonl", **common)
+    curve(chunks=1, checkpoint_dir=tmp_path / "ckpt", out=tmp_path / "split.jsonl", **common)
+    resumed = curve(chunks=2, checkpoint_dir=tmp_path / "ckpt", out=tmp_path / "split.jsonl", **common)
+    assert resumed == straight
+    rows = [json.loads(line) for line in (tmp_path / "straight.jsonl").read_text().splitlines()]
+    # 4 copies x 2 drones x 32 steps per rollout: chunks of 256 timesteps are one rollout each.
+    assert [r["timesteps"] for r in rows] == [0, 256, 512]
+    # MAPPO counts finished games as MADDPG does: 1v1 games last at most 30 steps, so 128 copy-steps
+    # per chunk hold at least 4 games and at most 128.
+    assert 4 <= rows[1]["games"] <= 128 and rows[2]["games"] > rows[1]["games"]
+    split = [json.loads(line) for line in (tmp_path / "split.jsonl").read_text().splitlines()]
+    assert [r["games"] for r in split] == [r["games"] for r in rows]

@@ -61,6 +61,9 @@ class DefenceConfig:
             reds of the distance to the origin`` (0 in the study).
         shaping_gamma: the discount in the shaping term ``scale * (shaping_gamma * phi(s') - phi(s))``;
             set it to the algorithm's ``gamma`` (both 0.99 by default) for exact policy invariance.
+        sort_opponents: each observer's opponent slots are ordered by the distance it observes (nearest
+            first; disabled or unseen opponents last) instead of by agent index (False in the study;
+            docs/game.md "Observations"). The slot of the nearest opponent is then a fixed input.
         far_distance: value of red's ``achieved_goal`` when no red drone is active (finite, so
             ``VecCheckNan`` stays quiet).
     """
@@ -109,6 +112,7 @@ class DefenceConfig:
     blue_pursuit_shaping: float = 0.0
     red_approach_shaping: float = 0.0
     shaping_gamma: float = 0.99
+    sort_opponents: bool = False
     far_distance: float = 10.0
 
     def __post_init__(self) -> None:

@@ -779,7 +779,23 @@ class DefenceCore:
         nb, opp = self.n_blue, self.layout.opponents.start
         # The mask repeated over the 6 features: one long inner loop instead of a broadcast one.
         obs[:, nb:, opp:opp + F * nb] *= np.repeat(~outside[:, nb:, :nb], F, axis=2)
+        if cfg.sort_opponents:
+            self._sort_opponent_slots(obs)
         return obs
+
+    def _sort_opponent_slots(self, obs: np.ndarray) -> None:
+        """Order each observer's opponent slots of ``obs`` ``(R, A, D)`` in place by observed distance.
+
+        The key is what the drone itself sees (noisy relative position), so a decentralised actor could
+        compute the same order; slots with status 0 (disabled, unseen, or empty) sort last. A stable
+        sort keeps index order among equal keys.
+        """
+        lay = self.layout
+        R, A = obs.shape[:2]
+        block = obs[:, :, lay.opponents].reshape(R, A, lay.n_slots, OTHER_FEATURES)
+        key = np.where(block[..., 4] > 0.5, block[..., 0] ** 2 + block[..., 1] ** 2, np.inf)
+        order = np.argsort(key, axis=-1, kind="stable")
+        obs[:, :, lay.opponents] = np.take_along_axis(block, order[..., None], axis=2).reshape(R, A, -1)
 
     def _make_observation_index(self) -> np.ndarray:
         """Where each observation entry comes from in :meth:`_observe`'s per-copy source row, ``(A * D,)``.

@@ -314,6 +314,9 @@ class MAPPO(MultiTeamMixin, PPO):
             if not callback.on_step():
                 return False
             self._update_info_buffer(infos, dones)
+            # SB3 counts episodes only off-policy; count done rows as it does there (the logger and
+            # learning curves turn rows into games), so time/episodes means the same for every algorithm.
+            self._episode_num += int(np.count_nonzero(dones))
             n_steps += 1
 
             team_rewards = buf.team_rewards(rewards)

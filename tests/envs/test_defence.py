@@ -392,3 +392,36 @@ def test_shaping_options_default_to_the_study_and_reject_bad_values():
         DefenceConfig(blue_pursuit_shaping=-0.5)
     with pytest.raises(ValueError, match="shaping_gamma must be in"):
         DefenceConfig(shaping_gamma=0.0)
+
+
+def test_sort_opponents_orders_slots_by_observed_distance_and_changes_nothing_else():
+    from sb3_marl_gnn import make_defence_vec_env
+    from sb3_marl_gnn.envs.heuristics import scripted_blue, scripted_red
+
+    envs = [make_defence_vec_env(n_envs=8, n_blue=3, n_red=2, seed=3, sort_opponents=flag) for flag in (False, True)]
+    assert not envs[0].config.sort_opponents and envs[1].config.sort_opponents
+    lay = envs[0].core.layout
+    obs = [e.reset() for e in envs]
+    is_blue = np.tile(np.arange(5) < 3, 8)
+    n_inactive_seen = 0
+    for _ in range(12):
+        plain, sorted_ = obs
+        rest = np.ones(plain.shape[1], bool)
+        rest[lay.opponents] = False
+        np.testing.assert_array_equal(plain[:, rest], sorted_[:, rest])
+        a = plain[:, lay.opponents].reshape(len(plain), lay.n_slots, OTHER_FEATURES)
+        b = sorted_[:, lay.opponents].reshape(len(plain), lay.n_slots, OTHER_FEATURES)
+        # The same slots, reordered: nearest first, status-0 slots (disabled, unseen, empty) last.
+        np.testing.assert_allclose(np.sort(a.reshape(len(a), -1), axis=1), np.sort(b.reshape(len(b), -1), axis=1))
+        key = np.where(b[..., 4] > 0.5, np.hypot(b[..., 0], b[..., 1]), np.inf)
+        assert (key[:, 1:] >= key[:, :-1]).all()
+        n_inactive_seen += int((a[..., 4] < 0.5).sum())
+        actions = np.empty((len(plain), 3), np.float32)
+        actions[is_blue] = scripted_blue(plain[is_blue], envs[0].config)
+        actions[~is_blue] = scripted_red(plain[~is_blue], envs[0].config)
+        obs = [e.step(actions)[0] for e in envs]
+        # The scripted policies ignore slot order, so both copies of the game stay identical.
+        np.testing.assert_array_equal(envs[0].core.pos, envs[1].core.pos)
+    assert n_inactive_seen > 0  # the status-last rule was exercised (empty, unseen or disabled slots)
+    with pytest.raises(TypeError, match="sort_opponents must be a bool"):
+        DefenceConfig(sort_opponents="yes")
