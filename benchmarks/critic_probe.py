@@ -4,8 +4,7 @@ Fills MADDPG's replay buffer with the scripted blue's own play (3v3 unless ``--n
 actions plus Gaussian noise, the scripted red against it, blue's pursuit shaping on), trains the critic
 on that buffer, and reports on 64 evaluation states (step 2 of a game) the mean Q and the cosine between
 ``dQ/da`` at ``a = 0`` and the direction from each blue drone to its nearest red. With shaping, moving
-toward the nearest red pays on the
-next step, so a critic that learned the game shows a cosine near 1.
+toward the nearest red pays on the next step, so a critic that learned the game shows a cosine near 1.
 
     python benchmarks/critic_probe.py                                   # MLP twin critic, ~5 min on one core
     python benchmarks/critic_probe.py --policy GnnCriticPolicy --rounds 2

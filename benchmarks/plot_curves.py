@@ -27,7 +27,8 @@ import numpy as np  # noqa: E402
 
 from sb3_marl_gnn.zoo.plots import mean_band  # noqa: E402
 
-AXES = {"timesteps": "timesteps (drone steps)", "games": "training games", "train_s": "training seconds (wall)"}
+AXES = {"timesteps": "timesteps (drone steps)", "games": "training games", "train_s": "training seconds (wall)",
+        "train_cpu_s": "training CPU seconds"}
 
 
 def read_runs(files: list[pathlib.Path], team: str) -> dict[int, list[dict]]:
@@ -57,22 +58,28 @@ def series(rows: list[dict], x: str, y: str = "win_rate") -> tuple[np.ndarray, n
     return (np.array([float(r[x]) for r in rows]), np.array([float(r[y]) for r in rows]))
 
 
-def plot(groups: dict[str, dict[int, list[dict]]], out: pathlib.Path, title: str = "") -> list[pathlib.Path]:
-    """Win and exit rates against the three axes, one curve (mean ± 95 % band) per group; PNG and SVG."""
+def plot(groups: dict[str, dict[int, list[dict]]], out: pathlib.Path, title: str = "",
+         axes_x: tuple[str, ...] = ("timesteps", "games", "train_s"),
+         x_max: dict[str, float] | None = None) -> list[pathlib.Path]:
+    """Win and exit rates against each axis of ``axes_x``, one curve (mean ± 95 % band) per group, each
+    axis cut at ``x_max[axis]`` where given; PNG and SVG."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(2, len(AXES), figsize=(4.3 * len(AXES), 6.4), squeeze=False)
+    x_max = x_max or {}
+    fig, axes = plt.subplots(2, len(axes_x), figsize=(4.3 * len(axes_x), 6.4), squeeze=False)
     for label, runs in groups.items():
-        for col, x in enumerate(AXES):
+        for col, x in enumerate(axes_x):
             for row, y in enumerate(("win_rate", "exit_rate")):
                 xs, ys = zip(*(series(rows, x, y) for rows in runs.values()))
                 grid, mean, half = mean_band(list(xs), list(ys))
                 line, = axes[row][col].plot(grid, mean, label=f"{label} ({len(runs)} seeds)")
                 axes[row][col].fill_between(grid, mean - half, mean + half, color=line.get_color(), alpha=0.2)
-    for col, x in enumerate(AXES):
+    for col, x in enumerate(axes_x):
         for row, y in enumerate(("win rate", "screen-exit rate")):
+            if x in x_max:
+                axes[row][col].set_xlim(0.0, x_max[x])
             axes[row][col].set_xlabel(AXES[x])
             axes[row][col].set_ylabel(y)
             axes[row][col].grid(alpha=0.3)
@@ -88,10 +95,11 @@ def plot(groups: dict[str, dict[int, list[dict]]], out: pathlib.Path, title: str
     return paths
 
 
-def table(groups: dict[str, dict[int, list[dict]]], x: str, n_points: int = 6) -> str:
+def table(groups: dict[str, dict[int, list[dict]]], x: str, n_points: int = 6, hi: float | None = None) -> str:
     """Markdown: the win rate (mean ± sd over seeds) of every group at ``n_points`` values of ``x`` up to
-    the longest run; a cell is blank where one of the group's runs had not got that far."""
-    hi = max(max(rows[-1][x] for rows in runs.values()) for runs in groups.values())
+    ``hi`` (default: the longest run); a cell is blank where one of the group's runs had not got that far."""
+    if hi is None:
+        hi = max(max(rows[-1][x] for rows in runs.values()) for runs in groups.values())
     grid = np.linspace(0.0, float(hi), n_points)
     head = " | ".join(f"{g:,.0f}" for g in grid)
     lines = [f"| {x} | {head} | final: games, seconds, win rate |", "|---|" + "---|" * (n_points + 1)]
@@ -128,8 +136,22 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--team", choices=("blue", "red"), default="blue")
     parser.add_argument("--out", type=pathlib.Path, help="image path without suffix (.png and .svg)")
     parser.add_argument("--title", default="")
+    parser.add_argument("--x-max", action="append", default=[], metavar="AXIS=VALUE",
+                        help=f"cut an axis of the tables and the figure, e.g. games=20000 (axes: {', '.join(AXES)})")
+    parser.add_argument("--points", type=int, default=6, help="columns of each table (>= 2)")
     parser.add_argument("--quick", action="store_true", help="synthetic data in a temporary folder")
     args = parser.parse_args(argv)
+    x_max: dict[str, float] = {}
+    for spec in args.x_max:
+        axis, sep, value = spec.partition("=")
+        try:
+            x_max[axis] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or axis not in AXES or x_max.get(axis, 0.0) <= 0:
+            parser.error(f"--x-max takes AXIS=VALUE with AXIS one of {', '.join(AXES)} and VALUE > 0, got {spec!r}")
+    if args.points < 2:
+        parser.error(f"--points must be >= 2, got {args.points}")
     tmp = tempfile.TemporaryDirectory() if args.quick else None
     if tmp is not None:
         args.group, args.out = _synthetic(pathlib.Path(tmp.name)), pathlib.Path(tmp.name) / "curves"
@@ -144,13 +166,16 @@ def main(argv: list[str] | None = None) -> int:
             groups[label] = read_runs([pathlib.Path(f) for f in files.split(",")], args.team)
         except ValueError as err:
             parser.error(str(err))
-    if args.out is not None:
-        print("wrote", ", ".join(str(p) for p in plot(groups, args.out, args.title)))
     axes = ["timesteps", "games", "train_s"]
     if all("train_cpu_s" in row for runs in groups.values() for rows in runs.values() for row in rows):
         axes.append("train_cpu_s")  # CPU seconds: the time on a loaded machine that a run would take alone
+    if args.out is not None:
+        # The figure's time axis: CPU seconds where every run has them (wall seconds on a shared machine
+        # mostly measure the load), else wall seconds.
+        axes_x = ("timesteps", "games", axes[-1])
+        print("wrote", ", ".join(str(p) for p in plot(groups, args.out, args.title, axes_x, x_max)))
     for x in axes:
-        print(f"\n{table(groups, x)}")
+        print(f"\n{table(groups, x, args.points, x_max.get(x))}")
     if tmp is not None:
         tmp.cleanup()
     return 0

@@ -10,6 +10,7 @@ step of one game copy. The number of the whole ``learn`` (collection and trainin
 share of it spent in ``train``.
 
     python benchmarks/ppo_throughput.py [--quick] [--copies 64] [--rollouts 4] [--markdown out.md]
+    python benchmarks/train_throughput.py --algo mappo [--quick]    # the same, from train_throughput.py
 """
 
 from __future__ import annotations
@@ -67,14 +68,8 @@ def measure(kind: str, copies: int, rollouts: int) -> tuple[float, float]:
     return rollouts * N_STEPS * copies / seconds, train_time[0] / seconds
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="16 copies, 2 rollouts (about a minute)")
-    parser.add_argument("--copies", type=int, default=64)
-    parser.add_argument("--rollouts", type=int, default=4)
-    parser.add_argument("--markdown", default=None, help="also write the table to this file")
-    args = parser.parse_args()
-    copies, rollouts = (16, 2) if args.quick else (args.copies, args.rollouts)
+def report(copies: int, rollouts: int) -> str:
+    """Measure the three set-ups (one thread) and return the markdown table with the target line."""
     torch.set_num_threads(1)
     results = {kind: measure(kind, copies, rollouts) for kind in KINDS}
     base = results["ppo"][0]
@@ -87,7 +82,21 @@ def main() -> None:
     ]
     for kind, (rate, share) in results.items():
         lines.append(f"| {KINDS[kind]} | {rate:,.0f} | {rate / base:.2f} | {share:.0%} |")
-    text = "\n".join(lines)
+    ratio = results["mappo_gnn"][0] / base
+    lines += ["", f"Target: MAPPO-GNN >= 0.5x SB3 PPO in the same run: {ratio:.2f}x -> "
+              f"{'PASS' if ratio >= 0.5 else 'FALLS SHORT'}"]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="16 copies, 2 rollouts (about a minute)")
+    parser.add_argument("--copies", type=int, default=64)
+    parser.add_argument("--rollouts", type=int, default=4)
+    parser.add_argument("--markdown", default=None, help="also write the table to this file")
+    args = parser.parse_args()
+    copies, rollouts = (16, 2) if args.quick else (args.copies, args.rollouts)
+    text = report(copies, rollouts)
     print(text)
     if args.markdown:
         with open(args.markdown, "w", encoding="utf-8") as f:

@@ -17,6 +17,11 @@ could reach here.
     python benchmarks/train_throughput.py [--steps 300] [--markdown out.md] [--device cpu|cuda]
     python benchmarks/train_throughput.py --profile     # per-op profile of graph-critic gradient steps
     python benchmarks/train_throughput.py --quick       # tiny smoke run (batch 16, 3 steps)
+    python benchmarks/train_throughput.py --algo mappo  # MAPPO (graph and MLP value) beside SB3 PPO, 3v3
+
+``--algo mappo`` runs ``ppo_throughput.py``'s comparison (64 copies, 4 rollouts of 64 steps; 16 copies and 2
+rollouts with ``--quick``): MAPPO with the graph and the MLP value beside SB3's PPO on the same env, every
+drone an independent row, the same actor.
 """
 
 from __future__ import annotations
@@ -113,6 +118,8 @@ def matmul_gflops(repeats: int = 300, device: str = "cpu") -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--algo", choices=("maddpg", "mappo"), default="maddpg",
+                        help="maddpg: MADDPG (graph, MLP) beside SB3 TD3; mappo: MAPPO (graph, MLP) beside SB3 PPO")
     parser.add_argument("--steps", type=int, default=300, help="VecEnv steps timed per configuration")
     parser.add_argument("--markdown", default=None, help="also write the table to this file")
     parser.add_argument("--device", default="cpu", help="torch device for every model, e.g. cpu or cuda")
@@ -122,6 +129,17 @@ def main() -> None:
     parser.add_argument("--keep-freed-memory", action="store_true",
                         help="call sb3_marl_gnn.nn.keep_freed_memory() first (glibc keeps freed blocks)")
     args = parser.parse_args()
+    if args.algo == "mappo":
+        if args.device != "cpu" or args.profile:
+            parser.error("--algo mappo measures on the CPU without --profile")
+        from ppo_throughput import report
+
+        table = report(*((16, 2) if args.quick else (64, 4)))
+        print(table)
+        if args.markdown:
+            with open(args.markdown, "w") as f:
+                f.write(table + "\n")
+        return
     if args.quick:
         args.steps = 2
     torch.set_num_threads(1)

@@ -64,3 +64,13 @@ def test_quick_mode_runs_and_prints_its_table(runs, name):
 def test_env_throughput_measures_the_installed_simple_tag(runs):
     # mpe2 1.2 renamed simple_tag_v3 to simple_tag_v4; the script takes whichever is installed
     assert "| mpe2 simple_tag_v" in runs["env_throughput.py"].stdout
+
+
+def test_train_throughput_measures_mappo_beside_sb3_ppo():
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
+    run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "train_throughput.py"), "--algo", "mappo", "--quick"],
+                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
+    rows = {line.split("|")[1].strip() for line in run.stdout.splitlines() if line.startswith("| ")}
+    assert {"MAPPO, graph value", "MAPPO, MLP value", "SB3 PPO, rows"} <= rows, run.stdout
+    assert "Target: MAPPO-GNN >= 0.5x SB3 PPO in the same run:" in run.stdout

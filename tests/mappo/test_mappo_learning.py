@@ -16,6 +16,7 @@ from sb3_marl_gnn import evaluate_teams, make_defence_vec_env
 from sb3_marl_gnn.mappo import MAPPO
 
 pytestmark = pytest.mark.slow
+TIMESTEPS_3V3 = 786_432  # 64 rollouts of 32 copies x 64 steps x 6 drones: about 14,700 games of 3v3
 
 
 def test_blue_learns_to_beat_scripted_red():
@@ -27,4 +28,23 @@ def test_blue_learns_to_beat_scripted_red():
     before = evaluate_teams(model, eval_env, n_episodes=200)["blue"]["win_rate"]
     model.learn(36_864)
     after = evaluate_teams(model, eval_env, n_episodes=200)["blue"]["win_rate"]
+    assert after >= before + 0.30, (before, after)
+
+
+def test_blue_learns_to_beat_scripted_red_in_3v3_with_sorted_opponents():
+    # docs/learning.md, finding 5: with each drone's opponent slots sorted by distance, MAPPO's blue
+    # passes the scripted blue's own rate in 3v3. Seed 0, the set-up of learning_curve.py --algo mappo.
+    torch.set_num_threads(1)
+    seed, game = 0, {"n_blue": 3, "n_red": 3, "sort_opponents": True}
+    env = make_defence_vec_env(n_envs=32, seed=seed, **game)
+    model = MAPPO("GnnCriticPolicy", env, n_steps=64, learning_teams=("blue",), opponent="heuristic", seed=seed)
+    eval_env = make_defence_vec_env(n_envs=50, seed=1000 + seed, **game)
+
+    def win_rate() -> float:
+        eval_env.seed(1000 + seed)  # the same 200 games before and after
+        return evaluate_teams(model, eval_env, n_episodes=200)["blue"]["win_rate"]
+
+    before = win_rate()
+    model.learn(TIMESTEPS_3V3)
+    after = win_rate()
     assert after >= before + 0.30, (before, after)

@@ -15,7 +15,9 @@ CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs"
 CASES = [(algo, cls, env_id) for algo, cls in (("maddpg", "MADDPG"), ("maddpgv2", "MADDPGv2"), ("mappo", "MAPPO"))
          for env_id in ("Defence-1v1-v0", "Defence-2v2-v0", "Defence-3v3-v0")]
 #: Extra config files (used with -conf): (file, algorithm, class, env id).
-EXTRA = [("learning_3v3.yml", "maddpg", "MADDPG", "Defence-3v3-v0")]
+EXTRA = [("learning_3v3.yml", "maddpg", "MADDPG", "Defence-3v3-v0"),
+         ("mappo_3v3_blue.yml", "mappo", "MAPPO", "Defence-3v3-v0"),
+         ("mappo_3v3_red.yml", "mappo", "MAPPO", "Defence-3v3-v0")]
 #: Only what makes a few hundred timesteps include gradient steps; the networks are the config's.
 FAST = {"maddpg": {"learning_starts": 48, "batch_size": 32}, "maddpgv2": {"learning_starts": 48, "batch_size": 32},
         "mappo": {"n_steps": 16, "batch_size": 16}}

@@ -1,0 +1,27 @@
+# MAPPO in 3v3: blue learns against the scripted red, with each drone's opponent slots sorted by
+# observed distance (the game option sort_opponents, off in the study; docs/game.md §2). The set-up that
+# beats the scripted blue's own rate (docs/learning.md, finding 5). Use it with
+#   python -m sb3_marl_gnn.zoo train --algo mappo -conf zoo_configs/mappo_3v3_blue.yml --env Defence-3v3-v0 -f logs
+# MEASURED: see the comment above the block.
+Defence-3v3-v0:
+  policy: GnnCriticPolicy
+  n_envs: 32
+  n_timesteps: 1966080         # 160 rollouts of 32 copies x 64 steps x 6 drones: ~34,000 games
+  learning_rate: 5.0e-4
+  n_steps: 64
+  n_epochs: 5
+  gamma: 0.99
+  gae_lambda: 0.99
+  clip_range: 0.2
+  clip_range_vf: 0.2
+  normalize_advantage: true
+  normalize_value: true
+  value_loss: huber
+  huber_delta: 10.0
+  ent_coef: 0.01
+  death_masking: true
+  share_parameters: true
+  learning_teams: [blue]
+  opponent: heuristic
+  env_kwargs:
+    sort_opponents: true
