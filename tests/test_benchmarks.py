@@ -68,8 +68,9 @@ def test_env_throughput_measures_the_installed_simple_tag(runs):
 
 def test_train_throughput_measures_mappo_beside_sb3_ppo():
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1"}
-    run = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "train_throughput.py"), "--algo", "mappo", "--quick"],
-                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    script = str(ROOT / "benchmarks" / "train_throughput.py")
+    run = subprocess.run([sys.executable, script, "--algo", "mappo", "--quick"], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stdout[-3000:] + run.stderr[-3000:]
     rows = {line.split("|")[1].strip() for line in run.stdout.splitlines() if line.startswith("| ")}
     assert {"MAPPO, graph value", "MAPPO, MLP value", "SB3 PPO, rows"} <= rows, run.stdout
