@@ -2,7 +2,11 @@
 # tests skip while sb3_marl_gnn.MAPPO does not exist). Values are the study's (docs/design.md "Algorithms"): clipped surrogate
 # (clip 0.2) and clipped value loss, GAE lambda 0.99, 5 epochs, entropy bonus, Huber value loss (delta 10)
 # with value normalisation (the study's PopArt), advantage normalisation and death masking (Yu et al., 2022).
-# Not measured yet: no block below has been trained to 1,000 evaluation games.
+# Each block's comment gives what it reached: the zoo's before/after tables (1,000 evaluation games per team,
+# deterministic actions, each learning team against the other team's scripted policy), seed 0, one torch
+# thread, on a 2-core machine running other jobs:
+#   python -m sb3_marl_gnn.zoo train --algo mappo --env <EnvId> -f logs --seed 0
+# zoo_configs/mappo_3v3_blue.yml and mappo_3v3_red.yml hold the 3v3 set-ups that beat the scripted opponent.
 default: &default
   policy: GnnCriticPolicy
   n_envs: 16
@@ -21,13 +25,17 @@ default: &default
   death_masking: true
   share_parameters: true
 
-# Not measured yet. The study: 5,000 training episodes of 30 steps, both teams learning.
+# The study: 5,000 training episodes of 30 steps, both teams learning. Measured: blue against the scripted
+# red 0.106 +- 0.010 -> 0.570 +- 0.016; red against the scripted blue 0.000 -> 0.000 wins, 0.327 +- 0.015
+# screen exits (red flees: the exit trap of docs/learning.md); 303,104 timesteps, 110 s of wall time.
 Defence-1v1-v0:
   <<: *default
   n_timesteps: 300000
   learning_teams: [blue, red]
 
-# Not measured yet. The study: 10,000 training episodes.
+# The study: 10,000 training episodes, both teams learning. Measured: blue against the scripted red
+# 0.089 +- 0.009 -> 0.354 +- 0.015; red against the scripted blue 0.000 -> 0.179 +- 0.012 wins, 0.063 +- 0.008
+# screen exits; 1,200,128 timesteps, 588 s of wall time.
 Defence-2v2-v0:
   <<: *default
   n_envs: 8

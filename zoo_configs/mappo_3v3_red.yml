@@ -3,7 +3,10 @@
 # shaping (outcomes unchanged); the study's rewards otherwise. Without the exit penalty MAPPO's red leaves
 # the screen in every game within 200k timesteps (docs/learning.md, finding 5). Use it with
 #   python -m sb3_marl_gnn.zoo train --algo mappo -conf zoo_configs/mappo_3v3_red.yml --env Defence-3v3-v0 -f logs
-# MEASURED: see the comment above the block.
+# Measured (seed 0, the zoo's 1,000 evaluation games, deterministic actions): red's win rate against the
+# scripted blue 0.000 +- 0.000 before training -> 0.589 +- 0.016 after 2,555,904 timesteps (no screen exits);
+# 592 s of wall time, one torch thread, on a 2-core machine running two other jobs. Seeds differ a lot
+# (docs/learning.md, finding 5).
 Defence-3v3-v0:
   policy: GnnCriticPolicy
   n_envs: 32

@@ -1,10 +1,14 @@
-"""Slow learning check (``pytest -m slow``): MAPPO's blue learns to beat the scripted red in 1v1.
+"""Slow learning checks (``pytest -m slow``): MAPPO's blue learns to beat the scripted red in 1v1 and in 3v3.
 
 Budget: 32 copies of 1v1 (64 rows per VecEnv step), n_steps 64 (4,096 drone steps per rollout),
 the study's defaults otherwise; 36,864 timesteps (9 rollouts), about 20 s on a shared 2-core CPU with one
 torch thread. Measured win rates over 200 evaluation games (docs/mappo.md, "Learning check"):
 seeds 0, 1, 2 went from 0.11, 0.10, 0.11 (untrained) to 0.985, 0.98, 0.975 at 36,864 timesteps
 (0.995, 1.0, 1.0 at 49,152).
+
+In 3v3 with sorted opponent slots (docs/learning.md, finding 5), seed 0, 786,432 timesteps (~14,700 games):
+blue 0.245 -> 0.735 over the 200 games, the figures of benchmarks/learning_curve.py's seed-0 curve; about
+75 s of training on a core of its own (the whole test took 2 min 45 s on the shared 2-core CPU).
 """
 
 from __future__ import annotations
