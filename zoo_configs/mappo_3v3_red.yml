@@ -6,7 +6,9 @@
 # Measured (seed 0, the zoo's 1,000 evaluation games, deterministic actions): red's win rate against the
 # scripted blue 0.000 +- 0.000 before training -> 0.589 +- 0.016 after 2,555,904 timesteps (no screen exits);
 # 592 s of wall time, one torch thread, on a 2-core machine running two other jobs. Seeds differ a lot
-# (docs/learning.md, finding 5).
+# (docs/learning.md, finding 5). With -params "learning_teams:['blue', 'red']" (both teams learning, seed 0,
+# the same timesteps, 580 s): blue against the scripted red 0.194 -> 0.767 +- 0.013, red against the scripted
+# blue 0.000 -> 0.267 +- 0.014 (exits 0.026), neither team collapsing.
 Defence-3v3-v0:
   policy: GnnCriticPolicy
   n_envs: 32
