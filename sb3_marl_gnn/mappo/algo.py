@@ -208,6 +208,7 @@ class MAPPO(MultiTeamMixin, PPO):
             self.clip_range_vf = FloatSchedule(self.clip_range_vf)
         self._setup_teams()
         self._last_losses: dict[str, float] = {}
+        self._last_saturation: dict[str, float] = {}  # per team, on the latest rollout (as MADDPG)
         if self.env is not None:
             self._setup_env_parts(self.env)
 
@@ -435,10 +436,25 @@ class MAPPO(MultiTeamMixin, PPO):
             self._last_losses[f"{team}/explained_variance"] = float(ev)
             self.logger.record(f"train/{team}/explained_variance", float(ev))
             self.logger.record(f"train/{team}/std", float(self.policy.teams[team].actors.std().detach().mean()))
+        self._record_saturation(teams)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/clip_range", clip_range)
         if clip_vf is not None:
             self.logger.record("train/clip_range_vf", clip_vf)
+
+    def _record_saturation(self, teams: list[tuple[str, slice]], max_graphs: int = 4096) -> None:
+        """Log ``train/<team>/action_saturation``: the share of the deterministic actions' values (the
+        Gaussian means, clipped to the action box as the env clips them) beyond ±0.99, on up to
+        ``max_graphs`` of the rollout's team observations after the update. The collapse signal MADDPG
+        logs too (docs/learning.md); no random numbers are drawn."""
+        buf = self.rollout_buffer
+        grouped = buf.observations.reshape(-1, buf.n_drones, buf.obs_dim)[:max_graphs]
+        with th.no_grad():
+            means, _ = self.policy.sample_actions(th.as_tensor(grouped, device=self.device), deterministic=True)
+        for team, sl in teams:
+            share = float((means[:, sl].clamp(-1.0, 1.0).abs() > 0.99).float().mean())
+            self._last_saturation[team] = share
+            self.logger.record(f"train/{team}/action_saturation", share)
 
     # ------------------------------------------------------------------ learn
     def learn(self, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 1,

@@ -148,3 +148,22 @@ def test_value_norm_state_that_does_not_fit_raises():
     assert plain.policy.teams["blue"].value_norm is None
     with pytest.raises(ValueError, match="do not fit"):
         plain.set_parameters({"policy": params["policy"]}, exact_match=False)
+
+
+def test_action_saturation_is_logged_per_team_from_the_deterministic_actions():
+    model, _ = small_model(n_blue=2, n_red=1)
+    model.learn(2 * 3 * 8)  # one rollout: 2 copies x 3 drones x 8 steps
+    assert set(model._last_saturation) == {"blue", "red"}
+    buf = model.rollout_buffer
+    grouped = torch.as_tensor(buf.observations.reshape(-1, buf.n_drones, buf.obs_dim))
+    with torch.no_grad():
+        means, _ = model.policy.sample_actions(grouped, deterministic=True)
+    for team, sl in buf.team_slices.items():
+        expected = float((means[:, sl].clamp(-1, 1).abs() > 0.99).float().mean())
+        assert model._last_saturation[team] == pytest.approx(expected)
+    # Means at or past the box's edge count as saturated however far beyond it; means inside do not.
+    for action, share in (([0.5, -0.98, 1.0], 1 / 3), ([-3.0, 7.0, 0.2], 2 / 3)):
+        model.policy.sample_actions = lambda obs, deterministic=False, a=action: (
+            torch.tensor(a).expand(*obs.shape[:2], 3), None)
+        model._record_saturation(list(buf.team_slices.items()))
+        assert model._last_saturation == {"blue": pytest.approx(share), "red": pytest.approx(share)}
