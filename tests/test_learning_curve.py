@@ -6,6 +6,8 @@ import importlib.util
 import json
 import pathlib
 
+import pytest
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TINY = {"learning_starts": 64, "batch_size": 32, "gradient_steps": -1}
 
@@ -47,3 +49,20 @@ def test_mappo_curve_counts_games_and_resumes_exactly(tmp_path):
     assert 4 <= rows[1]["games"] <= 128 and rows[2]["games"] > rows[1]["games"]
     split = [json.loads(line) for line in (tmp_path / "split.jsonl").read_text().splitlines()]
     assert [r["games"] for r in split] == [r["games"] for r in rows]
+
+
+def test_plot_curves_table_cuts_the_grid_at_x_max_and_blanks_unreached_points():
+    spec = importlib.util.spec_from_file_location("plot_curves", ROOT / "benchmarks" / "plot_curves.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    rows = [{"seed": 0, "games": g, "win_rate": g / 100, "train_s": 1.0} for g in (0, 50, 100)]
+    groups = {"a": {0: rows}, "b": {0: rows[:2]}}  # b stops at 50 games
+    text = module.table(groups, "games", n_points=3, hi=80.0)
+    lines = text.splitlines()
+    assert lines[0].startswith("| games | 0 | 40 | 80 |")
+    assert lines[2].startswith("| a (1 seeds) | 0.00 ± 0.00 | 0.40 ± 0.00 | 0.80 ± 0.00 |")
+    assert lines[3].startswith("| b (1 seeds) | 0.00 ± 0.00 | 0.40 ± 0.00 |  |")
+    for bad in (["--x-max", "games"], ["--x-max", "foo=3"], ["--x-max", "games=-1"], ["--points", "1"]):
+        with pytest.raises(SystemExit) as exit_:
+            module.main([*bad, "--quick"])
+        assert exit_.value.code == 2, bad  # argparse's usage error
