@@ -19,7 +19,7 @@ could reach here.
     python benchmarks/train_throughput.py --quick       # tiny smoke run (batch 16, 3 steps)
     python benchmarks/train_throughput.py --algo mappo  # MAPPO (graph and MLP value) beside SB3 PPO, 3v3
 
-``--algo mappo`` runs ``ppo_throughput.py``'s comparison (64 copies, 4 rollouts of 64 steps; 16 copies and 2
+``--algo mappo`` runs ``_ppo_throughput.py``'s comparison (64 copies, 4 rollouts of 64 steps; 16 copies and 2
 rollouts with ``--quick``): MAPPO with the graph and the MLP value beside SB3's PPO on the same env, every
 drone an independent row, the same actor.
 """
@@ -132,7 +132,7 @@ def main() -> None:
     if args.algo == "mappo":
         if args.device != "cpu" or args.profile:
             parser.error("--algo mappo measures on the CPU without --profile")
-        from ppo_throughput import report
+        from _ppo_throughput import report
 
         table = report(*((16, 2) if args.quick else (64, 4)))
         print(table)

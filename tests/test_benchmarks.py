@@ -21,7 +21,6 @@ TABLE_HEADER = {
     "maddpg_options.py": "| option (actor_gradient, critic_dtype) |",
     "mappo_curves.py": "| timesteps | MAPPO | MADDPG |",
     "plot_curves.py": "| timesteps |",
-    "ppo_throughput.py": "| algorithm | env-steps/s | x SB3 PPO |",
     "scripted_outcomes.py": "| blue | red | size |",
     "train_throughput.py": "| algorithm | env-steps/s |",
 }

@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
+from sb3_marl_gnn import make_defence_vec_env
 from sb3_marl_gnn.envs import DefenceConfig, defence_v0
 from sb3_marl_gnn.envs.core import OTHER_FEATURES, ObservationLayout
+from sb3_marl_gnn.envs.heuristics import scripted_blue, scripted_red
 
 SIZES = [(1, 1), (2, 2), (3, 3), (1, 3), (5, 2), (8, 8)]
 
@@ -395,9 +397,6 @@ def test_shaping_options_default_to_the_study_and_reject_bad_values():
 
 
 def test_sort_opponents_orders_slots_by_observed_distance_and_changes_nothing_else():
-    from sb3_marl_gnn import make_defence_vec_env
-    from sb3_marl_gnn.envs.heuristics import scripted_blue, scripted_red
-
     envs = [make_defence_vec_env(n_envs=8, n_blue=3, n_red=2, seed=3, sort_opponents=flag) for flag in (False, True)]
     assert not envs[0].config.sort_opponents and envs[1].config.sort_opponents
     lay = envs[0].core.layout

@@ -9,8 +9,10 @@ with the same rollout (``n_steps`` per copy), 5 epochs and 4 minibatches per rol
 step of one game copy. The number of the whole ``learn`` (collection and training) is reported, and the
 share of it spent in ``train``.
 
-    python benchmarks/ppo_throughput.py [--quick] [--copies 64] [--rollouts 4] [--markdown out.md]
-    python benchmarks/train_throughput.py --algo mappo [--quick]    # the same, from train_throughput.py
+    python benchmarks/train_throughput.py --algo mappo [--quick] [--markdown out.md]
+
+A module of ``train_throughput.py`` (the leading underscore keeps it out of the list of scripts), not a
+script of its own.
 """
 
 from __future__ import annotations
@@ -20,7 +22,6 @@ import os
 for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ[_var] = "1"
 
-import argparse  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
 
@@ -86,22 +87,3 @@ def report(copies: int, rollouts: int) -> str:
     lines += ["", f"Target: MAPPO-GNN >= 0.5x SB3 PPO in the same run: {ratio:.2f}x -> "
               f"{'PASS' if ratio >= 0.5 else 'FALLS SHORT'}"]
     return "\n".join(lines)
-
-
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="16 copies, 2 rollouts (about a minute)")
-    parser.add_argument("--copies", type=int, default=64)
-    parser.add_argument("--rollouts", type=int, default=4)
-    parser.add_argument("--markdown", default=None, help="also write the table to this file")
-    args = parser.parse_args()
-    copies, rollouts = (16, 2) if args.quick else (args.copies, args.rollouts)
-    text = report(copies, rollouts)
-    print(text)
-    if args.markdown:
-        with open(args.markdown, "w", encoding="utf-8") as f:
-            f.write(text + "\n")
-
-
-if __name__ == "__main__":
-    main()
