@@ -74,3 +74,8 @@ def test_train_throughput_measures_mappo_beside_sb3_ppo():
     rows = {line.split("|")[1].strip() for line in run.stdout.splitlines() if line.startswith("| ")}
     assert {"MAPPO, graph value", "MAPPO, MLP value", "SB3 PPO, rows"} <= rows, run.stdout
     assert "Target: MAPPO-GNN >= 0.5x SB3 PPO in the same run:" in run.stdout
+    # the work count: the graph value does more matmul work per env-step than SB3 PPO's MLP value
+    mflop = {line.split("|")[1].strip(): float(line.split("|")[5]) for line in run.stdout.splitlines()
+             if line.startswith("| ") and "env-steps/s" not in line}
+    assert mflop["MAPPO, graph value"] > 2 * mflop["SB3 PPO, rows"] > 0, run.stdout
+    assert "At equal efficiency (same share of the ceiling) MAPPO-GNN would run at" in run.stdout
