@@ -340,3 +340,24 @@ def test_twin_critics_save_load_and_bad_values(tmp_path):
     with pytest.raises(ValueError, match="n_critics=2"):
         single.policy.teams["blue"].q_value(th.zeros(1, 1, env.observation_space.shape[0]), th.zeros(1, 1, 3),
                                             twin=True)
+
+
+@pytest.mark.parametrize("policy", ["GnnCriticPolicy", "MlpCriticPolicy"])
+def test_per_drone_and_joint_are_the_same_loss_with_one_drone_per_team(policy):
+    """With one drone, "drone i's action from its actor, the others replayed" replaces the whole joint
+    action, so the two options give the same actor loss and gradient (docs/maddpg.md): 1v1 curves of one
+    are curves of the other, and only teams of 2+ can tell them apart."""
+    out = {}
+    for option in ("per_drone", "joint"):
+        model, _ = small_model(policy, n_blue=1, n_red=1, seed=4, actor_gradient=option, learning_teams=("blue",))
+        tp = model.policy.teams["blue"]
+        g = th.Generator().manual_seed(2)
+        obs = th.rand(6, 1, model.observation_space.shape[0], generator=g)
+        replayed = th.rand(6, 1, 3, generator=g) * 2 - 1
+        tp.actors.zero_grad()
+        loss, _ = model._actor_loss(tp, obs, replayed)
+        loss.backward()
+        out[option] = (loss.detach(), th.cat([g.flatten() for g in _actor_grads(tp)]))
+    th.testing.assert_close(out["per_drone"][0], out["joint"][0], rtol=1e-6, atol=1e-7)
+    th.testing.assert_close(out["per_drone"][1], out["joint"][1], rtol=1e-5, atol=1e-7)
+    assert float(out["joint"][1].abs().sum()) > 0
