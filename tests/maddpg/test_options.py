@@ -357,7 +357,7 @@ def test_per_drone_and_joint_are_the_same_loss_with_one_drone_per_team(policy):
         tp.actors.zero_grad()
         loss, _ = model._actor_loss(tp, obs, replayed)
         loss.backward()
-        out[option] = (loss.detach(), th.cat([g.flatten() for g in _actor_grads(tp)]))
+        out[option] = (loss.detach(), th.cat([grad.flatten() for grad in _actor_grads(tp)]))
     th.testing.assert_close(out["per_drone"][0], out["joint"][0], rtol=1e-6, atol=1e-7)
     th.testing.assert_close(out["per_drone"][1], out["joint"][1], rtol=1e-5, atol=1e-7)
     assert float(out["joint"][1].abs().sum()) > 0
