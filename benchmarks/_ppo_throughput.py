@@ -32,7 +32,7 @@ import platform  # noqa: E402
 import time  # noqa: E402
 
 import torch  # noqa: E402
-from _machine import cpu_model  # noqa: E402
+from _machine import cpu_model, matmul_gflops  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
 from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
@@ -80,23 +80,12 @@ def measure(kind: str, copies: int, rollouts: int) -> tuple[float, float, float]
             counter.get_total_flops() / (N_STEPS * copies) / 1e9)
 
 
-def matmul_gflops(repeats: int = 200) -> float:
-    """Sustained single-thread fp32 GFLOP/s of the graph value's typical product in ``train``: a
-    minibatch of 1,024 three-node graphs through a 128 x 128 layer, ``(3072, 128) @ (128, 128)``."""
-    a, b = torch.randn(3072, 128), torch.randn(128, 128)
-    for _ in range(20):
-        a @ b
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        a @ b
-    return 2 * 3072 * 128 * 128 * repeats / (time.perf_counter() - t0) / 1e9
-
-
 def report(copies: int, rollouts: int) -> str:
     """Measure the three set-ups (one thread) and return the markdown table with the target line."""
     torch.set_num_threads(1)
     results = {kind: measure(kind, copies, rollouts) for kind in KINDS}
-    rate = matmul_gflops()
+    # the graph value's typical product in train: a minibatch of 1,024 three-node graphs, 128 x 128 layer
+    rate = matmul_gflops(3072, 128, 128, repeats=200)
     base = results["ppo"][0]
     ceilings = {kind: rate / gflop for kind, (_, _, gflop) in results.items()}
     lines = [

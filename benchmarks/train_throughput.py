@@ -36,7 +36,7 @@ import platform  # noqa: E402
 import time  # noqa: E402
 
 import torch  # noqa: E402
-from _machine import cpu_model  # noqa: E402
+from _machine import cpu_model, matmul_gflops  # noqa: E402
 from stable_baselines3 import TD3  # noqa: E402
 from torch.utils.flop_counter import FlopCounterMode  # noqa: E402
 
@@ -101,21 +101,6 @@ def measure(kind: str, vec_steps: int, device: str = "cpu", batch: int = BATCH) 
     return rows / (N_BLUE + N_RED) / seconds, counter.get_total_flops() / steps / 1e9
 
 
-def matmul_gflops(repeats: int = 300, device: str = "cpu") -> float:
-    """Sustained single-thread fp32 GFLOP/s of the graph critic's typical matmul on this machine."""
-    a, b = torch.randn(1152, 128, device=device), torch.randn(128, 128, device=device)
-    for _ in range(20):
-        a @ b
-    if a.is_cuda:
-        torch.cuda.synchronize()
-    t0 = time.perf_counter()
-    for _ in range(repeats):
-        a @ b
-    if a.is_cuda:
-        torch.cuda.synchronize()
-    return 2 * 1152 * 128 * 128 * repeats / (time.perf_counter() - t0) / 1e9
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--algo", choices=("maddpg", "mappo"), default="maddpg",
@@ -157,7 +142,7 @@ def main() -> None:
     for kind in ("td3", "maddpg_gnn", "maddpg_mlp"):
         results[kind], gflop[kind] = measure(kind, args.steps, args.device, batch)
         print(f"{kind}: {results[kind]:.0f} env-steps/s, {gflop[kind]:.3f} GFLOP per gradient step", flush=True)
-    rate = matmul_gflops(30 if args.quick else 300, args.device)
+    rate = matmul_gflops(1152, 128, 128, 30 if args.quick else 300, args.device)  # the graph critic's typical product
     td3 = results["td3"]
     lines = [
         f"Machine: {cpu_model()}, {os.cpu_count()} cores, 1 torch thread, torch {torch.__version__}, "
