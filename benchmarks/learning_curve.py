@@ -1,4 +1,4 @@
-"""Learning curve of one MADDPG, MADDPGv2 or MAPPO team against a fixed opponent: win rate every ``--chunk`` timesteps.
+"""Learning curve of a MADDPG, MADDPGv2 or MAPPO team against a fixed opponent: win rate every ``--chunk`` timesteps.
 
 The set-up of ``tests/maddpg/test_learning.py`` and ``tests/maddpgv2/test_learning.py`` (16 copies, the
 study's defaults, 200 deterministic evaluation games on a VecEnv seeded ``1000 + seed``, the same games at
@@ -16,11 +16,17 @@ and of this process's CPU time, win and exit rates, action saturation) for docs/
 there, resumes from it, so a long curve can span sessions (processes end with them): run the same
 command again.
 
+``--team both`` trains both teams against each other (the study's set-up, the zoo's both-teams blocks) and
+evaluates each learning team against the other's scripted policy (as the zoo's evaluator and tuner do), so
+the JSON lines hold one row per team per evaluation; each row also holds the head-to-head result of the
+two learnt teams (``h2h_win_rate``: that team's wins against the other learnt team).
+
     python benchmarks/learning_curve.py --team red --opponent heuristic --seeds 0 1   # ~4 min per seed
     python benchmarks/learning_curve.py --algo maddpgv2 --team blue --chunk 16000 --chunks 5 --seeds 0 1 2
     python benchmarks/learning_curve.py --n-blue 3 --n-red 3 --team blue --policy MlpCriticPolicy \\
         --kwargs gradient_steps:-1 actor_reg:1e-3 --out runs/3v3.jsonl --checkpoint-dir runs/ckpt
     python benchmarks/learning_curve.py --algo mappo --team blue --n-envs 32 --kwargs n_steps:64 --chunk 16384
+    python benchmarks/learning_curve.py --team both --n-blue 2 --n-red 2 --n-envs 8 --kwargs gradient_steps:-1
     python benchmarks/learning_curve.py --quick                                        # seconds, a smoke test
 
 One torch thread; prints one markdown row per seed.
@@ -40,6 +46,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import torch  # noqa: E402
 
 from sb3_marl_gnn import MADDPG, MAPPO, MADDPGv2, evaluate_teams, make_defence_vec_env  # noqa: E402
+from sb3_marl_gnn.zoo.evaluation import evaluate_vs_scripted  # noqa: E402
 from sb3_marl_gnn.zoo.hyperparams import parse_key_values  # noqa: E402
 
 ALGOS = {"maddpg": MADDPG, "maddpgv2": MADDPGv2, "mappo": MAPPO}
@@ -56,9 +63,13 @@ def curve(team: str, opponent: str, seed: int, chunk: int, chunks: int, policy: 
           checkpoint_dir: pathlib.Path | None = None, **model_kwargs: Any) -> list[float]:
     """Train ``chunks`` chunks of ``chunk`` timesteps, evaluating before and after each one.
 
+    Args:
+        team: the learning team, ``"blue"``, ``"red"`` or ``"both"`` (both learn; each is evaluated against
+            the other's scripted policy and against the other learnt team).
+
     Returns:
-        The win rates of ``team`` at 0, chunk, 2 chunk, ... timesteps (from the JSON lines of earlier
-        sessions too when resuming).
+        The win rates of ``team`` (for ``"both"``, the mean of the two teams' rates against the scripted
+        opponent) at 0, chunk, 2 chunk, ... timesteps (from earlier sessions too when resuming).
     """
     goal = algo == "maddpgv2"
     env_kwargs = dict(env_kwargs or {})
@@ -77,27 +88,37 @@ def curve(team: str, opponent: str, seed: int, chunk: int, chunks: int, policy: 
         train_s, train_cpu_s, rates = float(saved["train_s"]), float(saved.get("train_cpu_s", 0.0)), saved["rates"]
         print(f"{tag}: resumed at {model.num_timesteps} timesteps ({train_s:.0f} s trained)", flush=True)
     else:
-        model = ALGOS[algo](policy, env, learning_teams=(team,), opponent=opponent, seed=seed, **model_kwargs)
+        teams = ("blue", "red") if team == "both" else (team,)
+        model = ALGOS[algo](policy, env, learning_teams=teams, opponent=opponent, seed=seed, **model_kwargs)
 
     def record() -> None:
         # The same games at every evaluation (as the zoo's evaluator), so points of a curve compare like with
         # like and a resumed run evaluates exactly as the straight one.
         eval_env.seed(1000 + seed)
-        result = evaluate_teams(model, eval_env, n_episodes=n_eval)[team]
-        rates.append(result["win_rate"])
-        row = {"algo": algo, "team": team, "seed": seed, "policy": policy, "n_blue": n_blue, "n_red": n_red,
-               "timesteps": int(model.num_timesteps), "games": _games(model), "train_s": round(train_s, 1),
-               "train_cpu_s": round(train_cpu_s, 1),
-               "win_rate": result["win_rate"], "win_rate_se": result["win_rate_se"],
-               "exit_rate": result["exit_rate"], "saturation": getattr(model, "_last_saturation", {}).get(team),
-               "q_mean": getattr(model, "_last_q_mean", {}).get(team),
-               "kwargs": {k: repr(v) for k, v in model_kwargs.items()}, "env_kwargs": env_kwargs}
-        print(f"{tag} {row['timesteps']:>8} timesteps, {row['games']:>6} games: win rate {row['win_rate']:.3f}, "
-              f"exits {row['exit_rate']:.3f} ({train_s:.0f} s)", flush=True)
-        if out is not None:
-            out.parent.mkdir(parents=True, exist_ok=True)
-            with out.open("a") as f:
-                f.write(json.dumps(row) + "\n")
+        if team == "both":
+            results = {t: r[t] for t, r in evaluate_vs_scripted(model, eval_env, n_eval).items()}
+            eval_env.seed(1000 + seed)
+            h2h = evaluate_teams(model, eval_env, n_episodes=n_eval)
+        else:
+            results, h2h = {team: evaluate_teams(model, eval_env, n_episodes=n_eval)[team]}, None
+        rates.append(sum(r["win_rate"] for r in results.values()) / len(results))
+        for t, result in results.items():
+            row = {"algo": algo, "team": t, "seed": seed, "policy": policy, "n_blue": n_blue, "n_red": n_red,
+                   "timesteps": int(model.num_timesteps), "games": _games(model), "train_s": round(train_s, 1),
+                   "train_cpu_s": round(train_cpu_s, 1),
+                   "win_rate": result["win_rate"], "win_rate_se": result["win_rate_se"],
+                   "exit_rate": result["exit_rate"], "saturation": getattr(model, "_last_saturation", {}).get(t),
+                   "q_mean": getattr(model, "_last_q_mean", {}).get(t),
+                   "kwargs": {k: repr(v) for k, v in model_kwargs.items()}, "env_kwargs": env_kwargs}
+            if h2h is not None:
+                row.update(learning_teams="both", h2h_win_rate=h2h[t]["win_rate"], h2h_exit_rate=h2h[t]["exit_rate"])
+            vs = f", against the learnt team {row['h2h_win_rate']:.3f}" if h2h is not None else ""
+            print(f"{algo} {t} seed {seed} {row['timesteps']:>8} timesteps, {row['games']:>6} games: win rate "
+                  f"{row['win_rate']:.3f}, exits {row['exit_rate']:.3f}{vs} ({train_s:.0f} s)", flush=True)
+            if out is not None:
+                out.parent.mkdir(parents=True, exist_ok=True)
+                with out.open("a") as f:
+                    f.write(json.dumps(row) + "\n")
 
     if not rates:
         record()
@@ -118,7 +139,8 @@ def curve(team: str, opponent: str, seed: int, chunk: int, chunks: int, policy: 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--algo", choices=sorted(ALGOS), default="maddpg")
-    parser.add_argument("--team", choices=("blue", "red"), default="red")
+    parser.add_argument("--team", choices=("blue", "red", "both"), default="red",
+                        help="the learning team; 'both': both learn, each evaluated against the scripted other")
     parser.add_argument("--n-blue", type=int, default=1)
     parser.add_argument("--n-red", type=int, default=1)
     parser.add_argument("--n-envs", type=int, default=16, help="game copies")

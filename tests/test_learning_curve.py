@@ -51,6 +51,27 @@ def test_mappo_curve_counts_games_and_resumes_exactly(tmp_path):
     assert [r["games"] for r in split] == [r["games"] for r in rows]
 
 
+def test_both_teams_curve_evaluates_each_team_against_the_scripted_other_and_resumes(tmp_path):
+    curve = _module().curve
+    common = dict(team="both", opponent="heuristic", seed=2, chunk=320, policy="MlpCriticPolicy", n_eval=20,
+                  n_envs=4, n_blue=2, n_red=2)
+    straight = curve(chunks=2, out=tmp_path / "straight.jsonl", **common, **TINY)
+    curve(chunks=1, out=tmp_path / "split.jsonl", checkpoint_dir=tmp_path / "ckpt", **common, **TINY)
+    resumed = curve(chunks=2, out=tmp_path / "split.jsonl", checkpoint_dir=tmp_path / "ckpt", **common, **TINY)
+    assert resumed == straight
+    rows = [json.loads(line) for line in (tmp_path / "split.jsonl").read_text().splitlines()]
+    # One row per team per evaluation, both teams at the same timesteps.
+    assert [(r["team"], r["timesteps"]) for r in rows] == [(t, n) for n in (0, 320, 640) for t in ("blue", "red")]
+    for blue, red in zip(rows[::2], rows[1::2]):
+        assert blue["learning_teams"] == red["learning_teams"] == "both"
+        # The curve's value is the mean of the two rates against the scripted opponents (the tuner's objective).
+        assert resumed[rows.index(blue) // 2] == pytest.approx((blue["win_rate"] + red["win_rate"]) / 2)
+        # Head-to-head, a team's wins and the other's cannot exceed all the games.
+        assert 0.0 <= blue["h2h_win_rate"] + red["h2h_win_rate"] <= 1.0
+    # After training both teams have their own saturation and critic values logged.
+    assert rows[-1]["q_mean"] is not None and rows[-2]["q_mean"] is not None
+
+
 def test_plot_curves_table_cuts_the_grid_at_x_max_and_blanks_unreached_points():
     spec = importlib.util.spec_from_file_location("plot_curves", ROOT / "benchmarks" / "plot_curves.py")
     module = importlib.util.module_from_spec(spec)
