@@ -86,6 +86,9 @@ class MultiAgentHerReplayBuffer(TeamReplayBuffer):
     needs_env: ClassVar[bool] = True
     """The algorithm passes ``env=`` to the constructor when this is true (as SB3 does for HER)."""
 
+    #: Relabelling recomputes one transition's reward at a time: no n-step returns.
+    supports_n_steps: ClassVar[bool] = False
+
     goal_free_rewards: np.ndarray
     ep_start: np.ndarray
     ep_length: np.ndarray

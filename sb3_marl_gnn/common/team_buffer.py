@@ -66,7 +66,10 @@ class TeamSamples(NamedTuple):
         - next_observations: as observations
         - dones: ``(B, 1)`` float, 1 where the episode terminated (a time-limit truncation counts 0
           when ``handle_timeout_termination``)
-        - rewards: ``(B, 1)`` float, the team's shared reward
+        - rewards: ``(B, 1)`` float, the team's shared reward (with ``n_steps > 1``, its discounted sum
+          over the transition's next steps, see :meth:`TeamReplayBuffer._n_step_returns`)
+        - discounts: ``None`` (use the algorithm's gamma), or ``(B, 1)`` float: the factor of the bootstrapped
+          value, ``gamma ** (steps summed)`` (n-step returns; SB3's ``ReplayBufferSamples.discounts``)
     """
 
     observations: TensorObs
@@ -74,6 +77,7 @@ class TeamSamples(NamedTuple):
     next_observations: TensorObs
     dones: th.Tensor
     rewards: th.Tensor
+    discounts: th.Tensor | None = None
 
 
 def _check_layout(layout: TeamLayout) -> np.ndarray:
@@ -115,6 +119,10 @@ class TeamReplayBuffer(BaseBuffer):
         device: torch device of the sampled tensors.
         handle_timeout_termination: store ``infos[row]["TimeLimit.truncated"]`` and report a
             truncated episode end as not done, so the critic bootstraps through time limits (as SB3).
+        n_steps: 1 for one-step TD targets (the study's); ``k > 1`` samples k-step returns, as SB3's
+            ``NStepReplayBuffer``: the rewards of up to ``k`` steps of the same copy, discounted, and the
+            next observation after the last of them (see :meth:`_n_step_returns`). Storage is unchanged.
+        gamma: discount of the n-step sums (the algorithm's ``gamma``); unused with ``n_steps=1``.
 
     Shapes:
         Storage, with ``S = buffer_size // n_copies`` steps, ``C`` copies, ``N`` drones per copy,
@@ -129,6 +137,9 @@ class TeamReplayBuffer(BaseBuffer):
     #: Whether the algorithm must pass ``env=<the VecEnv>`` to the constructor (a HER buffer needs the
     #: env's ``compute_reward`` to relabel goals). This buffer does not.
     needs_env: ClassVar[bool] = False
+    #: Whether the buffer takes ``n_steps``/``gamma`` (n-step returns). A HER buffer relabels one
+    #: transition's reward at a time, so it does not.
+    supports_n_steps: ClassVar[bool] = True
 
     observations: ObsArray
     next_observations: ObsArray
@@ -145,10 +156,13 @@ class TeamReplayBuffer(BaseBuffer):
         team_layout: TeamLayout,
         device: th.device | str = "auto",
         handle_timeout_termination: bool = True,
+        n_steps: int = 1,
+        gamma: float = 0.99,
     ) -> None:
         self._copy_rows = _check_layout(team_layout)
         if isinstance(buffer_size, bool) or not isinstance(buffer_size, (int, np.integer)) or buffer_size < 1:
             raise ValueError(f"buffer_size must be a positive int, got {buffer_size!r}")
+        self.set_n_steps(n_steps, gamma)
         self._obs_keys = self._check_obs_space(observation_space)
         if not isinstance(action_space, _SUPPORTED_OBS):
             raise ValueError(f"unsupported action space {action_space}; expected a Box")
@@ -169,6 +183,19 @@ class TeamReplayBuffer(BaseBuffer):
         # SB3 casts float64 actions to float32; do the same so tensors match the policy's dtype.
         self._action_dtype = np.float32 if action_space.dtype == np.float64 else action_space.dtype
         self._allocate()
+
+    def set_n_steps(self, n_steps: int, gamma: float) -> None:
+        """Sample ``n_steps``-step returns discounted by ``gamma`` from now on (a sampling setting: the
+        stored transitions do not change, so a loaded buffer can take its model's setting).
+
+        Raises:
+            ValueError: if ``n_steps`` is not an int >= 1 or ``gamma`` not in [0, 1].
+        """
+        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+            raise ValueError(f"n_steps must be an int >= 1 (1: one-step TD targets, as the study), got {n_steps!r}")
+        if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.floating)) or not 0 <= gamma <= 1:
+            raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
+        self.n_steps, self.gamma = int(n_steps), float(gamma)
 
     # ------------------------------------------------------------------ construction helpers
 
@@ -414,10 +441,10 @@ class TeamReplayBuffer(BaseBuffer):
     ) -> dict[str, TeamSamples]:
         """Team samples at explicit ``(step, copy)`` indices, each of shape ``(B,)``."""
 
-        def cut(stored: ObsArray, sl: slice) -> ObsArray:
+        def cut(stored: ObsArray, sl: slice, steps: np.ndarray = batch_inds) -> ObsArray:
             if isinstance(stored, dict):
-                return {k: v[batch_inds, copy_inds, sl] for k, v in stored.items()}
-            return stored[batch_inds, copy_inds, sl]
+                return {k: v[steps, copy_inds, sl] for k, v in stored.items()}
+            return stored[steps, copy_inds, sl]
 
         def obs_to_torch(obs: ObsArray) -> TensorObs:
             obs = self._normalize_obs(obs, env)
@@ -425,18 +452,55 @@ class TeamReplayBuffer(BaseBuffer):
                 return {k: self.to_torch(v) for k, v in obs.items()}
             return self.to_torch(obs)
 
-        dones = self.dones[batch_inds, copy_inds] * (1.0 - self.timeouts[batch_inds, copy_inds])
-        rewards = self.rewards[batch_inds, copy_inds]
+        discounts = None
+        if self.n_steps > 1:
+            rewards, dones, discounts, next_steps = self._n_step_returns(batch_inds, copy_inds, env)
+        else:
+            dones = self.dones[batch_inds, copy_inds] * (1.0 - self.timeouts[batch_inds, copy_inds])
+            rewards = self._normalize_reward(self.rewards[batch_inds, copy_inds], env)
+            next_steps = np.broadcast_to(batch_inds[:, None], dones.shape)
         out = {}
         for t, (team, sl) in enumerate(self._team_slices.items()):
             out[team] = TeamSamples(
                 observations=obs_to_torch(cut(self.observations, sl)),
                 actions=self.to_torch(self.actions[batch_inds, copy_inds, sl]),
-                next_observations=obs_to_torch(cut(self.next_observations, sl)),
+                next_observations=obs_to_torch(cut(self.next_observations, sl, next_steps[:, t])),
                 dones=self.to_torch(dones[:, t : t + 1].astype(np.float32)),
-                rewards=self.to_torch(self._normalize_reward(rewards[:, t : t + 1], env).astype(np.float32)),
+                rewards=self.to_torch(rewards[:, t : t + 1].astype(np.float32)),
+                discounts=None if discounts is None else self.to_torch(discounts[:, t : t + 1]),
             )
         return out
+
+    def _n_step_returns(
+        self, batch_inds: np.ndarray, copy_inds: np.ndarray, env: VecNormalize | None = None
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """n-step returns of the transitions at ``(batch_inds, copy_inds)``, per team.
+
+        From stored step ``s`` of copy ``c`` the return is ``sum_{k=0..m} gamma^k r_{s+k}``, where ``m``
+        is the first of: ``n_steps - 1``; the first episode end at or after ``s`` (terminal or time
+        limit, included: no sum crosses into the next episode); the newest stored step (the slots after
+        it hold nothing yet, or a full buffer's oldest steps). The critic then bootstraps from the next
+        observation of step ``s + m`` with factor ``gamma^(m + 1)``, unless that step terminated.
+
+        Shapes: ``batch_inds``, ``copy_inds`` ``(B,)``; returns ``(B, T)`` float32 returns, dones (1 where
+        step ``s + m`` terminated, 0 for a time-limit end), discounts, and the int steps ``s + m``.
+        """
+        n, size = self.n_steps, self.buffer_size
+        offsets = np.arange(n)
+        steps = (batch_inds[:, None] + offsets) % size  # (B, n)
+        copies = copy_inds[:, None]
+        rewards = self._normalize_reward(self.rewards[steps, copies], env)  # (B, n, T)
+        ended = self.dones[steps, copies] > 0  # (B, n, T)
+        first_end = np.where(ended.any(axis=1), ended.argmax(axis=1), n - 1)  # (B, T)
+        stored_after = (self.pos - 1 - batch_inds) % size  # steps of this copy written after s
+        last = np.minimum(first_end, stored_after[:, None])  # m, (B, T)
+        weights = (self.gamma ** offsets)[None, :, None] * (offsets[None, :, None] <= last[:, None, :])
+        returns = (rewards * weights).sum(axis=1)
+        last_steps = (batch_inds[:, None] + last) % size
+        teams = np.arange(len(self.teams))[None, :]
+        dones = self.dones[last_steps, copies, teams] * (1.0 - self.timeouts[last_steps, copies, teams])
+        discounts = self.gamma ** (last + 1.0)
+        return returns.astype(np.float32), dones, discounts.astype(np.float32), last_steps
 
     # ------------------------------------------------------------------ save / load
 

@@ -56,6 +56,10 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             -1: ``updates_per_game_step`` gradient steps per game copy stepped in the round, i.e. per team
             transition collected (the study's ratio with the default ``updates_per_game_step=1.0``;
             SB3's -1 would count VecEnv rows, i.e. drones). See ``docs/maddpg.md``, "Update ratio".
+        n_steps: 1 (the study's one-step TD targets), or ``k > 1``: k-step returns, as SB3's
+            ``n_steps`` (its ``NStepReplayBuffer``): the critic's target sums the team's rewards of up
+            to ``k`` steps of the same copy, discounted, stopping at the episode's end, and bootstraps
+            from the observation after them with ``gamma ** steps``. Not with HER buffers (MADDPGv2).
         max_grad_norm: gradient-norm clipping of actors and critics (1.0).
         exploration_std: initial std of the Gaussian exploration noise (1.0): one float for every action
             value, or a ``(force, comm)`` pair, one std for the force actions and one for the comm action
@@ -111,6 +115,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         gamma: float = 0.99,
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = 1,
+        n_steps: int = 1,
         max_grad_norm: float = 1.0,
         exploration_std: float | tuple[float, float] = 1.0,
         exploration_decay: float = 2e-4,
@@ -147,6 +152,12 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         if replay_buffer_class is not None and not (isinstance(replay_buffer_class, type)
                                                     and hasattr(replay_buffer_class, "sample")):
             raise TypeError(f"replay_buffer_class must be a replay buffer class, got {replay_buffer_class!r}")
+        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+            raise ValueError(f"n_steps must be an int >= 1 (1: one-step TD targets, as the study), got {n_steps!r}")
+        if n_steps > 1 and not getattr(replay_buffer_class or TeamReplayBuffer, "supports_n_steps", False):
+            raise ValueError(f"n_steps={n_steps} needs a replay buffer with n-step returns; "
+                             f"{replay_buffer_class.__name__} has none (HER relabels one step at a time): "
+                             "use n_steps=1")
         self._init_teams(env, learning_teams, opponent)
         self.max_grad_norm = max_grad_norm
         self.exploration_std = exploration_std
@@ -168,7 +179,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             "buffer_size": buffer_size, "replay_buffer_class": replay_buffer_class,
             "replay_buffer_kwargs": replay_buffer_kwargs, "learning_starts": learning_starts, "batch_size": batch_size,
             "tau": tau, "gamma": gamma, "train_freq": train_freq, "gradient_steps": gradient_steps,
-            "max_grad_norm": max_grad_norm, "exploration_std": exploration_std,
+            "n_steps": int(n_steps), "max_grad_norm": max_grad_norm, "exploration_std": exploration_std,
             "exploration_decay": exploration_decay, "updates_per_game_step": self.updates_per_game_step,
             "actor_reg": self.actor_reg, "target_policy_noise": self.target_policy_noise,
             "target_noise_clip": self.target_noise_clip, "actor_gradient": actor_gradient,
@@ -184,6 +195,8 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             verbose=verbose, device=device, seed=seed, support_multi_env=True, sde_support=False,
             supported_action_spaces=(spaces.Box,),
         )
+        # After SB3's constructor, which (from SB3 2.7) sets its own n_steps; ours builds the buffer.
+        self.n_steps = int(n_steps)
         if _init_setup_model:
             self._setup_model()
 
@@ -218,6 +231,8 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         buffer_class = self.replay_buffer_class or TeamReplayBuffer
         kwargs = dict(self.replay_buffer_kwargs or {})
         kwargs.setdefault("handle_timeout_termination", True)
+        if self.n_steps > 1:
+            kwargs.update(n_steps=self.n_steps, gamma=self.gamma)
         if getattr(buffer_class, "needs_env", False) is True:
             kwargs["env"] = self.env
         return buffer_class(self.buffer_size, self.observation_space, self.action_space, team_layout=layout,
@@ -432,7 +447,9 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
                 if tp.n_critics == 2:  # TD3's clipped double Q: the smaller target curbs overestimation
                     next_q = th.minimum(next_q, tp.q_value(batch.next_observations, next_actions, target=True,
                                                            twin=True))
-            target_q = batch.rewards + (1.0 - batch.dones) * self.gamma * next_q.float()
+            # n-step samples carry their own factor, gamma ** (steps summed); one-step ones use gamma.
+            discount = self.gamma if batch.discounts is None else batch.discounts
+            target_q = batch.rewards + (1.0 - batch.dones) * discount * next_q.float()
         with self._critic_autocast():
             q = tp.q_value(obs, actions)
             q_twin = tp.q_value(obs, actions, twin=True) if tp.n_critics == 2 else None
@@ -494,6 +511,8 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             path = path.with_name(path.name + ".npz")
         buffer_class = self.replay_buffer_class or TeamReplayBuffer
         self.replay_buffer = buffer_class.load(path, device=self.device, team_layout=getattr(self, "_layout", None))
+        if self.n_steps > 1:  # a sampling setting of the model, not of the file
+            self.replay_buffer.set_n_steps(self.n_steps, self.gamma)
         if hasattr(self.replay_buffer, "set_env") and getattr(buffer_class, "needs_env", False) is True:
             self.replay_buffer.set_env(self.env)
         if hasattr(self.replay_buffer, "truncate_last_trajectory"):

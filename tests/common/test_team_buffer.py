@@ -483,3 +483,66 @@ def test_bad_headers_are_refused_before_the_buffer_is_allocated(tmp_path, monkey
     with pytest.raises(ValueError, match=r"bad\.npz: array 'actions' is .*\(4, 2, 3, 2\)"):
         monkeypatch.undo()
         TeamReplayBuffer.load(bad)
+
+
+def expected_n_step(step: int, copy: int, team: str, n: int, gamma: float, newest: int):
+    """Brute force: (return, done, discount, last step) of the n-step transition from ``step``."""
+    total, k = 0.0, 0
+    while True:
+        s = step + k
+        total += gamma**k * float(team_reward(s, np.array(copy), team))
+        if is_done(s, copy) or k == n - 1 or s == newest:
+            done = is_done(s, copy) and not is_truncated(s, copy)
+            return total, float(done), gamma ** (k + 1), s
+        k += 1
+
+
+@pytest.mark.parametrize("filled,capacity", [(9, 50), (23, 8)])  # partly filled; full and wrapped around
+@pytest.mark.parametrize("n", [2, 3, 5])
+def test_n_step_returns_match_a_step_by_step_sum(filled: int, capacity: int, n: int) -> None:
+    layout = layout_for(3, 2, 1)
+    gamma = 0.9
+    buffer = TeamReplayBuffer(capacity * layout.n_copies, OBS_SPACE, ACT_SPACE, layout, device="cpu",
+                              n_steps=n, gamma=gamma)
+    for step in range(filled):
+        buffer.add(*step_data(layout, step))
+    newest = filled - 1
+    np.random.seed(3)
+    samples = buffer.sample(400)
+    steps = samples["blue"].observations[:, 0, 0].numpy().astype(int)
+    copies = samples["blue"].observations[:, 0, 1].numpy().astype(int)
+    assert steps.min() >= max(filled - capacity, 0)
+    ends_early = 0
+    for team in layout.teams:
+        s = samples[team]
+        for b, (step, copy) in enumerate(zip(steps, copies)):
+            ret, done, discount, last = expected_n_step(int(step), int(copy), team, n, gamma, newest)
+            assert s.rewards[b, 0].item() == pytest.approx(ret, rel=1e-6), (team, step, copy)
+            assert s.dones[b, 0].item() == done and s.discounts[b, 0].item() == pytest.approx(discount)
+            # The bootstrap observation is the next observation of the last summed step (terminal obs kept).
+            assert s.next_observations[b, :, 0].tolist() == [last + 1.0] * s.next_observations.shape[1]
+            marker = TERMINAL if is_done(last, int(copy)) else LIVE
+            assert s.next_observations[b, 0, 4].item() == marker
+            ends_early += last < step + n - 1
+    # The batch covers sums cut short by an episode end or by the newest step, and (episodes here last
+    # 4 steps) full ones where n is shorter than an episode.
+    assert ends_early > 0
+    assert (ends_early < 2 * len(steps)) == (n < 4)
+
+
+def test_n_steps_one_is_the_one_step_sample_and_bad_n_steps_are_refused() -> None:
+    layout = layout_for(2, 1, 1)
+    one = filled_buffer(layout, n_steps=12)
+    np.random.seed(4)
+    plain = one.sample(64)
+    one.set_n_steps(1, 0.5)
+    np.random.seed(4)
+    again = one.sample(64)
+    for team in layout.teams:
+        assert plain[team].discounts is None and again[team].discounts is None
+        np.testing.assert_array_equal(plain[team].rewards.numpy(), again[team].rewards.numpy())
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(ValueError, match="n_steps must be an int >= 1"):
+            TeamReplayBuffer(10, OBS_SPACE, ACT_SPACE, layout, device="cpu", n_steps=bad)
+    with pytest.raises(ValueError, match="gamma must be a number in"):
+        TeamReplayBuffer(10, OBS_SPACE, ACT_SPACE, layout, device="cpu", n_steps=3, gamma=1.5)

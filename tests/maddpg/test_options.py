@@ -361,3 +361,48 @@ def test_per_drone_and_joint_are_the_same_loss_with_one_drone_per_team(policy):
     th.testing.assert_close(out["per_drone"][0], out["joint"][0], rtol=1e-6, atol=1e-7)
     th.testing.assert_close(out["per_drone"][1], out["joint"][1], rtol=1e-5, atol=1e-7)
     assert float(out["joint"][1].abs().sum()) > 0
+
+
+# ---------------------------------------------------------------------------------------------- n-step returns
+def test_n_step_target_uses_the_samples_discount(monkeypatch):
+    """With n-step samples the target is r + (1 - done) * discount * Q', the discount per sample."""
+    import sb3_marl_gnn.maddpg.algo as algo
+
+    model, _ = small_model("MlpCriticPolicy", n_blue=2, n_red=1, gamma=0.9, n_steps=3)
+    tp = model.policy.teams["blue"]
+    tp.critic_target.forward = lambda obs, actions: th.full((*obs.shape[:-2], 1), 5.0)
+    seen = []
+    real = algo.F.mse_loss
+    monkeypatch.setattr(algo.F, "mse_loss", lambda q, target: seen.append(target) or real(q, target))
+    g = th.Generator().manual_seed(0)
+    d = model.observation_space.shape[0]
+    batch = TeamSamples(th.rand(3, 2, d, generator=g), th.rand(3, 2, 3, generator=g) * 2 - 1,
+                        th.rand(3, 2, d, generator=g), th.tensor([[0.0], [0.0], [1.0]]),
+                        th.tensor([[1.0], [2.0], [3.0]]), th.tensor([[0.729], [0.81], [0.9]]))
+    model._train_team("blue", batch)
+    th.testing.assert_close(seen[0], th.tensor([[1 + 0.729 * 5], [2 + 0.81 * 5], [3.0]]))
+
+
+def test_n_steps_reach_the_buffer_survive_save_load_and_are_refused_with_her(tmp_path):
+    model, env = small_model("MlpCriticPolicy", n_steps=4, gamma=0.95)
+    assert (model.replay_buffer.n_steps, model.replay_buffer.gamma) == (4, 0.95)
+    model.learn(12 * env.num_envs)
+    assert model._n_updates > 0
+    samples = model.replay_buffer.sample(16)
+    assert all(s.discounts is not None for s in samples.values())
+    model.save(tmp_path / "m")
+    model.save_replay_buffer(tmp_path / "buffer")
+    loaded = MADDPG.load(tmp_path / "m", env=env)
+    assert loaded.n_steps == 4 and loaded.replay_buffer.n_steps == 4
+    loaded.load_replay_buffer(tmp_path / "buffer")
+    assert loaded.replay_buffer.n_steps == 4 and loaded.replay_buffer.gamma == 0.95
+    assert small_model("MlpCriticPolicy")[0].replay_buffer.n_steps == 1  # the study's one-step targets
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="n_steps must be an int >= 1"):
+            small_model("MlpCriticPolicy", n_steps=bad)
+
+    from sb3_marl_gnn import MADDPGv2, make_defence_vec_env
+
+    goal_env = make_defence_vec_env(n_envs=2, n_blue=1, n_red=1, goal_conditioned=True, seed=0)
+    with pytest.raises(ValueError, match="HER relabels one step at a time"):
+        MADDPGv2("MlpCriticPolicy", goal_env, n_steps=3)
