@@ -38,6 +38,12 @@ def sample_maddpg(trial: Any, n_envs: int) -> dict[str, Any]:
     }
 
 
+def sample_maddpg_n_step(trial: Any, n_envs: int) -> dict[str, Any]:
+    """MADDPG's space: MADDPG/MADDPGv2's plus ``n_steps`` (n-step returns, which HER and so MADDPGv2
+    refuse; 3 steps learnt 3v3 in fewer games than 1, docs/learning.md finding 7)."""
+    return {**sample_maddpg(trial, n_envs), "n_steps": trial.suggest_categorical("n_steps", [1, 3, 5])}
+
+
 def sample_mappo(trial: Any, n_envs: int) -> dict[str, Any]:
     """MAPPO search space (PPO's usual ranges). ``batch_size`` counts (step, copy) pairs, so it is
     sampled as a number of minibatches per rollout of ``n_steps * n_envs`` pairs."""
@@ -55,7 +61,7 @@ def sample_mappo(trial: Any, n_envs: int) -> dict[str, Any]:
     }
 
 
-SAMPLERS = {"maddpg": sample_maddpg, "maddpgv2": sample_maddpg, "mappo": sample_mappo}
+SAMPLERS = {"maddpg": sample_maddpg_n_step, "maddpgv2": sample_maddpg, "mappo": sample_mappo}
 
 
 def _sampler(name: str, n_startup_trials: int, seed: int) -> Any:

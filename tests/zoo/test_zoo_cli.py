@@ -168,3 +168,22 @@ def test_console_script_prints_errors_and_exits_2(monkeypatch, capsys):
         console_main()
     assert exit_info.value.code == 2
     assert "unknown env id 'Defence-1v1'" in capsys.readouterr().err
+
+
+def test_maddpg_search_space_adds_n_steps_and_maddpgv2s_does_not():
+    import inspect
+
+    import optuna
+
+    from sb3_marl_gnn import MADDPGv2
+    from sb3_marl_gnn.zoo.tune import SAMPLERS
+
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    seen = set()
+    for _ in range(30):
+        sampled = SAMPLERS["maddpg"](study.ask(), 4)
+        assert set(sampled) <= set(inspect.signature(MADDPG.__init__).parameters)
+        seen.add(sampled["n_steps"])
+    assert seen == {1, 3, 5}
+    v2 = SAMPLERS["maddpgv2"](study.ask(), 4)
+    assert "n_steps" not in v2 and set(v2) <= set(inspect.signature(MADDPGv2.__init__).parameters)
