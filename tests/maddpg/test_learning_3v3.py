@@ -9,8 +9,13 @@ timesteps (~1,200 games, ~13,000 gradient steps at the study's ratio), 200 evalu
   6,600 games);
 - the guarded settings (zoo_configs/learning_3v3.yml: twin critics, target smoothing, ``actor_reg=1e-2``,
   exploration 0.3, pursuit shaping): saturation 0.10, mean Q -5.9.
-About 5 minutes on one idle core. No 3v3 win-rate gain is pinned: none was shown over 3 seeds yet
-(docs/learning.md).
+About 5 minutes on one idle core.
+
+A third run pins a 3v3 win-rate gain (docs/learning.md, finding 7): MADDPG with 3-step returns
+(``n_steps=3``) and a 100,000-transition buffer, SB3's ratio (one gradient step per VecEnv step), the
+other defaults, one chunk of 1.8M timesteps (~30,000 games). Over 3 seeds its blue gained +0.43 to +0.47
+over the untrained actors at 1.8M timesteps (seed 0: 0.08 -> 0.54), and at least +0.31 from 1.4M on.
+About 4 minutes on one idle core.
 """
 
 from __future__ import annotations
@@ -30,15 +35,22 @@ GUARDED = {"gradient_steps": -1, "exploration_std": 0.3, "actor_reg": 1e-2, "tar
            "policy_kwargs": {"n_critics": 2}}
 
 
-def _last_row(tmp_path: pathlib.Path, name: str, env_kwargs: dict, kwargs: dict) -> dict:
+N_STEP = {"buffer_size": 100_000, "n_steps": 3}
+
+
+def _rows(tmp_path: pathlib.Path, name: str, env_kwargs: dict, kwargs: dict, chunk: int = 60_000) -> list[dict]:
     spec = importlib.util.spec_from_file_location("learning_curve", ROOT / "benchmarks" / "learning_curve.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     torch.set_num_threads(1)
     out = tmp_path / f"{name}.jsonl"
-    module.curve("blue", "heuristic", seed=0, chunk=60_000, chunks=1, policy="MlpCriticPolicy", n_eval=200,
+    module.curve("blue", "heuristic", seed=0, chunk=chunk, chunks=1, policy="MlpCriticPolicy", n_eval=200,
                  algo="maddpg", n_blue=3, n_red=3, env_kwargs=env_kwargs, out=out, **kwargs)
-    return json.loads(out.read_text().splitlines()[-1])
+    return [json.loads(line) for line in out.read_text().splitlines()]
+
+
+def _last_row(tmp_path: pathlib.Path, name: str, env_kwargs: dict, kwargs: dict) -> dict:
+    return _rows(tmp_path, name, env_kwargs, kwargs)[-1]
 
 
 def test_guards_keep_the_3v3_critic_bounded_and_the_actors_off_the_corners(tmp_path):
@@ -48,3 +60,9 @@ def test_guards_keep_the_3v3_critic_bounded_and_the_actors_off_the_corners(tmp_p
     assert guarded["saturation"] < 0.2, guarded
     # Returns lie within about +-(10 + 3) plus the shaping: a bounded critic.
     assert abs(guarded["q_mean"]) < 30.0, guarded
+
+
+def test_n_step_returns_and_a_large_buffer_make_3v3_blue_beat_its_untrained_self(tmp_path):
+    before, after = _rows(tmp_path, "n_step", {}, N_STEP, chunk=1_800_000)
+    assert after["timesteps"] >= 1_800_000 and after["games"] > 20_000, after
+    assert after["win_rate"] >= before["win_rate"] + 0.30, (before, after)
