@@ -1,0 +1,26 @@
+# MADDPG in 3v3: blue learns against the scripted red, with 3-step returns (n_steps 3), a 100,000-transition
+# replay buffer and each drone's opponent slots sorted by observed distance (the game option sort_opponents,
+# off in the study; docs/game.md §2). The best MADDPG set-up found (docs/learning.md, finding 7). Use it with
+#   python -m sb3_marl_gnn.zoo train --algo maddpg -conf zoo_configs/maddpg_3v3_blue.yml --env Defence-3v3-v0 -f logs
+# MEASURED-PLACEHOLDER
+Defence-3v3-v0:
+  policy: MlpCriticPolicy
+  n_envs: 16
+  n_timesteps: 2000000         # ~35,000 games of 3v3
+  learning_rate: 5.0e-4
+  buffer_size: 100000
+  n_steps: 3
+  learning_starts: 1000
+  batch_size: 128
+  tau: 0.01
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: 1
+  max_grad_norm: 1.0
+  exploration_std: 1.0
+  exploration_decay: 2.0e-4
+  share_parameters: true
+  learning_teams: [blue]
+  opponent: heuristic
+  env_kwargs:
+    sort_opponents: true
