@@ -1,12 +1,14 @@
 # MADDPG in 3v3: blue learns against the scripted red, with 3-step returns (n_steps 3), a 100,000-transition
-# replay buffer and each drone's opponent slots sorted by observed distance (the game option sort_opponents,
-# off in the study; docs/game.md §2). The best MADDPG set-up found (docs/learning.md, finding 7). Use it with
+# replay buffer, four gradient steps per VecEnv step of 16 copies (gradient_steps -1 with updates_per_game_step
+# 0.25: a quarter of the study's ratio) and each drone's opponent slots sorted by observed distance (the game
+# option sort_opponents, off in the study; docs/game.md §2). The best MADDPG set-up found: it passes 0.65 wins
+# within 10,000 games (docs/learning.md, finding 7). Use it with
 #   python -m sb3_marl_gnn.zoo train --algo maddpg -conf zoo_configs/maddpg_3v3_blue.yml --env Defence-3v3-v0 -f logs
 # MEASURED-PLACEHOLDER
 Defence-3v3-v0:
   policy: MlpCriticPolicy
   n_envs: 16
-  n_timesteps: 2000000         # ~35,000 games of 3v3
+  n_timesteps: 600000          # ~10,000 games of 3v3
   learning_rate: 5.0e-4
   buffer_size: 100000
   n_steps: 3
@@ -15,7 +17,8 @@ Defence-3v3-v0:
   tau: 0.01
   gamma: 0.99
   train_freq: 1
-  gradient_steps: 1
+  gradient_steps: -1           # updates_per_game_step per game copy stepped
+  updates_per_game_step: 0.25
   max_grad_norm: 1.0
   exploration_std: 1.0
   exploration_decay: 2.0e-4

@@ -11,11 +11,12 @@ timesteps (~1,200 games, ~13,000 gradient steps at the study's ratio), 200 evalu
   exploration 0.3, pursuit shaping): saturation 0.10, mean Q -5.9.
 About 5 minutes on one idle core.
 
-A third run pins a 3v3 win-rate gain (docs/learning.md, finding 7): MADDPG with 3-step returns
-(``n_steps=3``) and a 100,000-transition buffer, SB3's ratio (one gradient step per VecEnv step), the
-other defaults, one chunk of 1.8M timesteps (~30,000 games). Over 3 seeds its blue gained +0.43 to +0.47
-over the untrained actors at 1.8M timesteps (seed 0: 0.08 -> 0.54), and at least +0.31 from 1.4M on.
-About 4 minutes on one idle core.
+A third run pins a 3v3 win-rate gain with the shipped zoo_configs/maddpg_3v3_blue.yml (docs/learning.md,
+finding 7): 3-step returns, a 100,000-transition buffer, sorted opponent slots and a quarter of the study's
+update ratio (``gradient_steps=-1``, ``updates_per_game_step=0.25``), for 480,000 timesteps (~8,700 games).
+Over 3 seeds with benchmarks/learning_curve.py its blue gained +0.41, +0.65 and +0.52 over the untrained
+actors there (seed 0: 0.09 -> 0.495) and passed 0.65 wins within 10,000 games in every seed. About
+4 minutes on one idle core.
 """
 
 from __future__ import annotations
@@ -35,7 +36,6 @@ GUARDED = {"gradient_steps": -1, "exploration_std": 0.3, "actor_reg": 1e-2, "tar
            "policy_kwargs": {"n_critics": 2}}
 
 
-N_STEP = {"buffer_size": 100_000, "n_steps": 3}
 
 
 def _rows(tmp_path: pathlib.Path, name: str, env_kwargs: dict, kwargs: dict, chunk: int = 60_000) -> list[dict]:
@@ -62,7 +62,16 @@ def test_guards_keep_the_3v3_critic_bounded_and_the_actors_off_the_corners(tmp_p
     assert abs(guarded["q_mean"]) < 30.0, guarded
 
 
-def test_n_step_returns_and_a_large_buffer_make_3v3_blue_beat_its_untrained_self(tmp_path):
-    before, after = _rows(tmp_path, "n_step", {}, N_STEP, chunk=1_800_000)
-    assert after["timesteps"] >= 1_800_000 and after["games"] > 20_000, after
+def test_shipped_3v3_config_makes_blue_beat_its_untrained_self_by_030(tmp_path):
+    from sb3_marl_gnn import MADDPG
+    from sb3_marl_gnn.zoo import hyperparams as hp
+
+    block = hp.prepare_block(hp.block_for_env(hp.load_config_file(ROOT / "zoo_configs" / "maddpg_3v3_blue.yml"),
+                                              "Defence-3v3-v0"), MADDPG)
+    kwargs = hp.algorithm_kwargs(block)
+    assert (kwargs.pop("policy"), kwargs.pop("learning_teams"), kwargs.pop("opponent")) == (
+        "MlpCriticPolicy", ["blue"], "heuristic")
+    assert block["n_envs"] == 16  # the curve's copies
+    before, after = _rows(tmp_path, "shipped", block["env_kwargs"], kwargs, chunk=480_000)
+    assert after["games"] > 8_000, after
     assert after["win_rate"] >= before["win_rate"] + 0.30, (before, after)
