@@ -34,9 +34,17 @@ Defence-1v1-v0:
 
 # The study's set-up: both teams learn (10,000 training episodes), with the study's update ratio (one
 # gradient step per game step: gradient_steps -1, updates_per_game_step 1.0), its exploration noise
-# (1.0 on force, 0.5 on comm) and Lowe et al.'s actor_reg 1e-3. Not measured as a both-teams run. In
-# 3v3 against the scripted red these settings make the critic diverge (docs/learning.md, finding 1);
-# zoo_configs/learning_3v3.yml holds the guarded settings measured there.
+# (1.0 on force, 0.5 on comm) and Lowe et al.'s actor_reg 1e-3. In 3v3 against the scripted red these
+# settings make the critic diverge (docs/learning.md, finding 1); zoo_configs/learning_3v3.yml holds the
+# guarded settings measured there, zoo_configs/maddpg_3v3_blue.yml the set-up that learns 3v3.
+# Measured so far (a partial run, seed 0, 1,000 evaluation games each, 2026-12-15): after 180,000
+# timesteps (2,631 games, a quarter of the block's 10,000; 3,600 s of CPU on one thread) blue wins 0.09
+# against the scripted red (0.065 untrained), red wins 0.05 against the scripted blue (0.00; screen exits
+# 0.13), and head to head red wins 0.53, blue 0.28 (0.89 / 0.00 untrained); action saturation 0.35-0.38,
+# mean Q 6-7.5 (docs/data/zoo_blocks/maddpg_2v2_both_partial.jsonl). It goes on from its checkpoint with:
+#   python benchmarks/learning_curve.py --algo maddpg --team both --n-blue 2 --n-red 2 --n-envs 8 \
+#     --chunk 60000 --chunks 10 --n-eval 1000 --seeds 0 --kwargs gradient_steps:-1 updates_per_game_step:1.0 \
+#     "exploration_std:(1.0, 0.5)" actor_reg:1e-3 --out M2v2both.jsonl --checkpoint-dir ckpt_M2v2both
 Defence-2v2-v0:
   <<: *default
   gradient_steps: -1
