@@ -18,7 +18,8 @@ CLASS_OF = {"maddpg": "MADDPG", "maddpgv2": "MADDPGv2", "mappo": "MAPPO"}
 
 
 #: Config files beyond one per algorithm (used with -conf), and the algorithm each is for.
-EXTRA_CONFIGS = {"learning_3v3": "maddpg", "mappo_3v3_blue": "mappo", "mappo_3v3_red": "mappo"}
+EXTRA_CONFIGS = {"learning_3v3": "maddpg", "maddpg_3v3_blue": "maddpg", "maddpg_3v3_red": "maddpg",
+                 "mappo_3v3_blue": "mappo", "mappo_3v3_red": "mappo"}
 
 
 def test_every_algorithm_ships_a_config():

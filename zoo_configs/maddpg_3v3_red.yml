@@ -1,0 +1,32 @@
+# MADDPG in 3v3: red learns against the scripted blue, with the recipe of zoo_configs/maddpg_3v3_blue.yml
+# (3-step returns, a 100,000-transition buffer, four gradient steps per VecEnv step of 16 copies, sorted
+# opponent slots), Lowe et al.'s actor_reg 1e-3, and MAPPO red's game options against the exit trap: an
+# extra exit penalty of 10 and potential-based approach shaping (both off in the study; docs/game.md,
+# docs/learning.md "Red against the scripted blue" and finding 7). Use it with
+#   python -m sb3_marl_gnn.zoo train --algo maddpg -conf zoo_configs/maddpg_3v3_red.yml --env Defence-3v3-v0 -f logs
+# MEASURED-PLACEHOLDER
+Defence-3v3-v0:
+  policy: MlpCriticPolicy
+  n_envs: 16
+  n_timesteps: 720000          # ~12,000 games of 3v3
+  learning_rate: 5.0e-4
+  buffer_size: 100000
+  n_steps: 3
+  learning_starts: 1000
+  batch_size: 128
+  tau: 0.01
+  gamma: 0.99
+  train_freq: 1
+  gradient_steps: -1           # updates_per_game_step per game copy stepped
+  updates_per_game_step: 0.25
+  max_grad_norm: 1.0
+  exploration_std: 1.0
+  exploration_decay: 2.0e-4
+  actor_reg: 1.0e-3
+  share_parameters: true
+  learning_teams: [red]
+  opponent: heuristic
+  env_kwargs:
+    sort_opponents: true
+    exit_penalty: 10.0
+    red_approach_shaping: 1.0
