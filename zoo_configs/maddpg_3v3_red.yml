@@ -4,7 +4,12 @@
 # extra exit penalty of 10 and potential-based approach shaping (both off in the study; docs/game.md,
 # docs/learning.md "Red against the scripted blue" and finding 7). Use it with
 #   python -m sb3_marl_gnn.zoo train --algo maddpg -conf zoo_configs/maddpg_3v3_red.yml --env Defence-3v3-v0 -f logs
-# MEASURED-PLACEHOLDER
+# Measured (seed 0, the zoo's 1,000 evaluation games, deterministic actions): red's win rate against the
+# scripted blue 0.000 before training (screen exits 0.306) -> 0.310 +- 0.015 after 720,000 timesteps
+# (11,890 games; the scripted red wins 0.269 +- 0.014 of the same games), screen exits 0.015; 853 s of wall
+# time, one torch thread, on a 2-core machine running three other jobs. Over 3 seeds with
+# benchmarks/learning_curve.py (200 games): 0.25 +- 0.02 at 10,000 games, 0.31 +- 0.02 at ~12,200: the red
+# target (0.30 within 10,000 games) is missed by ~1,000-2,000 games.
 Defence-3v3-v0:
   policy: MlpCriticPolicy
   n_envs: 16
