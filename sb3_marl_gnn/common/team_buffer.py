@@ -37,7 +37,7 @@ try:  # optional, as in SB3: only used to warn when the buffer will not fit in m
 except ImportError:  # pragma: no cover
     psutil = None
 
-__all__ = ["DEFAULT_MAX_LOAD_BYTES", "TeamReplayBuffer", "TeamSamples"]
+__all__ = ["DEFAULT_MAX_LOAD_BYTES", "TeamReplayBuffer", "TeamSamples", "check_n_steps"]
 
 ObsArray = np.ndarray | dict[str, np.ndarray]
 TensorObs = th.Tensor | dict[str, th.Tensor]
@@ -78,6 +78,13 @@ class TeamSamples(NamedTuple):
     dones: th.Tensor
     rewards: th.Tensor
     discounts: th.Tensor | None = None
+
+
+def check_n_steps(n_steps: Any) -> int:
+    """``n_steps`` of n-step returns as an int >= 1; ``ValueError`` saying what is allowed."""
+    if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+        raise ValueError(f"n_steps must be an int >= 1 (1: one-step TD targets, as the study), got {n_steps!r}")
+    return int(n_steps)
 
 
 def _check_layout(layout: TeamLayout) -> np.ndarray:
@@ -191,11 +198,10 @@ class TeamReplayBuffer(BaseBuffer):
         Raises:
             ValueError: if ``n_steps`` is not an int >= 1 or ``gamma`` not in [0, 1].
         """
-        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
-            raise ValueError(f"n_steps must be an int >= 1 (1: one-step TD targets, as the study), got {n_steps!r}")
+        n_steps = check_n_steps(n_steps)
         if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.floating)) or not 0 <= gamma <= 1:
             raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
-        self.n_steps, self.gamma = int(n_steps), float(gamma)
+        self.n_steps, self.gamma = n_steps, float(gamma)
 
     # ------------------------------------------------------------------ construction helpers
 

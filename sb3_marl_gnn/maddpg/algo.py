@@ -26,7 +26,7 @@ from stable_baselines3.common.utils import polyak_update
 from ..common.layout import TeamLayout
 from ..common.multi_team import MultiTeamMixin, warn_dropped_buffer
 from ..common.persistence import plain_init_params
-from ..common.team_buffer import TeamReplayBuffer
+from ..common.team_buffer import TeamReplayBuffer, check_n_steps
 from .policies import GnnCriticPolicy, MlpCriticPolicy, MultiTeamPolicy, map_obs
 
 
@@ -152,12 +152,11 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         if replay_buffer_class is not None and not (isinstance(replay_buffer_class, type)
                                                     and hasattr(replay_buffer_class, "sample")):
             raise TypeError(f"replay_buffer_class must be a replay buffer class, got {replay_buffer_class!r}")
-        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
-            raise ValueError(f"n_steps must be an int >= 1 (1: one-step TD targets, as the study), got {n_steps!r}")
+        n_steps = check_n_steps(n_steps)
         if n_steps > 1 and not getattr(replay_buffer_class or TeamReplayBuffer, "supports_n_steps", False):
             raise ValueError(f"n_steps={n_steps} needs a replay buffer with n-step returns; "
-                             f"{replay_buffer_class.__name__} has none (HER relabels one step at a time): "
-                             "use n_steps=1")
+                             f"{replay_buffer_class.__name__} has none (its supports_n_steps is False; HER "
+                             "relabels one step at a time): use n_steps=1")
         self._init_teams(env, learning_teams, opponent)
         self.max_grad_norm = max_grad_norm
         self.exploration_std = exploration_std
@@ -179,7 +178,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             "buffer_size": buffer_size, "replay_buffer_class": replay_buffer_class,
             "replay_buffer_kwargs": replay_buffer_kwargs, "learning_starts": learning_starts, "batch_size": batch_size,
             "tau": tau, "gamma": gamma, "train_freq": train_freq, "gradient_steps": gradient_steps,
-            "n_steps": int(n_steps), "max_grad_norm": max_grad_norm, "exploration_std": exploration_std,
+            "n_steps": n_steps, "max_grad_norm": max_grad_norm, "exploration_std": exploration_std,
             "exploration_decay": exploration_decay, "updates_per_game_step": self.updates_per_game_step,
             "actor_reg": self.actor_reg, "target_policy_noise": self.target_policy_noise,
             "target_noise_clip": self.target_noise_clip, "actor_gradient": actor_gradient,
@@ -196,7 +195,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             supported_action_spaces=(spaces.Box,),
         )
         # After SB3's constructor, which (from SB3 2.7) sets its own n_steps; ours builds the buffer.
-        self.n_steps = int(n_steps)
+        self.n_steps = n_steps
         if _init_setup_model:
             self._setup_model()
 
