@@ -5,7 +5,8 @@ with the semantics of SB3's ``HerReplayBuffer``: episodes are tracked per game c
 of every stored step), only complete episodes are sampled, and a share ``1 - 1 / (k + 1)`` of every
 batch gets new desired goals for the teams in ``her_teams`` — one goal per team transition, shared by
 the team's drones — with rewards recomputed by the env's vectorised ``compute_reward``. Terminal
-flags are not relabelled.
+flags are not relabelled. With ``n_steps > 1`` a relabelled sample's n-step return is summed from
+rewards recomputed, step by step, for its new goal (:meth:`_relabelled_returns`).
 
 What the relabelled reward needs is stored at :meth:`add`: the team's next achieved goal (in the
 ``achieved_goal`` observation) and the part of its reward that does not depend on its own goal
@@ -72,6 +73,8 @@ class MultiAgentHerReplayBuffer(TeamReplayBuffer):
         her_teams: teams whose goals are relabelled; the others keep their real goals and rewards.
         goals: goal lists for the ``goal_distribution_*`` strategies, ``{team: goals}``; default the
             game's (``config.blue_goals``, ``config.red_goals``).
+        n_steps, gamma: n-step returns, as ``TeamReplayBuffer`` (1: the study's one-step targets). A
+            relabelled sample sums the rewards its new goal earns over the same steps.
 
     Raises:
         ValueError: on an unknown strategy, ``n_sampled_goal < 0``, a team not in the layout, an env that
@@ -86,8 +89,8 @@ class MultiAgentHerReplayBuffer(TeamReplayBuffer):
     needs_env: ClassVar[bool] = True
     """The algorithm passes ``env=`` to the constructor when this is true (as SB3 does for HER)."""
 
-    #: Relabelling recomputes one transition's reward at a time: no n-step returns.
-    supports_n_steps: ClassVar[bool] = False
+    #: n-step returns: relabelled samples recompute every summed step's reward for their new goal.
+    supports_n_steps: ClassVar[bool] = True
 
     goal_free_rewards: np.ndarray
     ep_start: np.ndarray
@@ -106,6 +109,8 @@ class MultiAgentHerReplayBuffer(TeamReplayBuffer):
         goal_selection_strategy: str | Mapping[str, str] = "goal_distribution_v2",
         her_teams: Sequence[str] = ("blue", "red"),
         goals: Mapping[str, Sequence[float]] | None = None,
+        n_steps: int = 1,
+        gamma: float = 0.99,
     ) -> None:
         if not isinstance(observation_space, spaces.Dict) or set(observation_space.spaces) != set(_GOAL_KEYS):
             raise ValueError(
@@ -119,7 +124,7 @@ class MultiAgentHerReplayBuffer(TeamReplayBuffer):
         if isinstance(n_sampled_goal, bool) or not isinstance(n_sampled_goal, (int, np.integer)) or n_sampled_goal < 0:
             raise ValueError(f"n_sampled_goal must be an int >= 0 (4 in the study), got {n_sampled_goal!r}")
         super().__init__(buffer_size, observation_space, action_space, team_layout, device=device,
-                         handle_timeout_termination=handle_timeout_termination)
+                         handle_timeout_termination=handle_timeout_termination, n_steps=n_steps, gamma=gamma)
         if isinstance(her_teams, str):
             her_teams = (her_teams,)
         unknown = [t for t in her_teams if t not in self.teams]
@@ -349,18 +354,26 @@ class MultiAgentHerReplayBuffer(TeamReplayBuffer):
         # Unnormalised first: relabelling and compute_reward work on raw goals.
         raw = self._samples_at(steps, copies, env=None)
         virtual_steps, virtual_copies = steps[:n_relabelled], copies[:n_relabelled]
+        if self.n_steps > 1:
+            # The real goals' sums, each step's reward normalised (as the base does), and each window's end.
+            real_returns, _, _, last_steps = self._n_step_returns(steps, copies, env)
         out, new_goals = {}, {}
         for team, s in raw.items():  # teams, not copies
-            obs, next_obs, rewards = s.observations, s.next_observations, s.rewards
+            t = self._team_index[team]
+            obs, next_obs = s.observations, s.next_observations
+            if self.n_steps > 1:
+                rewards = self.to_torch(real_returns[:, t : t + 1])
+            else:
+                rewards = self._normalize_torch_reward(s.rewards, env)
             if team in self.her_teams and n_relabelled > 0:
                 goals = self._sample_goals(team, virtual_steps, virtual_copies)
                 new_goals[team] = goals
-                t = self._team_index[team]
-                first = self._team_slices[team].start
-                achieved = self.next_observations["achieved_goal"][virtual_steps, virtual_copies, first, 0]
-                info = {"team": np.full(n_relabelled, team),
-                        "goal_free_reward": self.goal_free_rewards[virtual_steps, virtual_copies, t]}
-                new_reward = self.env.env_method("compute_reward", achieved, goals, info, indices=[0])[0]
+                if self.n_steps > 1:
+                    span = (last_steps[:n_relabelled, t] - virtual_steps) % self.buffer_size
+                    new_reward = self._relabelled_returns(team, virtual_steps, virtual_copies, goals, span, env)
+                else:
+                    new_reward = self._normalize_reward(
+                        self._relabelled_rewards(team, virtual_steps, virtual_copies, goals), env)
                 goal_t = th.as_tensor(goals, dtype=obs["desired_goal"].dtype, device=self.device)
                 obs = dict(obs)
                 next_obs = dict(next_obs)
@@ -371,8 +384,39 @@ class MultiAgentHerReplayBuffer(TeamReplayBuffer):
                 rewards[:n_relabelled, 0] = th.as_tensor(np.asarray(new_reward, dtype=np.float32), device=self.device)
             out[team] = s._replace(observations=self._normalize_torch_obs(obs, env),
                                    next_observations=self._normalize_torch_obs(next_obs, env),
-                                   rewards=self._normalize_torch_reward(rewards, env))
+                                   rewards=rewards)
         return out, new_goals
+
+    def _relabelled_rewards(self, team: str, steps: np.ndarray, copies: np.ndarray,
+                            goals: np.ndarray) -> np.ndarray:
+        """Unnormalised rewards ``team`` would have earned at the stored ``(step, copy)`` pairs for ``goals``.
+
+        Shapes: ``steps``, ``copies``, ``goals`` all ``(B, ...)`` alike; returns float32 of that shape.
+        """
+        first = self._team_slices[team].start
+        achieved = self.next_observations["achieved_goal"][steps, copies, first, 0]
+        info = {"team": np.full(achieved.size, team),
+                "goal_free_reward": self.goal_free_rewards[steps, copies, self._team_index[team]].reshape(-1)}
+        reward = self.env.env_method("compute_reward", achieved.reshape(-1), np.reshape(goals, -1),  # type: ignore[union-attr]
+                                     info, indices=[0])[0]
+        return np.asarray(reward, dtype=np.float32).reshape(achieved.shape)
+
+    def _relabelled_returns(self, team: str, steps: np.ndarray, copies: np.ndarray, goals: np.ndarray,
+                            span: np.ndarray, env: VecNormalize | None) -> np.ndarray:
+        """n-step returns for relabelled goals: ``sum_{k<=m} gamma^k r_{s+k}(goal)``, ``m = span``.
+
+        The window is the real sample's (the same episode end, since dones are not relabelled, and the
+        same newest stored step); each step's reward is recomputed for the new goal, then normalised.
+
+        Shapes: ``steps``, ``copies``, ``goals``, ``span`` ``(B,)``; returns ``(B,)`` float32.
+        """
+        offsets = np.arange(self.n_steps)
+        window = (steps[:, None] + offsets) % self.buffer_size  # (B, n)
+        per_step = self._relabelled_rewards(team, window, np.broadcast_to(copies[:, None], window.shape),
+                                            np.broadcast_to(goals[:, None], window.shape))
+        per_step = self._normalize_reward(per_step, env)
+        weights = (self.gamma ** offsets)[None, :] * (offsets[None, :] <= span[:, None])
+        return (per_step * weights).sum(axis=1).astype(np.float32)
 
     def _normalize_torch_obs(self, obs: dict[str, th.Tensor], env: VecNormalize | None) -> dict[str, th.Tensor]:
         if env is None:

@@ -144,8 +144,8 @@ class TeamReplayBuffer(BaseBuffer):
     #: Whether the algorithm must pass ``env=<the VecEnv>`` to the constructor (a HER buffer needs the
     #: env's ``compute_reward`` to relabel goals). This buffer does not.
     needs_env: ClassVar[bool] = False
-    #: Whether the buffer takes ``n_steps``/``gamma`` (n-step returns). A HER buffer relabels one
-    #: transition's reward at a time, so it does not.
+    #: Whether the buffer takes ``n_steps``/``gamma`` (n-step returns). A subclass whose samples cannot
+    #: be summed over steps sets it to False, and the algorithms then refuse ``n_steps > 1``.
     supports_n_steps: ClassVar[bool] = True
 
     observations: ObsArray

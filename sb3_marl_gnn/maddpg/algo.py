@@ -59,7 +59,8 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         n_steps: 1 (the study's one-step TD targets), or ``k > 1``: k-step returns, as SB3's
             ``n_steps`` (its ``NStepReplayBuffer``): the critic's target sums the team's rewards of up
             to ``k`` steps of the same copy, discounted, stopping at the episode's end, and bootstraps
-            from the observation after them with ``gamma ** steps``. Not with HER buffers (MADDPGv2).
+            from the observation after them with ``gamma ** steps``. With MADDPGv2's HER buffer a
+            relabelled sample sums the rewards its new goal earns over the same steps.
         max_grad_norm: gradient-norm clipping of actors and critics (1.0).
         exploration_std: initial std of the Gaussian exploration noise (1.0): one float for every action
             value, or a ``(force, comm)`` pair, one std for the force actions and one for the comm action
@@ -155,8 +156,8 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         n_steps = check_n_steps(n_steps)
         if n_steps > 1 and not getattr(replay_buffer_class or TeamReplayBuffer, "supports_n_steps", False):
             raise ValueError(f"n_steps={n_steps} needs a replay buffer with n-step returns; "
-                             f"{replay_buffer_class.__name__} has none (its supports_n_steps is False; HER "
-                             "relabels one step at a time): use n_steps=1")
+                             f"{replay_buffer_class.__name__} has none (its supports_n_steps is False): "
+                             "use n_steps=1 or a buffer class that supports them")
         self._init_teams(env, learning_teams, opponent)
         self.max_grad_norm = max_grad_norm
         self.exploration_std = exploration_std

@@ -26,7 +26,8 @@ class _OverLimit(Exception):
 
 
 def sample_maddpg(trial: Any, n_envs: int) -> dict[str, Any]:
-    """MADDPG / MADDPGv2 search space (``batch_size`` in team transitions)."""
+    """MADDPG / MADDPGv2 search space (``batch_size`` in team transitions; ``n_steps``: n-step returns,
+    3 steps learnt 3v3 in fewer games than 1, docs/learning.md finding 7)."""
     return {
         "learning_rate": trial.suggest_float("learning_rate", 1e-4, 3e-3, log=True),
         "batch_size": trial.suggest_categorical("batch_size", [64, 128, 256]),
@@ -35,13 +36,8 @@ def sample_maddpg(trial: Any, n_envs: int) -> dict[str, Any]:
         "gamma": trial.suggest_categorical("gamma", [0.95, 0.98, 0.99]),
         "exploration_std": trial.suggest_categorical("exploration_std", [0.3, 0.5, 1.0]),
         "exploration_decay": trial.suggest_float("exploration_decay", 1e-5, 1e-3, log=True),
+        "n_steps": trial.suggest_categorical("n_steps", [1, 3, 5]),
     }
-
-
-def sample_maddpg_n_step(trial: Any, n_envs: int) -> dict[str, Any]:
-    """MADDPG's space: MADDPG/MADDPGv2's plus ``n_steps`` (n-step returns, which HER and so MADDPGv2
-    refuse; 3 steps learnt 3v3 in fewer games than 1, docs/learning.md finding 7)."""
-    return {**sample_maddpg(trial, n_envs), "n_steps": trial.suggest_categorical("n_steps", [1, 3, 5])}
 
 
 def sample_mappo(trial: Any, n_envs: int) -> dict[str, Any]:
@@ -61,7 +57,7 @@ def sample_mappo(trial: Any, n_envs: int) -> dict[str, Any]:
     }
 
 
-SAMPLERS = {"maddpg": sample_maddpg_n_step, "maddpgv2": sample_maddpg, "mappo": sample_mappo}
+SAMPLERS = {"maddpg": sample_maddpg, "maddpgv2": sample_maddpg, "mappo": sample_mappo}
 
 
 def _sampler(name: str, n_startup_trials: int, seed: int) -> Any:

@@ -220,6 +220,70 @@ def test_public_sample_relabels_her_ratio_for_her_teams_only():
     assert zero.her_ratio == 0.0
 
 
+@pytest.mark.parametrize("strategy", ["future", "goal_distribution_v1"])
+def test_n_step_returns_of_relabelled_goals_sum_the_new_goals_rewards(strategy):
+    n, gamma = 3, 0.9
+    env = make_env()
+    buf = make_buffer(env, goal_selection_strategy=strategy, n_steps=n, gamma=gamma)
+    slots, episodes = fill(env, buf, 60, goals={"blue": 6, "red": 0.25})
+    pairs = np.array(sampleable(buf, slots, episodes))
+    steps, copies = pairs[:, 0], pairs[:, 1]
+    np.random.seed(0)
+    samples, new_goals = buf._her_samples_at(steps, copies, len(pairs))
+    real, _ = buf._her_samples_at(steps, copies, 0)
+    windows = set()
+    for team in ("blue", "red"):
+        s, goals = samples[team], new_goals[team]
+        want_ret, want_disc, want_done, want_next = [], [], [], []
+        for (st, c), g in zip(pairs, goals):
+            ep_id, t = slots[(st, c)]
+            ep = episodes[ep_id]
+            achieved = np.asarray(ep[team], dtype=np.float32).astype(np.float64)
+            m = min(n - 1, len(achieved) - 1 - t)  # the sum stops at the episode's end
+            windows.add(m)
+            want_ret.append(sum(gamma ** k * expected_reward(team, achieved[t + k], g, ep[f"free_{team}"][t + k])
+                                for k in range(m + 1)))
+            want_disc.append(gamma ** (m + 1))
+            want_done.append(float(t + m == len(achieved) - 1))
+            want_next.append(achieved[t + m])
+        np.testing.assert_allclose(s.rewards[:, 0].numpy(), want_ret, atol=1e-4)
+        np.testing.assert_allclose(s.discounts[:, 0].numpy(), want_disc, rtol=1e-6)
+        np.testing.assert_array_equal(s.dones[:, 0].numpy(), want_done)
+        np.testing.assert_allclose(s.next_observations["achieved_goal"][:, 0, 0].numpy(), want_next, rtol=1e-6)
+        np.testing.assert_array_equal(s.next_observations["desired_goal"], s.observations["desired_goal"])
+        # Real goals: the base buffer's n-step sums; and recomputing them for the real goal changes nothing.
+        np.testing.assert_allclose(real[team].rewards.numpy(),
+                                   TeamReplayBuffer._samples_at(buf, steps, copies)[team].rewards.numpy())
+        own = real[team].observations["desired_goal"][:, 0, 0].numpy().astype(np.float64)
+        span = np.round(np.log(real[team].discounts[:, 0].numpy()) / np.log(gamma)).astype(np.int64) - 1
+        np.testing.assert_allclose(buf._relabelled_returns(team, steps, copies, own, span, None),
+                                   real[team].rewards[:, 0].numpy(), atol=1e-4)
+        if team == "blue":  # random reds rarely come near the zone; blue's held-out steps meet new goals
+            assert not np.allclose(s.rewards.numpy(), real[team].rewards.numpy())
+    assert windows == {0, 1, 2}
+
+
+def test_n_step_returns_normalise_each_step_with_vec_normalize():
+    env = make_env()
+    buf = make_buffer(env, goal_selection_strategy="episode", n_steps=3, gamma=0.9)
+    fill(env, buf, 30)
+    np.random.seed(0)
+    raw = buf.sample(256)
+    for clip in (100.0, 1.0):
+        norm = VecNormalize(env, norm_obs=False, clip_reward=clip)
+        norm.ret_rms.var = np.float64(4.0)
+        np.random.seed(0)
+        normed = buf.sample(256, env=norm)
+        for team in ("blue", "red"):
+            r, nr = raw[team].rewards.numpy(), normed[team].rewards.numpy()
+            if clip == 100.0:  # no clipping: the scale is linear, so the sums scale by 1/2
+                np.testing.assert_allclose(nr, r / np.sqrt(4.0 + norm.epsilon), rtol=1e-5, atol=1e-6)
+            else:
+                # Each step is clipped to [-1, 1] before the sum (as the base buffer does), not the sum:
+                # sums reach past 1 (here 0.5 + 0.9 * 0.95), never past 1 + 0.9 + 0.81.
+                assert np.all(np.abs(nr) <= 2.71 + 1e-5) and np.abs(nr).max() > 1.2
+
+
 def test_sample_with_vec_normalize():
     env = make_env()
     buf = make_buffer(env, goal_selection_strategy="episode")

@@ -383,7 +383,7 @@ def test_n_step_target_uses_the_samples_discount(monkeypatch):
     th.testing.assert_close(seen[0], th.tensor([[1 + 0.729 * 5], [2 + 0.81 * 5], [3.0]]))
 
 
-def test_n_steps_reach_the_buffer_survive_save_load_and_are_refused_with_her(tmp_path):
+def test_n_steps_reach_the_buffer_survive_save_load_and_need_a_buffer_with_them(tmp_path):
     model, env = small_model("MlpCriticPolicy", n_steps=4, gamma=0.95)
     assert (model.replay_buffer.n_steps, model.replay_buffer.gamma) == (4, 0.95)
     model.learn(12 * env.num_envs)
@@ -402,7 +402,17 @@ def test_n_steps_reach_the_buffer_survive_save_load_and_are_refused_with_her(tmp
             small_model("MlpCriticPolicy", n_steps=bad)
 
     from sb3_marl_gnn import MADDPGv2, make_defence_vec_env
+    from sb3_marl_gnn.common.team_buffer import TeamReplayBuffer
 
+    class OneStepBuffer(TeamReplayBuffer):
+        supports_n_steps = False
+
+    with pytest.raises(ValueError, match="OneStepBuffer has none"):
+        small_model("MlpCriticPolicy", n_steps=3, replay_buffer_class=OneStepBuffer)
+    # MADDPGv2's HER buffer sums relabelled rewards too (tests/common/test_her_buffer.py).
     goal_env = make_defence_vec_env(n_envs=2, n_blue=1, n_red=1, goal_conditioned=True, seed=0)
-    with pytest.raises(ValueError, match="HER relabels one step at a time"):
-        MADDPGv2("MlpCriticPolicy", goal_env, n_steps=3)
+    v2 = MADDPGv2("MlpCriticPolicy", goal_env, n_steps=3, gamma=0.9, learning_starts=20, batch_size=16)
+    assert (v2.replay_buffer.n_steps, v2.replay_buffer.gamma) == (3, 0.9)
+    v2.learn(60)
+    assert v2._n_updates > 0
+    assert all(s.discounts is not None for s in v2.replay_buffer.sample(8).values())

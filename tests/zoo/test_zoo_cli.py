@@ -170,7 +170,7 @@ def test_console_script_prints_errors_and_exits_2(monkeypatch, capsys):
     assert "unknown env id 'Defence-1v1'" in capsys.readouterr().err
 
 
-def test_maddpg_search_space_adds_n_steps_and_maddpgv2s_does_not():
+def test_maddpg_and_maddpgv2_search_spaces_sample_n_steps():
     import inspect
 
     import optuna
@@ -179,11 +179,10 @@ def test_maddpg_search_space_adds_n_steps_and_maddpgv2s_does_not():
     from sb3_marl_gnn.zoo.tune import SAMPLERS
 
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
-    seen = set()
-    for _ in range(30):
-        sampled = SAMPLERS["maddpg"](study.ask(), 4)
-        assert set(sampled) <= set(inspect.signature(MADDPG.__init__).parameters)
-        seen.add(sampled["n_steps"])
-    assert seen == {1, 3, 5}
-    v2 = SAMPLERS["maddpgv2"](study.ask(), 4)
-    assert "n_steps" not in v2 and set(v2) <= set(inspect.signature(MADDPGv2.__init__).parameters)
+    for algo, cls in (("maddpg", MADDPG), ("maddpgv2", MADDPGv2)):
+        seen = set()
+        for _ in range(30):
+            sampled = SAMPLERS[algo](study.ask(), 4)
+            assert set(sampled) <= set(inspect.signature(cls.__init__).parameters)
+            seen.add(sampled["n_steps"])
+        assert seen == {1, 3, 5}
