@@ -32,40 +32,50 @@ Defence-1v1-v0:
   learning_teams: [blue]
   opponent: heuristic
 
-# The study's set-up: both teams learn (10,000 training episodes), with the study's update ratio (one
-# gradient step per game step: gradient_steps -1, updates_per_game_step 1.0), its exploration noise
-# (1.0 on force, 0.5 on comm) and Lowe et al.'s actor_reg 1e-3. In 3v3 against the scripted red these
-# settings make the critic diverge (docs/learning.md, finding 1); zoo_configs/learning_3v3.yml holds the
-# guarded settings measured there, zoo_configs/maddpg_3v3_blue.yml the set-up that learns 3v3.
-# Measured so far (a partial run, seed 0, 1,000 evaluation games each, 2026-12-15): after 180,000
-# timesteps (2,631 games, a quarter of the block's 10,000; 3,600 s of CPU on one thread) blue wins 0.09
-# against the scripted red (0.065 untrained), red wins 0.05 against the scripted blue (0.00; screen exits
-# 0.13), and head to head red wins 0.53, blue 0.28 (0.89 / 0.00 untrained); action saturation 0.35-0.38,
-# mean Q 6-7.5 (docs/data/zoo_blocks/maddpg_2v2_both_partial.jsonl). It goes on from its checkpoint with:
-#   python benchmarks/learning_curve.py --algo maddpg --team both --n-blue 2 --n-red 2 --n-envs 8 \
-#     --chunk 60000 --chunks 10 --n-eval 1000 --seeds 0 --kwargs gradient_steps:-1 updates_per_game_step:1.0 \
-#     "exploration_std:(1.0, 0.5)" actor_reg:1e-3 --out M2v2both.jsonl --checkpoint-dir ckpt_M2v2both
-Defence-2v2-v0:
+# Both teams learn, ~10,000 games, with finding 7's recipe (docs/learning.md), which learns 3v3 where the
+# study's settings do not: MLP critics, 3-step returns, a 100,000-transition buffer, four gradient steps
+# per VecEnv step of 16 copies (gradient_steps -1, updates_per_game_step 0.25), sorted opponent slots,
+# actor_reg 1e-3, and red's way out of the exit trap (an extra exit penalty of 10 and approach shaping).
+# Measured (seed 0, the zoo's 1,000 evaluation games per team, deterministic actions, 2026-12-21): blue
+# against the scripted red 0.076 +- 0.008 -> 0.742 +- 0.014 (no exits); red against the scripted blue
+# 0.000 -> 0.424 +- 0.016 (screen exits 0.023 -> 0.033) after 700,032 timesteps (~10,700 games); 1,830 s
+# of wall time, one torch thread, on a 2-core machine running three other jobs. Evaluations during the run
+# (100 games; blue / red wins): 0.21 / 0.07, 0.33 / 0.23, 0.63 / 0.38, 0.54 / 0.31, 0.80 / 0.38 at
+# 140k ... 700k timesteps; red's exits at most 0.19, action saturation 0.29-0.65, no team collapsing
+# (docs/data/zoo_blocks/maddpg_2v2_both_evaluations.npz, docs/img/zoo_maddpg_2v2_both.png):
+#   python -m sb3_marl_gnn.zoo train --algo maddpg --env Defence-2v2-v0 -f logs --eval-freq 140000
+# The study's own settings (graph critic, 10,000-transition buffer, one-step targets, one gradient step
+# per game step) are: -params policy:GnnCriticPolicy buffer_size:10000 n_steps:1 n_envs:8
+# updates_per_game_step:1.0 "exploration_std:(1.0, 0.5)" --env-kwargs sort_opponents:False exit_penalty:0
+# red_approach_shaping:0. A partial run of them (seed 0, 2,631 of 10,000 games, 3,600 CPU s; 2026-12-15):
+# blue 0.065 -> 0.09 against the scripted red, red 0.00 -> 0.05 against the scripted blue (exits 0.13),
+# head to head red 0.53, blue 0.28 (docs/data/zoo_blocks/maddpg_2v2_both_partial.jsonl).
+Defence-2v2-v0: &both_teams
   <<: *default
+  policy: MlpCriticPolicy
+  n_timesteps: 700000
+  buffer_size: 100000
+  n_steps: 3
   gradient_steps: -1
-  updates_per_game_step: 1.0
-  exploration_std: [1.0, 0.5]
+  updates_per_game_step: 0.25
   actor_reg: 1.0e-3
-  n_envs: 8
-  n_timesteps: 600000
   learning_teams: [blue, red]
+  env_kwargs:
+    sort_opponents: true
+    exit_penalty: 10.0
+    red_approach_shaping: 1.0
 
-# The study's set-up: both teams learn (10,000 training episodes), with the study's update ratio (one
-# gradient step per game step: gradient_steps -1, updates_per_game_step 1.0), its exploration noise
-# (1.0 on force, 0.5 on comm) and Lowe et al.'s actor_reg 1e-3. Not measured as a both-teams run. In
-# 3v3 against the scripted red these settings make the critic diverge (docs/learning.md, finding 1);
-# zoo_configs/learning_3v3.yml holds the guarded settings measured there.
+# The same recipe in 3v3 (~10,000 games; both-teams games last ~10 steps). Measured (seed 0, the zoo's 1,000
+# evaluation games per team, 2026-12-21): blue against the scripted red 0.077 +- 0.008 -> 0.423 +- 0.016
+# (no exits); red against the scripted blue 0.000 -> 0.163 +- 0.012, screen exits 0.234 -> 0.059 after
+# 1,000,032 timesteps (10,560 games); 1,650 s of wall time, one torch thread, 2-core machine running three
+# other jobs. Evaluations during the run (100 games; blue / red wins): 0.16 / 0.06, 0.24 / 0.16,
+# 0.36 / 0.14, 0.26 / 0.18, 0.30 / 0.21 at 200k ... 1M timesteps; red's exits at most 0.05, action
+# saturation 0.32-0.62 (blue) and 0.15-0.51 (red): both improve and neither collapses, but trained against
+# a learning opponent neither reaches what the single-team configs reach against the scripted one in
+# as many games (blue 0.66, red 0.25; maddpg_3v3_blue.yml, maddpg_3v3_red.yml)
+# (docs/data/zoo_blocks/maddpg_3v3_both_evaluations.npz, docs/img/zoo_maddpg_3v3_both.png):
+#   python -m sb3_marl_gnn.zoo train --algo maddpg --env Defence-3v3-v0 -f logs --eval-freq 200000
 Defence-3v3-v0:
-  <<: *default
-  gradient_steps: -1
-  updates_per_game_step: 1.0
-  exploration_std: [1.0, 0.5]
-  actor_reg: 1.0e-3
-  n_envs: 8
-  n_timesteps: 1800000
-  learning_teams: [blue, red]
+  <<: *both_teams
+  n_timesteps: 1000000

@@ -46,32 +46,31 @@ Defence-1v1-v0:
   actor_reg: 1.0e-3
 
 
-# The study's set-up: both teams learn (10,000 training episodes), with the study's update ratio (one
-# gradient step per game step: gradient_steps -1, updates_per_game_step 1.0), its exploration noise
-# (1.0 on force, 0.5 on comm) and Lowe et al.'s actor_reg 1e-3. Not measured as a both-teams run. In
-# 3v3 against the scripted red these settings make the critic diverge (docs/learning.md, finding 1);
-# zoo_configs/learning_3v3.yml holds the guarded settings measured there.
-Defence-2v2-v0:
+# Both teams learn, ~10,000 games, with finding 7's recipe (docs/learning.md; the same as maddpg.yml's
+# both-teams blocks): MLP critics, 3-step returns (relabelled samples sum their new goal's rewards), four
+# gradient steps per VecEnv step of 16 copies (gradient_steps -1, updates_per_game_step 0.25), sorted
+# opponent slots, actor_reg 1e-3, and red's way out of the exit trap (an extra exit penalty of 10 and
+# approach shaping). MEASURED_2V2
+# The study's own settings (graph critic, one-step targets, one gradient step per game step) are:
+# -params policy:GnnCriticPolicy n_steps:1 n_envs:8 updates_per_game_step:1.0 "exploration_std:(1.0, 0.5)"
+# --env-kwargs sort_opponents:False exit_penalty:0 red_approach_shaping:0 (unmeasured as a both-teams run;
+# hours of CPU here).
+Defence-2v2-v0: &both_teams
   <<: *default
+  policy: MlpCriticPolicy
+  n_timesteps: 700000
+  n_steps: 3
   gradient_steps: -1
-  updates_per_game_step: 1.0
-  exploration_std: [1.0, 0.5]
+  updates_per_game_step: 0.25
   actor_reg: 1.0e-3
-  n_envs: 8
-  n_timesteps: 1200000
   learning_teams: [blue, red]
+  env_kwargs:
+    goal_conditioned: true
+    sort_opponents: true
+    exit_penalty: 10.0
+    red_approach_shaping: 1.0
 
-# The study's set-up: both teams learn (10,000 training episodes), with the study's update ratio (one
-# gradient step per game step: gradient_steps -1, updates_per_game_step 1.0), its exploration noise
-# (1.0 on force, 0.5 on comm) and Lowe et al.'s actor_reg 1e-3. Not measured as a both-teams run. In
-# 3v3 against the scripted red these settings make the critic diverge (docs/learning.md, finding 1);
-# zoo_configs/learning_3v3.yml holds the guarded settings measured there.
+# The same recipe in 3v3 (~10,000 games). MEASURED_3V3
 Defence-3v3-v0:
-  <<: *default
-  gradient_steps: -1
-  updates_per_game_step: 1.0
-  exploration_std: [1.0, 0.5]
-  actor_reg: 1.0e-3
-  n_envs: 8
-  n_timesteps: 1800000
-  learning_teams: [blue, red]
+  <<: *both_teams
+  n_timesteps: 1000000

@@ -147,8 +147,12 @@ def plot_training_curves(runs: Sequence[str | pathlib.Path] | dict[str, Sequence
                 ax.plot(grid, mean, styles[g % len(styles)], color=colour, label=name)
                 if len(games) > 1:
                     ax.fill_between(grid, mean - half, mean + half, color=colour, alpha=0.2)
+    from matplotlib.ticker import EngFormatter
+
     for ax, metric in zip(axes[0], metrics):
         ax.set_xlabel(X_AXES[x])
+        # 200k, 1M rather than 200000 / 1000000, which run into each other on a 4-inch axis.
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))
         ax.set_ylabel(CURVE_METRICS[metric][1])
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize=8)

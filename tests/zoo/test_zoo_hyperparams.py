@@ -48,9 +48,15 @@ def test_config_keys_are_constructor_names(algo):
 
 
 def test_study_values_in_maddpg_config():
-    block = hp.block_for_env(hp.load_config_file(CONFIGS / "maddpg.yml"), "Defence-3v3-v0")
-    assert (block["learning_rate"], block["tau"], block["gamma"], block["batch_size"], block["buffer_size"]) == (
-        5e-4, 0.01, 0.99, 128, 10_000)
+    data = hp.load_config_file(CONFIGS / "maddpg.yml")
+    study = (5e-4, 0.01, 0.99, 128)
+    default = data["default"]
+    assert (default["learning_rate"], default["tau"], default["gamma"], default["batch_size"],
+            default["buffer_size"], default["policy"]) == (*study, 10_000, "GnnCriticPolicy")
+    # The both-teams blocks keep the study's optimiser values and change what finding 7 measured better.
+    block = hp.block_for_env(data, "Defence-3v3-v0")
+    assert (block["learning_rate"], block["tau"], block["gamma"], block["batch_size"]) == study
+    assert (block["buffer_size"], block["n_steps"], block["updates_per_game_step"]) == (100_000, 3, 0.25)
     assert block["learning_teams"] == ["blue", "red"]
 
 
