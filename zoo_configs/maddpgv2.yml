@@ -50,7 +50,15 @@ Defence-1v1-v0:
 # both-teams blocks): MLP critics, 3-step returns (relabelled samples sum their new goal's rewards), four
 # gradient steps per VecEnv step of 16 copies (gradient_steps -1, updates_per_game_step 0.25), sorted
 # opponent slots, actor_reg 1e-3, and red's way out of the exit trap (an extra exit penalty of 10 and
-# approach shaping). MEASURED_2V2
+# approach shaping). Measured (seed 0, the zoo's 1,000 evaluation games per team, true goals, 2026-12-21):
+# blue against the scripted red 0.059 +- 0.007 -> 0.622 +- 0.015 (no exits); red against the scripted blue
+# 0.000 -> 0.239 +- 0.013, screen exits 0.193 -> 0.097 after 700,032 timesteps (11,200 games); 1,217 s
+# of wall time, one torch thread, 2-core machine running two other jobs. Evaluations during the run
+# (100 games; blue / red wins): 0.40 / 0.11, 0.46 / 0.13, 0.45 / 0.29, 0.57 / 0.42, 0.67 / 0.25 at
+# 140k ... 700k timesteps; red's exits at most 0.17, action saturation 0.31-0.64 (blue) and 0.19-0.55
+# (red): no team collapsing (docs/data/zoo_blocks/maddpgv2_2v2_both_evaluations.npz,
+# docs/img/zoo_maddpgv2_2v2_both.png):
+#   python -m sb3_marl_gnn.zoo train --algo maddpgv2 --env Defence-2v2-v0 -f logs --eval-freq 140000
 # The study's own settings (graph critic, one-step targets, one gradient step per game step) are:
 # -params policy:GnnCriticPolicy n_steps:1 n_envs:8 updates_per_game_step:1.0 "exploration_std:(1.0, 0.5)"
 # --env-kwargs sort_opponents:False exit_penalty:0 red_approach_shaping:0 (unmeasured as a both-teams run;
@@ -70,7 +78,15 @@ Defence-2v2-v0: &both_teams
     exit_penalty: 10.0
     red_approach_shaping: 1.0
 
-# The same recipe in 3v3 (~10,000 games). MEASURED_3V3
+# The same recipe in 3v3 (~10,000 games). Measured (seed 0, the zoo's 1,000 evaluation games per team, true
+# goals, 2026-12-21): blue against the scripted red 0.097 +- 0.009 -> 0.474 +- 0.016 (no exits); red against
+# the scripted blue 0.000 -> 0.255 +- 0.014, screen exits 0.137 -> 0.048 after 1,000,032 timesteps (10,920
+# games); 1,392 s of wall time, one torch thread, 2-core machine running two other jobs. Evaluations during
+# the run (100 games; blue / red wins): 0.13 / 0.05, 0.28 / 0.11, 0.47 / 0.15, 0.45 / 0.32, 0.46 / 0.21 at
+# 200k ... 1M timesteps; red's exits at most 0.10, action saturation 0.17-0.50 (blue) and 0.23-0.70
+# (red): no team collapsing (docs/data/zoo_blocks/maddpgv2_3v3_both_evaluations.npz,
+# docs/img/zoo_maddpgv2_3v3_both.png):
+#   python -m sb3_marl_gnn.zoo train --algo maddpgv2 --env Defence-3v3-v0 -f logs --eval-freq 200000
 Defence-3v3-v0:
   <<: *both_teams
   n_timesteps: 1000000
