@@ -2,7 +2,8 @@
 
 Budgets (timesteps are drone steps; 16 copies of 1v1 = 32 rows per VecEnv step, one gradient step per
 VecEnv step, the study's defaults otherwise), measured on a 2-core CPU with one torch thread:
-- blue against the scripted red: 80,000 timesteps (2,500 gradient steps), about 1 minute;
+- blue against the scripted red: 80,000 timesteps (2,500 gradient steps), about 1 minute per seed; at least
+  2 of seeds 0, 1, 2 must gain 0.30 and their mean gain be 0.30 or more;
 - red against the scripted blue: 224,000 timesteps (7,000 gradient steps), about 3 minutes. Red first
   learns to leave the screen rather than be tagged, then (after ~100,000-160,000 timesteps) to take a
   detour past the interceptor (games of ~20 steps); over seeds 0, 1 and 2 its win rate passed 0.4 by 192,000
@@ -31,8 +32,12 @@ def win_rate_gain(team: str, opponent: str, timesteps: int, seed: int) -> tuple[
 
 
 def test_blue_learns_to_beat_scripted_red():
-    before, after = win_rate_gain("blue", "heuristic", 80_000, seed=1)
-    assert after >= before + 0.30, (before, after)
+    # Over 3 seeds, not one: runs diverge chaotically with the CPU's float rounding, so one seed that learns
+    # on one machine may not on another (seed 1 went 0.13 -> 0.87 on one CPU and 0.13 -> 0.12 on another,
+    # where seeds 0 and 2 gained +0.74 and +0.77). The claim is that MADDPG learns, so most seeds must.
+    gains = [after - before for before, after in (win_rate_gain("blue", "heuristic", 80_000, seed=s)
+                                                   for s in (0, 1, 2))]
+    assert sum(g >= 0.30 for g in gains) >= 2 and sum(gains) / 3 >= 0.30, gains
 
 
 def test_red_learns_to_beat_scripted_blue():
