@@ -4,7 +4,8 @@ Budgets (timesteps are drone steps; 16 copies of 1v1 = 32 rows per VecEnv step, 
 VecEnv step, the study's defaults otherwise), measured on a 2-core CPU with one torch thread:
 - blue against the scripted red: 80,000 timesteps (2,500 gradient steps), about 1 minute per seed; at least
   2 of seeds 0, 1, 2 must gain 0.30 and their mean gain be 0.30 or more;
-- red against the scripted blue: 224,000 timesteps (7,000 gradient steps), about 3 minutes. Red first
+- red against the scripted blue: 224,000 timesteps (7,000 gradient steps), about 3 minutes per seed, the
+  same rule over seeds 0, 1, 2. Red first
   learns to leave the screen rather than be tagged, then (after ~100,000-160,000 timesteps) to take a
   detour past the interceptor (games of ~20 steps); over seeds 0, 1 and 2 its win rate passed 0.4 by 192,000
   and stayed at 0.6-0.94 from 224,000 to 320,000 timesteps (docs/maddpg.md, "Learning check").
@@ -41,5 +42,7 @@ def test_blue_learns_to_beat_scripted_red():
 
 
 def test_red_learns_to_beat_scripted_blue():
-    before, after = win_rate_gain("red", "heuristic", 224_000, seed=0)
-    assert after >= before + 0.30, (before, after)
+    # As for blue: on one CPU seeds 0, 1, 2 gained +0.775, +0.005 and +0.56 (seed 1 still fleeing).
+    gains = [after - before for before, after in (win_rate_gain("red", "heuristic", 224_000, seed=s)
+                                                   for s in (0, 1, 2))]
+    assert sum(g >= 0.30 for g in gains) >= 2 and sum(gains) / 3 >= 0.30, gains
