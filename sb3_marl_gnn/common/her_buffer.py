@@ -351,20 +351,21 @@ class MultiAgentHerReplayBuffer(TeamReplayBuffer):
         """
         if self.env is None or self.goal_lists is None:
             raise ValueError("no env attached: pass env= to the constructor or call set_env(env) after loading")
-        # Unnormalised first: relabelling and compute_reward work on raw goals.
-        raw = self._samples_at(steps, copies, env=None)
         virtual_steps, virtual_copies = steps[:n_relabelled], copies[:n_relabelled]
+        n_step = None
         if self.n_steps > 1:
-            # The real goals' sums, each step's reward normalised (as the base does), and each window's end.
-            real_returns, _, _, last_steps = self._n_step_returns(steps, copies, env)
+            # The real goals' sums, each step's reward normalised (as the base does), and each window's end,
+            # computed once: the samples below carry these sums as their rewards.
+            n_step = self._n_step_returns(steps, copies, env)
+            last_steps = n_step[3]
+        # Observations unnormalised first: relabelling and compute_reward work on raw goals.
+        raw = self._samples_at(steps, copies, env=None, n_step_returns=n_step)
         out, new_goals = {}, {}
         for team, s in raw.items():  # teams, not copies
             t = self._team_index[team]
             obs, next_obs = s.observations, s.next_observations
-            if self.n_steps > 1:
-                rewards = self.to_torch(real_returns[:, t : t + 1])
-            else:
-                rewards = self._normalize_torch_reward(s.rewards, env)
+            # n-step sums come normalised already; a one-step reward is normalised here.
+            rewards = s.rewards if self.n_steps > 1 else self._normalize_torch_reward(s.rewards, env)
             if team in self.her_teams and n_relabelled > 0:
                 goals = self._sample_goals(team, virtual_steps, virtual_copies)
                 new_goals[team] = goals

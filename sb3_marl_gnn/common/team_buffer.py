@@ -443,9 +443,14 @@ class TeamReplayBuffer(BaseBuffer):
         return self._samples_at(batch_inds, copy_inds, env)
 
     def _samples_at(
-        self, batch_inds: np.ndarray, copy_inds: np.ndarray, env: VecNormalize | None = None
+        self, batch_inds: np.ndarray, copy_inds: np.ndarray, env: VecNormalize | None = None,
+        n_step_returns: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> dict[str, TeamSamples]:
-        """Team samples at explicit ``(step, copy)`` indices, each of shape ``(B,)``."""
+        """Team samples at explicit ``(step, copy)`` indices, each of shape ``(B,)``.
+
+        ``n_step_returns``: :meth:`_n_step_returns` of these indices, when the caller has computed them
+        already (the HER buffer needs them with normalised rewards while it reads raw observations).
+        """
 
         def cut(stored: ObsArray, sl: slice, steps: np.ndarray = batch_inds) -> ObsArray:
             if isinstance(stored, dict):
@@ -460,7 +465,9 @@ class TeamReplayBuffer(BaseBuffer):
 
         discounts = None
         if self.n_steps > 1:
-            rewards, dones, discounts, next_steps = self._n_step_returns(batch_inds, copy_inds, env)
+            if n_step_returns is None:
+                n_step_returns = self._n_step_returns(batch_inds, copy_inds, env)
+            rewards, dones, discounts, next_steps = n_step_returns
         else:
             dones = self.dones[batch_inds, copy_inds] * (1.0 - self.timeouts[batch_inds, copy_inds])
             rewards = self._normalize_reward(self.rewards[batch_inds, copy_inds], env)
