@@ -66,6 +66,7 @@ def plot(groups: dict[str, dict[int, list[dict]]], out: pathlib.Path, title: str
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import EngFormatter
 
     x_max = x_max or {}
     fig, axes = plt.subplots(2, len(axes_x), figsize=(4.3 * len(axes_x), 6.4), squeeze=False)
@@ -81,6 +82,8 @@ def plot(groups: dict[str, dict[int, list[dict]]], out: pathlib.Path, title: str
             if x in x_max:
                 axes[row][col].set_xlim(0.0, x_max[x])
             axes[row][col].set_xlabel(AXES[x])
+            # 200k rather than 200000: full numbers of timesteps run into each other.
+            axes[row][col].xaxis.set_major_formatter(EngFormatter(sep=""))
             axes[row][col].set_ylabel(y)
             axes[row][col].grid(alpha=0.3)
     axes[0][0].legend(fontsize=8)

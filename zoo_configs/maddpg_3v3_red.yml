@@ -10,6 +10,8 @@
 # time, one torch thread, on a 2-core machine running three other jobs. Over 3 seeds with
 # benchmarks/learning_curve.py (200 games): 0.25 +- 0.02 at 10,000 games, 0.31 +- 0.02 at ~12,200: the red
 # target (0.30 within 10,000 games) is missed by ~1,000-2,000 games.
+# batch_size 256 was measured too (docs/learning.md, "Red's last 0.05"): 0.27 +- 0.06 at 10,000 games over 5
+# seeds, 1.4x the CPU, and 0.248 +- 0.014 on the zoo's 1,000 games at 600,000 timesteps (seed 0); not adopted.
 Defence-3v3-v0:
   policy: MlpCriticPolicy
   n_envs: 16
