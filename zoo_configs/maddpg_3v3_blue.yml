@@ -9,6 +9,9 @@
 # scripted blue wins 0.731 +- 0.014 of the same games); no screen exits; 663 s of wall time, one torch
 # thread, on a 2-core machine running three other jobs. Over 3 seeds with benchmarks/learning_curve.py
 # (200 games): 0.66 +- 0.05 at 10,000 games, every seed above 0.65 at some point before 10,000.
+# The graph critic reaches the target in this recipe with a learning rate of 1e-3 (-params
+# policy:GnnCriticPolicy learning_rate:1e-3): 0.67 +- 0.06 at 9,600 games over 3 seeds with learning_curve.py,
+# at ~4x the CPU (docs/learning.md, finding 7); not yet measured with the zoo.
 Defence-3v3-v0:
   policy: MlpCriticPolicy
   n_envs: 16
