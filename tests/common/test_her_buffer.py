@@ -284,6 +284,25 @@ def test_n_step_returns_normalise_each_step_with_vec_normalize():
                 assert np.all(np.abs(nr) <= 2.71 + 1e-5) and np.abs(nr).max() > 1.2
 
 
+def test_n_step_sums_are_computed_once_per_sample(monkeypatch):
+    # The real goals' sums are read once and handed to _samples_at, not recomputed there.
+    env = make_env()
+    buf = make_buffer(env, goal_selection_strategy="episode", n_steps=3, gamma=0.9)
+    fill(env, buf, 30)
+    calls = []
+    original = type(buf)._n_step_returns
+
+    def counting(self, *args, **kwargs):
+        calls.append(1)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(type(buf), "_n_step_returns", counting)
+    for env_arg in (None, VecNormalize(env, norm_obs=False)):
+        calls.clear()
+        buf.sample(64, env=env_arg)
+        assert len(calls) == 1
+
+
 def test_sample_with_vec_normalize():
     env = make_env()
     buf = make_buffer(env, goal_selection_strategy="episode")
