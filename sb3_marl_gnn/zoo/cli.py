@@ -68,6 +68,13 @@ def _tune_flags(p: argparse.ArgumentParser) -> None:
                    help="Optuna storage URL (default: sqlite:///<log-folder>/<algo>/<EnvId>_optuna.db; "
                         "postgresql://user@host:port/db for many machines)")
     p.add_argument("--study-name", default=None, help="study name (default <algo>_<EnvId>)")
+    p.add_argument("--optimization-log-path", default=None,
+                   help="folder of each trial's evaluations.npz / best_model.zip and the study's report.csv and "
+                        "plots, under <path>/<study>/ (default: none)")
+    p.add_argument("--no-optim-plots", action="store_true",
+                   help="with --optimization-log-path: no optimisation history / parameter importance PNGs")
+    p.add_argument("--trial-id", type=int, default=None,
+                   help="train with the hyperparameters of this trial of --study-name in --storage")
 
 
 def _enjoy_flags(p: argparse.ArgumentParser, video: bool = False) -> None:
@@ -161,6 +168,10 @@ def _dispatch(args: argparse.Namespace) -> Any:
 
     if getattr(args, "num_threads", -1) > 0:
         torch.set_num_threads(args.num_threads)
+    if getattr(args, "trial_id", None) is not None:  # rl-zoo's --trial-id (docs/zoo.md, "tune")
+        from .tune import apply_trial_id
+
+        apply_trial_id(args)
     if args.command == "train" and not args.optimize_hyperparameters:
         from .exp_manager import ExperimentManager
 

@@ -2,27 +2,58 @@
 
 The objective is the mean win rate of the learning teams against the scripted opponent, evaluated
 ``--n-evaluations`` times during each trial (intermediate values for pruning). Storage defaults to a
-SQLite file in the log folder; a ``postgresql://`` URL (driver: ``psycopg2-binary``) lets many machines
-run the same command on one study. ``--max-total-trials`` holds across processes: a trial whose
-study-wide number is at or past the limit is not run (it is recorded as FAIL with the user attribute
-``over_limit``), and each process stops asking once the limit is reached.
+SQLite file in the log folder; a ``postgresql://`` URL (driver: ``psycopg2-binary``) or a JournalStorage
+file (a path ending in ``.log``, no database server) lets many processes and machines run the same
+command on one study.
+
+Dividing the work between workers:
+
+- each trial's sampler is seeded from the study name, ``--seed`` and the trial's study-wide number
+  (:class:`TrialSeededSampler`), so two workers never share a random stream: the storage hands out each
+  number once, whichever process or machine asks;
+- a trial whose parameters equal those of an earlier trial of the study (a small categorical space can
+  still repeat by chance) is not trained: it is recorded as FAIL with the user attribute ``duplicate_of``;
+- ``--max-total-trials`` holds across processes: a trial whose study-wide number is at or past the limit
+  is not run (FAIL with ``over_limit``), and each process stops asking once the limit is reached;
+- the best-trial file, ``<log-folder>/<algo>/best_<study>.yml``, holds the best complete trial in the
+  storage (all workers' trials), re-read and replaced atomically under a file lock at the end of each
+  process.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import csv
+import hashlib
+import math
+import os
 import pathlib
+import re
+import tempfile
+import threading
 import time
+from collections.abc import Callable, Iterator
 from typing import Any
 
+import optuna
 import yaml
 
 from . import hyperparams as hp
 from .exp_manager import ExperimentManager
 
+#: Study names become file names (``best_<study>.yml``, ``<optimization-log-path>/<study>/``).
+_STUDY_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+#: Seconds a PostgreSQL / MySQL server may take to accept the first connection before ``tune`` gives up.
+CONNECT_TIMEOUT_S = 10
+
 
 class _OverLimit(Exception):
     """A trial numbered past ``--max-total-trials`` (started by a race between processes)."""
+
+
+class _Duplicate(Exception):
+    """A trial whose parameters equal an earlier trial's of the study (not trained)."""
 
 
 def sample_maddpg(trial: Any, n_envs: int) -> dict[str, Any]:
@@ -60,18 +91,101 @@ def sample_mappo(trial: Any, n_envs: int) -> dict[str, Any]:
 SAMPLERS = {"maddpg": sample_maddpg, "maddpgv2": sample_maddpg, "mappo": sample_mappo}
 
 
-def _sampler(name: str, n_startup_trials: int, seed: int) -> Any:
-    import optuna
+# ---------------------------------------------------------------------------------------------- sampler
+def study_seed_offset(study_name: str, seed: int) -> int:
+    """A 32-bit offset from the study name and ``--seed`` (SHA-256: the same on every machine and Python,
+    unlike ``hash()``, which is salted per process)."""
+    digest = hashlib.sha256(f"{study_name}\0{int(seed)}".encode()).digest()
+    return int.from_bytes(digest[:4], "little")
+
+
+def trial_seed(study_name: str, seed: int, number: int) -> int:
+    """The sampler seed of trial ``number``: ``(offset + number) mod 2**32``.
+
+    Distinct trial numbers of one study get distinct seeds (for fewer than 2**32 trials), so workers that
+    run the same command cannot share a random stream; other studies start elsewhere.
+    """
+    return (study_seed_offset(study_name, seed) + int(number)) % 2**32
+
+
+class TrialSeededSampler(optuna.samplers.BaseSampler):
+    """An Optuna sampler that gives each trial its own inner sampler seeded with :func:`trial_seed`.
+
+    Seeding one sampler per process with ``--seed`` made every worker propose the same sequence (the
+    same seed and, for TPE, the same history give the same candidates). Here the seed of a trial depends
+    only on the study, ``--seed`` and the trial number the storage assigned, so proposals are
+    reproducible (a trial's parameters follow from its number and the trials finished before it) and
+    differ between trials on every worker. The inner sampler sees the whole study, so TPE still learns
+    from all workers' trials.
+
+    Thread-safe for ``--n-jobs`` > 1: each trial number has its own inner sampler.
+
+    Args:
+        factory: ``seed -> sampler`` (a new ``TPESampler`` / ``RandomSampler``).
+        study_name: the study.
+        seed: ``--seed``.
+    """
+
+    def __init__(self, factory: Callable[[int], Any], study_name: str, seed: int) -> None:
+        self._factory = factory
+        self.study_name = study_name
+        self.seed = int(seed)
+        self._per_trial: dict[int, Any] = {}
+        self._lock = threading.Lock()
+
+    def seed_for(self, number: int) -> int:
+        """The inner sampler's seed of trial ``number``."""
+        return trial_seed(self.study_name, self.seed, number)
+
+    def _inner(self, trial: Any) -> Any:
+        with self._lock:
+            sampler = self._per_trial.get(trial.number)
+            if sampler is None:
+                sampler = self._per_trial[trial.number] = self._factory(self.seed_for(trial.number))
+            return sampler
+
+    # Optuna's BaseSampler interface, delegated to the trial's inner sampler.
+    def infer_relative_search_space(self, study: Any, trial: Any) -> dict[str, Any]:
+        return self._inner(trial).infer_relative_search_space(study, trial)
+
+    def sample_relative(self, study: Any, trial: Any, search_space: dict[str, Any]) -> dict[str, Any]:
+        return self._inner(trial).sample_relative(study, trial, search_space)
+
+    def sample_independent(self, study: Any, trial: Any, param_name: str, param_distribution: Any) -> Any:
+        return self._inner(trial).sample_independent(study, trial, param_name, param_distribution)
+
+    def before_trial(self, study: Any, trial: Any) -> None:
+        self._inner(trial).before_trial(study, trial)
+
+    def after_trial(self, study: Any, trial: Any, state: Any, values: Any) -> None:
+        sampler = self._inner(trial)
+        with self._lock:
+            self._per_trial.pop(trial.number, None)
+        sampler.after_trial(study, trial, state, values)
+
+    def reseed_rng(self) -> None:
+        """Nothing to do: seeds come from trial numbers (Optuna calls this for ``n_jobs`` > 1)."""
+
+
+def make_sampler(name: str, n_startup_trials: int, study_name: str, seed: int) -> Any:
+    """``tpe`` or ``random`` as a :class:`TrialSeededSampler`.
+
+    Raises:
+        ValueError: for another name.
+    """
 
     if name == "tpe":
-        return optuna.samplers.TPESampler(n_startup_trials=n_startup_trials, seed=seed)
-    if name == "random":
-        return optuna.samplers.RandomSampler(seed=seed)
-    raise ValueError(f"--sampler must be tpe or random, got {name!r}")
+        def factory(s: int) -> Any:
+            return optuna.samplers.TPESampler(n_startup_trials=n_startup_trials, seed=s)
+    elif name == "random":
+        def factory(s: int) -> Any:
+            return optuna.samplers.RandomSampler(seed=s)
+    else:
+        raise ValueError(f"--sampler must be tpe or random, got {name!r}")
+    return TrialSeededSampler(factory, study_name, seed)
 
 
 def _pruner(name: str, n_startup_trials: int, n_evaluations: int) -> Any:
-    import optuna
 
     if name == "median":
         return optuna.pruners.MedianPruner(n_startup_trials=n_startup_trials, n_warmup_steps=n_evaluations // 3)
@@ -82,6 +196,7 @@ def _pruner(name: str, n_startup_trials: int, n_evaluations: int) -> Any:
     raise ValueError(f"--pruner must be median, halving or none, got {name!r}")
 
 
+# ---------------------------------------------------------------------------------------------- storage
 def default_storage(log_folder: str | pathlib.Path, algo: str, env_id: str) -> str:
     """``sqlite:///<log-folder>/<algo>/<EnvId>_optuna.db`` (the folder is created)."""
     folder = pathlib.Path(log_folder).resolve() / algo
@@ -100,16 +215,119 @@ def storage_url(url: str) -> str:
     return url
 
 
-def _finished(study: Any) -> int:
-    import optuna
+def is_journal_path(storage: str) -> bool:
+    """A JournalStorage file: a path (no ``scheme://``) ending in ``.log`` (rl-zoo's convention)."""
+    return storage.endswith(".log") and "://" not in storage
 
-    states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.RUNNING)
-    return len(study.get_trials(deepcopy=False, states=states))
+
+_FORMS = ("a database URL (sqlite:///path/to/study.db, postgresql://user:password@host:5432/database, "
+          "mysql+pymysql://user:password@host/database) or a JournalStorage file path ending in .log")
+
+
+def check_storage(storage: str) -> str:
+    """Validate ``--storage`` and return the URL to open (or the ``.log`` path), quickly and clearly.
+
+    The URL's form, its database kind and driver are checked before Optuna opens it, and a PostgreSQL /
+    MySQL server must accept one connection within :data:`CONNECT_TIMEOUT_S` (a refused connection fails
+    at once), so a typo or a server that is down gives one message naming the URL, not SQLAlchemy's
+    traceback after seconds of retries. Parent folders of a SQLite or ``.log`` file are created.
+
+    Raises:
+        ValueError: what is wrong with the storage and the forms it may take.
+    """
+    if not isinstance(storage, str) or not storage.strip():
+        raise ValueError(f"--storage must be {_FORMS}; got {storage!r}")
+    if is_journal_path(storage):
+        path = pathlib.Path(storage).expanduser()
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(path, "ab"):
+                pass
+        except OSError as err:
+            raise ValueError(f"--storage {storage!r}: cannot create or open the JournalStorage file ({err})") from err
+        return str(path)
+    import sqlalchemy
+    import sqlalchemy.exc
+
+    if "://" not in storage:
+        raise ValueError(f"--storage {storage!r} is neither a URL nor a .log path: give {_FORMS}")
+    url_text = storage_url(storage)
+    try:
+        url = sqlalchemy.engine.make_url(url_text)
+    except sqlalchemy.exc.ArgumentError as err:
+        raise ValueError(f"--storage {storage!r} is not a valid database URL ({err}); give {_FORMS}") from err
+    shown = url.render_as_string(hide_password=True)
+    try:
+        dialect = url.get_dialect()
+    except sqlalchemy.exc.NoSuchModuleError as err:
+        raise ValueError(f"--storage {shown!r}: unknown database kind {url.drivername!r}; give {_FORMS}") from err
+    try:
+        dialect.import_dbapi()
+    except ImportError as err:
+        hint = " (pip install psycopg2-binary)" if url.get_backend_name() == "postgresql" else ""
+        raise ValueError(f"--storage {shown!r}: the database driver {url.drivername!r} is not installed"
+                         f"{hint}: {err}") from err
+    backend = url.get_backend_name()
+    if backend == "sqlite":
+        if url.database and url.database != ":memory:" and not url.database.startswith("file:"):
+            folder = pathlib.Path(url.database).expanduser().parent
+            try:
+                folder.mkdir(parents=True, exist_ok=True)
+            except OSError as err:
+                raise ValueError(f"--storage {shown!r}: cannot create the folder {str(folder)!r} ({err})") from err
+        return url_text
+    if not url.host:
+        raise ValueError(f"--storage {shown!r} names no server host; give {_FORMS}")
+    engine = sqlalchemy.create_engine(url, poolclass=sqlalchemy.pool.NullPool, connect_args=_connect_args(url))
+    try:
+        with engine.connect():
+            pass
+    except sqlalchemy.exc.SQLAlchemyError as err:
+        reason = str(getattr(err, "orig", None) or err).strip().splitlines()
+        raise ValueError(f"--storage {shown!r}: cannot connect to the database server "
+                         f"({reason[0] if reason else type(err).__name__}); check the host, port, user, password "
+                         "and database name, and that the server is running") from err
+    finally:
+        engine.dispose()
+    return url_text
+
+
+def _connect_args(url: Any) -> dict[str, Any]:
+    """A connect timeout for the network databases' usual drivers (their default is to wait for TCP)."""
+    if url.get_backend_name() in ("postgresql", "mysql", "mariadb"):
+        return {"connect_timeout": CONNECT_TIMEOUT_S}
+    return {}
+
+
+def open_storage(storage: str) -> Any:
+    """The Optuna storage of a checked ``--storage`` (see :func:`check_storage`): a ``JournalStorage`` on
+    Optuna's ``JournalFileBackend`` (its default lock, ``JournalFileSymlinkLock``, works on local disks and
+    NFS) for a ``.log`` path, else an ``RDBStorage`` (with the connect timeout for network databases)."""
+
+    if is_journal_path(storage):
+        return optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage))
+    import sqlalchemy
+
+    args = _connect_args(sqlalchemy.engine.make_url(storage))
+    return optuna.storages.RDBStorage(storage, engine_kwargs={"connect_args": args} if args else None)
+
+
+def check_study_name(name: str) -> str:
+    """The study name, which names files (``best_<study>.yml``).
+
+    Raises:
+        ValueError: unless it is 1-128 letters, digits, ``.``, ``_``, ``-`` (starting with a letter or digit).
+    """
+    if not isinstance(name, str) or not _STUDY_NAME.match(name):
+        raise ValueError(f"--study-name {name!r} must be 1-128 letters, digits, '.', '_' or '-' (starting with a "
+                         "letter or digit): it names the best-trial file best_<study>.yml")
+    return name
 
 
 def _create_or_join(optuna: Any, attempts: int = 5, **kwargs: Any) -> Any:
     """``optuna.create_study(load_if_exists=True)``, retried: processes that start together on a new
-    database race to create its tables and the study, and the loser sees an integrity error."""
+    database race to create its tables and the study, and the loser sees an integrity error. (The server
+    was reached by :func:`check_storage` first, so the retries do not hide a wrong URL.)"""
     import sqlalchemy.exc
 
     for attempt in range(attempts - 1):
@@ -120,34 +338,284 @@ def _create_or_join(optuna: Any, attempts: int = 5, **kwargs: Any) -> Any:
     return optuna.create_study(**kwargs)
 
 
+def _finished(study: Any) -> int:
+
+    states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.RUNNING)
+    return len(study.get_trials(deepcopy=False, states=states))
+
+
+def _duplicate_of(study: Any, number: int, params: dict[str, Any]) -> int | None:
+    """The smallest number of another live trial (running, complete, pruned) with these parameters.
+
+    Only earlier trials count, so of two identical proposals the later one yields and the earlier runs.
+    """
+
+    states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.RUNNING)
+    earlier = [t.number for t in study.get_trials(deepcopy=False, states=states)
+               if t.number < number and t.params == params]
+    return min(earlier) if earlier else None
+
+
+# ---------------------------------------------------------------------------------------------- outputs
+def _atomic_write(path: pathlib.Path, text: str) -> None:
+    """Write ``text`` to a temporary file beside ``path``, then rename it over ``path`` (readers see the
+    old file or the new one, never half a file)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def _file_lock(path: pathlib.Path) -> Iterator[None]:
+    """An exclusive ``flock`` on ``path`` (processes of one machine that finish together take turns, so
+    the last writer has read the storage last)."""
+    import fcntl
+
+    with open(path, "a") as f:
+        fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+
+def best_file(log_folder: str | pathlib.Path, algo: str, study_name: str) -> pathlib.Path:
+    """``<log-folder>/<algo>/best_<study>.yml``."""
+    return pathlib.Path(log_folder) / algo / f"best_{study_name}.yml"
+
+
+def write_best(study: Any, manager: ExperimentManager, study_name: str, log_folder: str | pathlib.Path) -> Any:
+    """Write the storage's best complete trial (over all workers) as a config block, atomically.
+
+    Returns:
+        ``(path, best FrozenTrial)``, or ``(None, None)`` when the study has no complete trial.
+    """
+
+    path = best_file(log_folder, manager.algo, study_name)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with _file_lock(path.with_name(f".{path.name}.lock")):
+        complete = study.get_trials(deepcopy=False, states=(optuna.trial.TrialState.COMPLETE,))
+        if not complete:
+            return None, None
+        best = study.best_trial  # read from the storage now: every worker's trials
+        block = {k: hp.to_yaml_data(v) for k, v in manager.hyperparams.items()}
+        block.update(best.user_attrs.get("hyperparams", best.params))  # the constructor's values
+        header = (f"# best of {len(complete)} complete trials of study {study_name!r} "
+                  f"({time.strftime('%Y-%m-%d %H:%M')}): win rate {best.value:.3f} against the scripted "
+                  f"opponent after {manager.n_timesteps} timesteps (trial {best.number})\n")
+        _atomic_write(path, header + yaml.safe_dump({manager.env_id: block}, sort_keys=True))
+    return path, best
+
+
+def _csv_value(value: Any) -> Any:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return ""
+    return value
+
+
+def write_report(study: Any, path: pathlib.Path) -> pathlib.Path:
+    """One row per trial of the study (all workers'): ``number, state, value, datetime_start,
+    datetime_complete, duration_s, n_reports, last_report_step, params_<name>..., duplicate_of,
+    over_limit, sampler_seed, worker`` (rl-zoo's ``trials_dataframe`` columns, without pandas)."""
+    trials = study.get_trials(deepcopy=False)
+    names = sorted({name for t in trials for name in t.params})
+    columns = ["number", "state", "value", "datetime_start", "datetime_complete", "duration_s", "n_reports",
+               "last_report_step", *(f"params_{n}" for n in names), "duplicate_of", "over_limit", "sampler_seed",
+               "worker"]
+    rows = []
+    for t in sorted(trials, key=lambda t: t.number):
+        duration = (t.datetime_complete - t.datetime_start).total_seconds() \
+            if t.datetime_complete and t.datetime_start else None
+        steps = sorted(t.intermediate_values)
+        row = [t.number, t.state.name, t.value, t.datetime_start, t.datetime_complete, duration, len(steps),
+               steps[-1] if steps else None, *(t.params.get(n) for n in names), t.user_attrs.get("duplicate_of"),
+               t.user_attrs.get("over_limit"), t.user_attrs.get("sampler_seed"), t.user_attrs.get("worker")]
+        rows.append([_csv_value(v) for v in row])
+    import io
+
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(columns)
+    writer.writerows(rows)
+    _atomic_write(path, buffer.getvalue())
+    return path
+
+
+def write_plots(study: Any, folder: pathlib.Path) -> list[pathlib.Path]:
+    """Optuna's matplotlib plots as PNG: ``optimization_history.png`` and ``param_importances.png``.
+
+    Parameter importances use PED-ANOVA (Optuna's evaluator that needs no scikit-learn, unlike the
+    default fANOVA); they need two complete trials with different values, and are skipped (with a
+    message) before that.
+    """
+    import warnings
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from optuna.visualization import matplotlib as optuna_plots
+
+    written = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        plots = {
+            "optimization_history": lambda: optuna_plots.plot_optimization_history(study),
+            "param_importances": lambda: optuna_plots.plot_param_importances(
+                study, evaluator=optuna.importance.PedAnovaImportanceEvaluator()),
+        }
+        for name, plot in plots.items():
+            try:
+                ax = plot()
+            except (ValueError, RuntimeError, ZeroDivisionError) as err:
+                print(f"no {name} plot yet: {err}")
+                continue
+            path = folder / f"{name}.png"
+            fig = ax.figure
+            fig.tight_layout()
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".png", dir=folder)
+            os.close(fd)
+            try:
+                fig.savefig(tmp, dpi=100)
+                os.replace(tmp, path)
+            finally:
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
+                plt.close(fig)
+            written.append(path)
+    return written
+
+
+# ---------------------------------------------------------------------------------------------- --trial-id
+def trial_hyperparams(args: argparse.Namespace, algo: str, env_id: str) -> dict[str, Any]:
+    """rl-zoo's ``--trial-id N``: the constructor values of trial ``N`` of ``--study-name`` in ``--storage``
+    (their defaults as ``tune``'s), to train with (they override the config block; ``-params`` overrides
+    them).
+
+    Raises:
+        ValueError: if the storage, the study or the trial does not exist, or the trial has no parameters.
+    """
+
+    number = args.trial_id
+    if isinstance(number, bool) or not isinstance(number, int) or number < 0:
+        raise ValueError(f"--trial-id must be a trial number >= 0, got {number!r}")
+    study_name = check_study_name(getattr(args, "study_name", None) or f"{algo}_{env_id}")
+    if getattr(args, "storage", None):
+        storage = check_storage(args.storage)
+    else:
+        storage = default_storage(args.log_folder, algo, env_id)
+        if not pathlib.Path(storage[len("sqlite:///"):]).is_file():
+            raise ValueError(f"--trial-id {number}: no --storage given and no study file {storage[10:]!r}: run "
+                             "tune first, or pass the study's --storage and --study-name")
+    storage_obj = open_storage(storage)
+    try:
+        study = optuna.load_study(study_name=study_name, storage=storage_obj)
+    except KeyError as err:
+        names = [s.study_name for s in storage_obj.get_all_studies()]
+        raise ValueError(f"--trial-id {number}: no study {study_name!r} in the storage; its studies: {names} "
+                         "(pass --study-name)") from err
+    trials = {t.number: t for t in study.get_trials(deepcopy=False)}
+    if number not in trials:
+        raise ValueError(f"--trial-id {number}: study {study_name!r} has trials 0-{len(trials) - 1}"
+                         if trials else f"--trial-id {number}: study {study_name!r} has no trials")
+    trial = trials[number]
+    values = dict(trial.user_attrs.get("hyperparams") or trial.params)
+    if not values:
+        raise ValueError(f"--trial-id {number}: trial {number} of {study_name!r} ({trial.state.name}) has no "
+                         "parameters (not trained: see its user attributes)")
+    print(f"hyperparameters of trial {number} of study {study_name!r} ({trial.state.name}, value {trial.value}): "
+          f"{values}")
+    return values
+
+
+def apply_trial_id(args: argparse.Namespace) -> dict[str, Any]:
+    """Put trial ``--trial-id``'s values in front of ``-params`` (so ``-params`` still overrides them), as
+    rl-zoo does before its custom hyperparameters.
+
+    Returns:
+        The trial's values.
+
+    Raises:
+        ValueError: see :func:`trial_hyperparams`.
+    """
+    from .registry import parse_env_id
+
+    parse_env_id(args.env)
+    values = trial_hyperparams(args, args.algo.lower(), args.env)
+    items = []
+    for key, value in values.items():
+        item = f"{key}:{value!r}"
+        if hp.parse_key_values([item], "--trial-id") != {key: value}:  # the flag's parser must read it back
+            raise ValueError(f"--trial-id {args.trial_id}: value {key}={value!r} cannot be passed on; give it with "
+                             "-params instead")
+        items.append(item)
+    args.hyperparams = [*items, *(args.hyperparams or [])]
+    return values
+
+
+# ---------------------------------------------------------------------------------------------- tune
+def _worker_name() -> str:
+    import socket
+
+    return f"{socket.gethostname()}:{os.getpid()}"
+
+
 def tune(args: argparse.Namespace) -> dict[str, Any]:
     """Run ``--n-trials`` trials in this process on the study (created or joined).
 
     Returns:
-        ``{"study": study, "trials": numbers run here, "best_yaml": path or None, "storage": url}``.
+        ``{"study": study, "trials": numbers run here, "best_yaml": path or None, "storage": url or .log
+        path, "study_name": name, "report": CSV path or None, "plots": PNG paths}``.
+
+    Raises:
+        ValueError: for a bad ``--storage``, ``--study-name``, ``--optimization-log-path`` or config.
     """
-    import optuna
+    # The storage first: a wrong URL should fail before the config, envs and Optuna are set up.
+    storage = check_storage(args.storage) if args.storage else None
 
     manager = ExperimentManager(args)
     if manager.algo not in SAMPLERS:
         raise ValueError(f"no search space for {manager.algo!r}; known: {sorted(SAMPLERS)}")
-    storage = storage_url(args.storage) if args.storage else default_storage(args.log_folder, manager.algo,
-                                                                              manager.env_id)
-    study_name = args.study_name or f"{manager.algo}_{manager.env_id}"
+    if storage is None:
+        storage = default_storage(args.log_folder, manager.algo, manager.env_id)
+    study_name = check_study_name(args.study_name or f"{manager.algo}_{manager.env_id}")
+    trial_folder = None
+    if getattr(args, "optimization_log_path", None):
+        trial_folder = pathlib.Path(args.optimization_log_path) / study_name
+        try:
+            trial_folder.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise ValueError(f"--optimization-log-path {args.optimization_log_path!r}: cannot create "
+                             f"{str(trial_folder)!r} ({err})") from err
     n_evaluations = max(int(args.n_evaluations), 1)
+    sampler = make_sampler(args.sampler, args.n_startup_trials, study_name, manager.seed)
     study = _create_or_join(
-        optuna, study_name=study_name, storage=storage, load_if_exists=True, direction="maximize",
-        sampler=_sampler(args.sampler, args.n_startup_trials, manager.seed),
-        pruner=_pruner(args.pruner, args.n_startup_trials, n_evaluations))
+        optuna, study_name=study_name, storage=open_storage(storage), load_if_exists=True, direction="maximize",
+        sampler=sampler, pruner=_pruner(args.pruner, args.n_startup_trials, n_evaluations))
     valid = set(hp.constructor_keys(manager.algo_class))
     ran: list[int] = []
     max_total = args.max_total_trials
+    worker = _worker_name()
 
     def objective(trial: Any) -> float:
+        trial.set_user_attr("worker", worker)
         if max_total is not None and trial.number >= max_total:
             trial.set_user_attr("over_limit", True)
             raise _OverLimit(f"trial {trial.number} is past --max-total-trials {max_total}")
+        trial.set_user_attr("sampler_seed", sampler.seed_for(trial.number))
         sampled = {k: v for k, v in SAMPLERS[manager.algo](trial, manager.n_envs).items() if k in valid}
+        duplicate = _duplicate_of(study, trial.number, trial.params)
+        if duplicate is not None:
+            trial.set_user_attr("duplicate_of", duplicate)
+            raise _Duplicate(f"trial {trial.number} proposed the parameters of trial {duplicate}: not trained")
         trial.set_user_attr("hyperparams", {k: hp.to_yaml_data(v) for k, v in sampled.items()})
         ran.append(trial.number)
         env = manager.create_env(manager.n_envs, manager.seed + trial.number)
@@ -160,8 +628,13 @@ def tune(args: argparse.Namespace) -> dict[str, Any]:
 
         from .callbacks import TeamEvalCallback
 
+        # rl-zoo's --optimization-log-path: each trial's evaluations.npz and best model.
+        path = None
+        if trial_folder is not None:
+            path = trial_folder / f"trial_{trial.number}"
+            path.mkdir(parents=True, exist_ok=True)
         eval_freq = max(manager.n_timesteps // n_evaluations, 1)
-        callback = TeamEvalCallback(evaluate, eval_freq, report=report)
+        callback = TeamEvalCallback(evaluate, eval_freq, log_path=path, best_model_save_path=path, report=report)
         model.learn(manager.n_timesteps, callback=callback)
         if callback.pruned:
             raise optuna.TrialPruned()
@@ -178,21 +651,18 @@ def tune(args: argparse.Namespace) -> dict[str, Any]:
         n_trials = min(n_trials, max(max_total - _finished(study), 0))
     if n_trials > 0:
         study.optimize(objective, n_trials=n_trials, n_jobs=args.n_jobs, callbacks=[stop_at_limit],
-                       catch=(_OverLimit,), gc_after_trial=True)
+                       catch=(_OverLimit, _Duplicate), gc_after_trial=True)
     print(f"trials run by this process: {sorted(ran)}", flush=True)
-    out = {"study": study, "trials": ran, "storage": storage, "best_yaml": None}
-    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    if complete:
-        best = study.best_trial
-        block = {k: hp.to_yaml_data(v) for k, v in manager.hyperparams.items()}
-        block.update(best.user_attrs.get("hyperparams", best.params))  # the constructor's values
-        folder = pathlib.Path(args.log_folder) / manager.algo
-        folder.mkdir(parents=True, exist_ok=True)
-        path = folder / f"best_{manager.env_id}.yml"
-        header = (f"# best of {len(complete)} complete trials of study {study_name!r} "
-                  f"({time.strftime('%Y-%m-%d %H:%M')}): win rate {best.value:.3f} against the scripted "
-                  f"opponent after {manager.n_timesteps} timesteps (trial {best.number})\n")
-        path.write_text(header + yaml.safe_dump({manager.env_id: block}, sort_keys=True), encoding="utf-8")
+    out: dict[str, Any] = {"study": study, "trials": ran, "storage": storage, "study_name": study_name,
+                           "best_yaml": None, "report": None, "plots": []}
+    path, best = write_best(study, manager, study_name, args.log_folder)
+    if path is not None:
         out["best_yaml"] = path
-        print(f"best trial {best.number}: score {best.value:.3f}, params {best.params}; YAML block in {path}")
+        print(f"best trial {best.number} of the study: score {best.value:.3f}, params {best.params}; "
+              f"YAML block in {path}")
+    if trial_folder is not None:
+        out["report"] = write_report(study, trial_folder / "report.csv")
+        if not getattr(args, "no_optim_plots", False):
+            out["plots"] = write_plots(study, trial_folder)
+        print(f"report of the study's {len(study.trials)} trials in {out['report']}")
     return out
