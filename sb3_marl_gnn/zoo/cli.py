@@ -15,6 +15,8 @@ from .registry import ALGOS
 DESCRIPTION = """rl-zoo-style command line of sb3_marl_gnn (docs/zoo.md).
 
   python -m sb3_marl_gnn.zoo train                        # MADDPGv2, Defence-1v1-v0, logs/ (~2-3 min)
+  python -m sb3_marl_gnn.zoo train --save-freq 8000        # ... with checkpoints; killed, then:
+  python -m sb3_marl_gnn.zoo train --resume                # continues the latest run bit-for-bit
   python -m sb3_marl_gnn.zoo enjoy --algo maddpgv2 --env Defence-1v1-v0 -f logs
   python -m sb3_marl_gnn.zoo record-video --algo maddpgv2 --env Defence-1v1-v0 -f logs -n 2
   python -m sb3_marl_gnn.zoo plot -f logs --algo maddpgv2 --env Defence-1v1-v0
@@ -34,14 +36,16 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def _train_flags(p: argparse.ArgumentParser) -> None:
     _common(p)
-    p.add_argument("-n", "--n-timesteps", type=int, default=-1, help="timesteps (drone steps); -1: the config's")
+    p.add_argument("-n", "--n-timesteps", type=int, default=-1,
+                   help="timesteps (drone steps), at least 1; -1: the config's n_timesteps")
     p.add_argument("--eval-freq", type=int, default=20_000, help="evaluate every N timesteps (-1: never)")
     p.add_argument("--eval-episodes", type=int, default=100, help="games per evaluation")
     p.add_argument("--n-eval-envs", type=int, default=20, help="game copies of the evaluation env")
     p.add_argument("--table-episodes", type=int, default=1000,
                    help="games of the before/after tables (0: no tables)")
-    p.add_argument("--save-freq", type=int, default=-1, help="checkpoint every N timesteps (-1: never)")
-    p.add_argument("--save-replay-buffer", action="store_true", help="save the replay buffer too")
+    p.add_argument("--save-freq", type=int, default=-1,
+                   help="exact-resume checkpoint (model, replay buffer, run state) every N timesteps (-1: never)")
+    p.add_argument("--save-replay-buffer", action="store_true", help="save the final model's replay buffer too")
     p.add_argument("-params", "--hyperparams", nargs="+", default=None, metavar="KEY:VALUE",
                    help="override config keys, e.g. learning_rate:1e-3 policy_kwargs:\"dict(net_arch=[64])\"")
     p.add_argument("-conf", "--conf-file", default=None, help="YAML file (default zoo_configs/<algo>.yml)")
@@ -52,6 +56,13 @@ def _train_flags(p: argparse.ArgumentParser) -> None:
                    help="allow callback / wrapper import paths outside sb3_marl_gnn. and stable_baselines3.")
     p.add_argument("--no-plot", action="store_true", help="do not write curves.png / .svg")
     p.add_argument("--verbose", type=int, default=1, help="verbosity (0: quiet)")
+
+
+def _resume_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--resume", action="store_true",
+                   help="continue the latest run of --algo/--env in -f (or --exp-id N) bit-for-bit from its last "
+                        "complete checkpoint (--save-freq), with the run's own flags; a finished run is skipped")
+    p.add_argument("--exp-id", type=int, default=0, help="with --resume: the run number (0: latest)")
 
 
 def _tune_flags(p: argparse.ArgumentParser) -> None:
@@ -110,6 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command")
     train = sub.add_parser("train", help="train one run")
     _train_flags(train)
+    _resume_flags(train)
     _tune_flags(train)
     tune = sub.add_parser("tune", help="Optuna search (SQLite or PostgreSQL storage)")
     _train_flags(tune)
@@ -117,7 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
     _enjoy_flags(sub.add_parser("enjoy", help="watch a run, or print its outcome table"))
     _enjoy_flags(sub.add_parser("record-video", help="MP4 / GIF per game"), video=True)
     _plot_flags(sub.add_parser("plot", help="training curves and the study's bar charts"))
+    _study_flags(sub.add_parser("study", help="a study file's runs (set-ups x factors x seeds), docs/study.md"))
     return parser
+
+
+def _study_flags(p: argparse.ArgumentParser) -> None:
+    from .study_runner import add_study_flags  # docs/study.md
+
+    add_study_flags(p)
 
 
 def _runs(args: argparse.Namespace) -> dict[str, list[pathlib.Path]]:
@@ -172,6 +191,10 @@ def _dispatch(args: argparse.Namespace) -> Any:
         from .tune import apply_trial_id
 
         apply_trial_id(args)
+    if args.command == "study":
+        from .study_runner import study_command
+
+        return study_command(args)
     if args.command == "train" and not args.optimize_hyperparameters:
         from .exp_manager import ExperimentManager
 
