@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import os
 import pathlib
+import re
 
 from stable_baselines3.common.callbacks import BaseCallback
 
-__all__ = ["CheckpointCallback"]
+from .persistence import default_replay_buffer_path
+
+__all__ = ["CheckpointCallback", "complete_checkpoints"]
 
 
 class CheckpointCallback(BaseCallback):
@@ -77,14 +80,65 @@ class CheckpointCallback(BaseCallback):
             self._write()
 
     def _write(self) -> None:
+        """Write the pair: the replay buffer first, then :meth:`_write_companions`, the model file last.
+
+        Each file is written atomically (a temporary file renamed into place), and the model file comes
+        last, so a model file on disk means its whole checkpoint is there: a process killed mid-checkpoint
+        leaves at most a buffer without its model (ignored by :func:`complete_checkpoints`), never a model
+        without its buffer.
+        """
         self._pending = False
         steps = self.model.num_timesteps
         model_path = self.save_path / f"{self.name_prefix}_{steps}_steps.zip"
-        if self.save_replay_buffer:
-            buffer_path = self.save_path / f"{self.name_prefix}_replay_buffer_{steps}_steps.npz"
-            written = self.model.checkpoint(model_path, buffer_path)
-        else:
-            written = (self.model.save(model_path), None)
+        buffer_path = None
+        if self.save_replay_buffer and getattr(self.model, "replay_buffer", None) is not None \
+                and hasattr(self.model, "save_replay_buffer"):
+            buffer_path = default_replay_buffer_path(model_path)
+            self.model.save_replay_buffer(buffer_path)
+        self._write_companions(model_path, steps)
+        written = (pathlib.Path(self.model.save(model_path)), buffer_path)
         self.written.append(written)
         if self.verbose >= 1:
             print(f"Saving checkpoint to {written[0]}" + (f" and {written[1]}" if written[1] else ""))
+
+    def _write_companions(self, model_path: pathlib.Path, steps: int) -> None:
+        """Hook: write more files of the checkpoint ``model_path`` (after the buffer, before the model file).
+
+        Args:
+            model_path: the model file about to be written (``<prefix>_<steps>_steps.zip``).
+            steps: its ``num_timesteps``.
+        """
+
+
+def complete_checkpoints(folder: str | os.PathLike, name_prefix: str = "rl_model",
+                         needs_replay_buffer: bool = True) -> list[tuple[int, pathlib.Path, pathlib.Path | None]]:
+    """The checkpoints of ``folder`` whose files are all there, latest first.
+
+    A checkpoint is ``<name_prefix>_<steps>_steps.zip`` and, when ``needs_replay_buffer``, its buffer
+    ``<name_prefix>_replay_buffer_<steps>_steps.npz``. :class:`CheckpointCallback` writes the model file
+    last, so a buffer without its model (a write killed half-way) is not listed.
+
+    Args:
+        folder: the checkpoint folder.
+        name_prefix: the files' common prefix.
+        needs_replay_buffer: list only checkpoints whose buffer file exists too (for an algorithm with a
+            replay buffer); False lists every model file (the buffer entry is then the path or None).
+
+    Returns:
+        ``[(steps, model_path, buffer_path or None), ...]`` sorted by ``steps``, descending.
+    """
+    folder = pathlib.Path(folder)
+    pattern = re.compile(rf"^{re.escape(name_prefix)}_(\d+)_steps\.zip$")
+    found = []
+    if folder.is_dir():
+        for path in folder.iterdir():
+            match = pattern.match(path.name)
+            if not match or not path.is_file():
+                continue
+            buffer: pathlib.Path | None = default_replay_buffer_path(path)
+            if not buffer.is_file():
+                if needs_replay_buffer:
+                    continue
+                buffer = None
+            found.append((int(match.group(1)), path, buffer))
+    return sorted(found, key=lambda item: item[0], reverse=True)

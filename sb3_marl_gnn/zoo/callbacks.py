@@ -4,6 +4,12 @@ See docs/zoo.md, "Run folder". Both read only public parts of the model and the 
 ``locals`` (``rewards``, ``dones``, ``infos`` of the VecEnv step), ``team_layout`` and ``num_timesteps``.
 Under ``VecNormalize`` the best model and each checkpoint get their statistics file beside them
 (``.npz``, no pickle: :func:`~sb3_marl_gnn.common.persistence.save_vec_normalize`).
+
+``train --resume`` (docs/checkpoints.md, "Zoo runs"): :class:`ZooCheckpointCallback` writes, with each
+exact-resume checkpoint of the library, the state of the run's other callbacks (the CSV's length and
+unfinished games' returns, the evaluation history and best score, the callbacks' step counters) as
+``rl_model_zoo_state_<steps>_steps.json``; each callback's ``get_resume_state`` / ``set_resume_state``
+saves and restores its part.
 """
 
 from __future__ import annotations
@@ -16,9 +22,11 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
+from stable_baselines3.common.callbacks import BaseCallback
 
+from ..common.callbacks import CheckpointCallback
 from ..common.persistence import default_vec_normalize_path, save_vec_normalize
+from ..common.save_util import atomic_write
 
 #: Per-team columns of the game CSV (``<team>_<column>``), after ``t, timesteps, game, copy, outcome, length``.
 TEAM_COLUMNS = ("win", "exit", "return", "tags", "collisions_opponents", "collisions_teammates")
@@ -34,6 +42,13 @@ class GameCSVCallback(BaseCallback):
     ``<team>_win``, ``<team>_exit``, ``<team>_return`` (the team's undiscounted episode reward),
     ``<team>_tags``, ``<team>_collisions_opponents``, ``<team>_collisions_teammates`` (per drone).
 
+    Rows are flushed to the file at every VecEnv step that finished a game, so a killed run keeps
+    every game it played up to its last step (not a 0-byte file). For ``train --resume``,
+    :meth:`get_resume_state` gives the file's length at a checkpoint and the running returns of the
+    unfinished games; :meth:`set_resume_state` (before ``learn``) cuts the file back to that length
+    and goes on from there, so the resumed file equals an uninterrupted run's (but for the wall-clock
+    column ``t``).
+
     Args:
         path: the CSV file (created; appended to when it exists, e.g. when a run continues).
         env_id: written into the header.
@@ -46,6 +61,8 @@ class GameCSVCallback(BaseCallback):
         self.env_id = env_id
         self.n_games = 0
         self._file: Any = None
+        self._size = 0  # bytes of the file after the last flush
+        self._restored: dict[str, Any] | None = None
 
     def _on_training_start(self) -> None:
         layout = getattr(self.training_env, "team_layout", None)
@@ -56,6 +73,21 @@ class GameCSVCallback(BaseCallback):
         self._first = {t: layout.rows[t][:, 0] for t in self._teams}
         self._returns = {t: np.zeros(layout.n_copies) for t in self._teams}
         self._t0 = time.time()
+        restored, self._restored = self._restored, None
+        if restored is not None:
+            if restored["teams"] != self._teams or any(len(v) != layout.n_copies for v in restored["returns"].values()):
+                raise ValueError(f"the resume state of {self.path} is for teams {restored['teams']} with "
+                                 f"{len(next(iter(restored['returns'].values()), []))} copies; this env has "
+                                 f"{self._teams} with {layout.n_copies}")
+            self._returns = {t: np.array(restored["returns"][t], dtype=np.float64) for t in self._teams}
+            self.n_games = restored["n_games"]
+            self._t0 -= restored["elapsed"]  # ``t`` goes on from the checkpoint's
+            size = self.path.stat().st_size if self.path.exists() else 0
+            if size < restored["size"]:
+                raise ValueError(f"{self.path} has {size} bytes, fewer than the {restored['size']} of the checkpoint "
+                                 "it resumes from: the file was cut or replaced; restore it to resume this run")
+            with open(self.path, "r+b") as f:
+                f.truncate(restored["size"])  # drop the games played after the checkpoint
         new = not self.path.exists() or self.path.stat().st_size == 0
         self._file = open(self.path, "a", newline="", encoding="utf-8")  # closed at training end
         self._writer = csv.writer(self._file)
@@ -64,6 +96,7 @@ class GameCSVCallback(BaseCallback):
                              + "\n")
             self._writer.writerow(["t", "timesteps", "game", "copy", "outcome", "length"]
                                   + [f"{t}_{c}" for t in self._teams for c in TEAM_COLUMNS])
+        self._flush()
 
     def _on_step(self) -> bool:
         dones = np.asarray(self.locals["dones"])
@@ -93,12 +126,47 @@ class GameCSVCallback(BaseCallback):
             self.n_games += 1
         for team in self._teams:
             self._returns[team][ended] = 0.0
+        if len(ended):
+            self._flush()  # per step with finished games: a killed run keeps its rows
         return True
+
+    def _flush(self) -> None:
+        self._file.flush()
+        self._size = self._file.tell()
 
     def _on_training_end(self) -> None:
         if self._file is not None:
+            self._flush()
             self._file.close()
             self._file = None
+
+    def get_resume_state(self) -> dict[str, Any]:
+        """The callback's state now (JSON data): file length, game count, unfinished games' returns."""
+        if self._file is not None:
+            self._flush()
+        return {"size": self._size, "n_games": self.n_games, "elapsed": time.time() - self._t0,
+                "teams": list(self._teams),
+                "returns": {t: [float(x) for x in v] for t, v in self._returns.items()}}
+
+    def set_resume_state(self, state: Any, where: str = "resume state") -> None:
+        """Go on from :meth:`get_resume_state`'s ``state`` at the next ``learn`` (validated here).
+
+        Raises:
+            ValueError: if ``state`` is malformed.
+        """
+        if not isinstance(state, dict) or not isinstance(state.get("teams"), list) \
+                or not isinstance(state.get("returns"), dict) or set(state["returns"]) != set(state["teams"]):
+            raise ValueError(f"{where}: games_csv must be a dict with teams and their returns")
+        for key in ("size", "n_games"):
+            if isinstance(state.get(key), bool) or not isinstance(state.get(key), int) or state[key] < 0:
+                raise ValueError(f"{where}: games_csv.{key} must be a non-negative int, got {state.get(key)!r}")
+        if not isinstance(state.get("elapsed"), (int, float)) or not np.isfinite(state["elapsed"]):
+            raise ValueError(f"{where}: games_csv.elapsed must be a finite number")
+        for team, values in state["returns"].items():
+            if not isinstance(values, list) or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                       and np.isfinite(v) for v in values):
+                raise ValueError(f"{where}: games_csv.returns.{team} must be a list of finite numbers")
+        self._restored = state
 
 
 class TeamEvalCallback(BaseCallback):
@@ -137,9 +205,13 @@ class TeamEvalCallback(BaseCallback):
         self.pruned = False
         self.history: list[tuple[int, dict[str, dict[str, float]]]] = []
         self._next = eval_freq
+        self._restored_next: int | None = None
 
     def _on_training_start(self) -> None:
-        self._next = self.num_timesteps + self.eval_freq
+        if self._restored_next is not None:  # a resumed run keeps the uninterrupted run's schedule
+            self._next, self._restored_next = self._restored_next, None
+        else:
+            self._next = self.num_timesteps + self.eval_freq
 
     def _on_step(self) -> bool:
         if self.num_timesteps < self._next:
@@ -149,7 +221,10 @@ class TeamEvalCallback(BaseCallback):
 
     def run_evaluation(self) -> bool:
         """Evaluate now; returns False when ``report`` asks to stop."""
-        results = self.evaluate(self.model)
+        # Plain Python numbers: a resumed run's history (read back from JSON) and an uninterrupted
+        # run's then give the same evaluations.npz, dtypes included.
+        results = {team: {k: v.item() if isinstance(v, np.generic) else v for k, v in r.items()}
+                   for team, r in self.evaluate(self.model).items()}
         self.history.append((self.num_timesteps, results))
         score = float(np.mean([r["win_rate"] for r in results.values()]))
         self.last_score = score
@@ -188,29 +263,102 @@ class TeamEvalCallback(BaseCallback):
                 data[f"{team}_{metric}"] = np.array([r[team][metric] for _, r in self.history])
                 data[f"{team}_{metric}_se"] = np.array([r[team][f"{metric}_se"] for _, r in self.history])
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(path, **data)
+        atomic_write(path, lambda f: np.savez(f, **data))  # a killed run keeps the previous file whole
+
+    def get_resume_state(self) -> dict[str, Any]:
+        """The callback's state now (JSON data): the history, the best score and the next evaluation's step."""
+        return {"history": [[t, r] for t, r in self.history], "best_score": float(self.best_score),
+                "next": int(self._next)}
+
+    def set_resume_state(self, state: Any, where: str = "resume state") -> None:
+        """Go on from :meth:`get_resume_state`'s ``state`` (validated; ``evaluations.npz`` is rewritten
+        from it at the next evaluation, or by :meth:`save_npz`).
+
+        Raises:
+            ValueError: if ``state`` is malformed.
+        """
+        if not isinstance(state, dict) or not isinstance(state.get("history"), list):
+            raise ValueError(f"{where}: evaluations must be a dict with a history list")
+        history = []
+        for item in state["history"]:
+            ok = isinstance(item, list) and len(item) == 2 and isinstance(item[0], int) and isinstance(item[1], dict)
+            ok = ok and all(isinstance(r, dict) and all(isinstance(v, (int, float)) for v in r.values())
+                            for r in item[1].values())
+            if not ok:
+                raise ValueError(f"{where}: every evaluation must be [timesteps, {{team: {{metric: number}}}}]")
+            history.append((item[0], item[1]))
+        if not isinstance(state.get("best_score"), (int, float)) or isinstance(state.get("next"), bool) \
+                or not isinstance(state.get("next"), int):
+            raise ValueError(f"{where}: evaluations needs a numeric best_score and an int next")
+        self.history = history
+        self.best_score = float(state["best_score"])
+        self.last_score = float(np.mean([r["win_rate"] for r in history[-1][1].values()])) if history else float("nan")
+        self._restored_next = state["next"]
 
 
-class SafeCheckpointCallback(CheckpointCallback):
-    """SB3's ``CheckpointCallback`` (``rl_model_<steps>_steps.zip``) whose VecNormalize statistics are saved
-    without pickle: ``rl_model_vecnormalize_<steps>_steps.npz`` (SB3 would pickle ``.pkl``).
+class ZooCheckpointCallback(CheckpointCallback):
+    """The library's exact-resume checkpoint (:class:`sb3_marl_gnn.common.callbacks.CheckpointCallback`)
+    with the zoo's run state and VecNormalize statistics beside it.
+
+    Files of a checkpoint at ``<steps>`` (rl-zoo's names, so ``Algo.resume`` finds the buffer):
+    ``rl_model_replay_buffer_<steps>_steps.npz`` (algorithms with a replay buffer),
+    ``rl_model_vecnormalize_<steps>_steps.npz`` (under ``normalize``, for ``enjoy``),
+    ``rl_model_zoo_state_<steps>_steps.json`` (the state of ``stateful`` callbacks and this one's step
+    counter) and, written last, ``rl_model_<steps>_steps.zip``: every file is written atomically, and a
+    model file on disk means its checkpoint is complete.
 
     Args:
-        save_freq: VecEnv steps between checkpoints (as SB3's).
+        save_freq: VecEnv steps between checkpoints.
         save_path: the folder.
+        stateful: ``{name: callback}`` whose ``get_resume_state()`` goes into the state file.
+        run_state: called at each checkpoint; its JSON data goes into the state file under ``run``.
         name_prefix: file name prefix (``rl_model``).
-        save_replay_buffer: also save the replay buffer (as SB3's).
-        verbose: SB3 verbosity.
+        verbose: 1 prints each path written.
     """
 
-    def __init__(self, save_freq: int, save_path: str, name_prefix: str = "rl_model", save_replay_buffer: bool = False,
+    def __init__(self, save_freq: int, save_path: str | pathlib.Path, stateful: dict[str, Any] | None = None,
+                 run_state: Callable[[], dict[str, Any]] | None = None, name_prefix: str = "rl_model",
                  verbose: int = 0) -> None:
-        super().__init__(save_freq, save_path, name_prefix, save_replay_buffer=save_replay_buffer,
-                         save_vecnormalize=False, verbose=verbose)
+        super().__init__(save_freq, save_path, name_prefix, save_replay_buffer=True, verbose=verbose)
+        self.stateful = dict(stateful or {})
+        self.run_state = run_state
+        self._restored_calls: int | None = None
 
-    def _on_step(self) -> bool:
-        result = super()._on_step()
+    def _on_training_start(self) -> None:
+        if self._restored_calls is not None:  # count VecEnv steps as the uninterrupted run does
+            self.n_calls, self._restored_calls = self._restored_calls, None
+
+    def set_resume_state(self, state: Any, where: str = "resume state") -> None:
+        """Go on counting from a state file's ``checkpoint`` entry (``{"n_calls": int}``)."""
+        if not isinstance(state, dict) or isinstance(state.get("n_calls"), bool) \
+                or not isinstance(state.get("n_calls"), int) or state["n_calls"] < 0:
+            raise ValueError(f"{where}: checkpoint.n_calls must be a non-negative int")
+        self._restored_calls = state["n_calls"]
+
+    def _write_companions(self, model_path: pathlib.Path, steps: int) -> None:
         vec_normalize = self.model.get_vec_normalize_env()
-        if self.n_calls % self.save_freq == 0 and vec_normalize is not None:
-            save_vec_normalize(vec_normalize, self._checkpoint_path("vecnormalize_", extension="npz"))
-        return result
+        if vec_normalize is not None:
+            save_vec_normalize(vec_normalize, default_vec_normalize_path(model_path))
+        state = {"format": ZOO_STATE_FORMAT, "version": ZOO_STATE_VERSION, "timesteps": int(steps),
+                 "callbacks": {name: cb.get_resume_state() for name, cb in self.stateful.items()},
+                 "checkpoint": {"n_calls": int(self.n_calls)},
+                 "run": self.run_state() if self.run_state is not None else {}}
+        text = json.dumps(state, indent=1).encode("utf-8")
+        atomic_write(zoo_state_path(model_path), lambda f: f.write(text))
+
+
+#: ``format`` / ``version`` of a zoo checkpoint's state file.
+ZOO_STATE_FORMAT = "sb3_marl_gnn.zoo_checkpoint"
+ZOO_STATE_VERSION = 1
+
+
+def zoo_state_path(model_path: str | pathlib.Path) -> pathlib.Path:
+    """``rl_model_<steps>_steps.zip`` -> ``rl_model_zoo_state_<steps>_steps.json`` (same folder)."""
+    path = pathlib.Path(model_path)
+    name = path.name[:-4] if path.name.endswith(".zip") else path.name
+    prefix, _, steps = name.rpartition("_steps")[0].rpartition("_")
+    return path.with_name(f"{prefix}_zoo_state_{steps}_steps.json")
+
+
+#: Backward-compatible name of the zoo's checkpoint callback.
+SafeCheckpointCallback = ZooCheckpointCallback

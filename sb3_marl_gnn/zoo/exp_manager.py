@@ -6,31 +6,68 @@ The run folder holds ``<EnvId>.zip`` (the final model), ``best_model.zip``, ``ev
 training env is wrapped in ``VecNormalize`` and its statistics are saved without pickle beside each
 model: ``<EnvId>/vecnormalize.npz``, ``best_model_vecnormalize.npz``,
 ``rl_model_vecnormalize_<steps>_steps.npz`` (docs/zoo.md, "normalize").
+
+Checkpoints (``--save-freq``) are the library's exact-resume pairs plus the zoo's run state
+(:class:`~sb3_marl_gnn.zoo.callbacks.ZooCheckpointCallback`); ``train --resume`` (``args.resume``)
+continues the latest run of ``--algo`` / ``--env`` under ``-f`` (or ``--exp-id N``) from its last
+complete checkpoint, bit-for-bit; ``status.json`` in the run folder says whether a run finished
+(:func:`run_status`). See docs/checkpoints.md, "Zoo runs".
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
+import os
 import pathlib
 import re
 import shlex
 import sys
 import time
 import warnings
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import yaml
 from stable_baselines3.common.vec_env import VecNormalize, unwrap_vec_normalize
 
-from ..common.persistence import default_vec_normalize_path, load_vec_normalize, save_vec_normalize
+from ..common.callbacks import complete_checkpoints
+from ..common.persistence import (
+    default_replay_buffer_path,
+    default_vec_normalize_path,
+    load_vec_normalize,
+    save_vec_normalize,
+)
+from ..common.save_util import atomic_write
 from . import hyperparams as hp
-from .callbacks import GameCSVCallback, SafeCheckpointCallback, TeamEvalCallback
+from .callbacks import (
+    ZOO_STATE_FORMAT,
+    ZOO_STATE_VERSION,
+    GameCSVCallback,
+    TeamEvalCallback,
+    ZooCheckpointCallback,
+    zoo_state_path,
+)
 from .evaluation import evaluate_vs_scripted, format_tables, sync_normalization
 from .registry import get_algo_class, make_env, parse_env_id
 
 #: Keys fixed by a model file; a continued run (``-i``) does not pass them to ``load``.
 STRUCTURAL_KEYS = ("policy", "policy_kwargs", "learning_teams", "share_parameters")
+#: ``train`` arguments a ``--resume`` takes from the command line; every other one is the run's own
+#: (its ``args.yml``), so the resumed run is the run that was started.
+RESUME_OWN_ARGS = frozenset({"verbose", "progress", "no_plot", "log_folder", "resume", "exp_id", "argv", "func",
+                             "tensorboard_log", "command"})
+#: The run folder's marker: ``{"status": "running" | "finished", ...}``, written atomically.
+STATUS_FILE = "status.json"
+#: Most bytes of a zoo checkpoint's state file (its evaluation history is a few KiB per evaluation).
+ZOO_STATE_MAX_BYTES = 64 * 2**20
+#: Matches the temporary files of :func:`~sb3_marl_gnn.common.save_util.atomic_write`: ``.<name>.<pid>.<hex>.tmp``.
+_TEMPORARY = re.compile(r"^\..+\.(\d+)\.[0-9a-f]+\.tmp$")
+#: The files of a checkpoint (``group(1)``: its steps), older zoo versions' ``.pkl.npz`` buffers included.
+_CHECKPOINT_FILE = re.compile(r"^rl_model_(?:(?:replay_buffer|vecnormalize|zoo_state)_)?(\d+)_steps\."
+                              r"(?:zip|npz|json|pkl\.npz)$")
 
 
 def latest_run_id(folder: pathlib.Path, env_id: str) -> int:
@@ -75,20 +112,198 @@ def vecnormalize_path(model_file: str | pathlib.Path, env_id: str) -> pathlib.Pa
     return default_vec_normalize_path(path)
 
 
-def read_run_config(path: pathlib.Path, env_id: str) -> dict[str, Any]:
-    """The hyperparameters a run was trained with (its ``<EnvId>/config.yml``), or ``{}``."""
-    file = path / env_id / "config.yml"
+def read_run_config(path: pathlib.Path, env_id: str, name: str = "config.yml") -> dict[str, Any]:
+    """The hyperparameters a run was trained with (its ``<EnvId>/config.yml``; ``name="args.yml"``: its
+    command-line arguments), or ``{}``."""
+    file = path / env_id / name
     if not file.is_file():
         return {}
     with open(file, encoding="utf-8") as f:
         return yaml.safe_load(f) or {}
 
 
+def _exp_id(args: argparse.Namespace) -> int:
+    exp_id = getattr(args, "exp_id", 0) or 0
+    if isinstance(exp_id, bool) or not isinstance(exp_id, int) or exp_id < 0:
+        raise ValueError(f"--exp-id must be a run number (0: the latest), got {exp_id!r}")
+    return exp_id
+
+
+def run_status(path: str | pathlib.Path) -> dict[str, Any]:
+    """Where a run folder stands: ``{"status": ..., "checkpoint": steps or None, ...}``.
+
+    ``status`` is ``"finished"`` (training ended and every file of the run was written: ``status.json``
+    says so), ``"running"`` (a process holds the run's lock now), ``"interrupted"`` (started, not
+    finished, no process on it: ``train --resume`` continues it) or ``"missing"`` (no such folder).
+    ``checkpoint`` is the ``num_timesteps`` of the latest complete checkpoint a resume would start from.
+
+    Args:
+        path: the run folder ``<log-folder>/<algo>/<EnvId>_<N>``.
+
+    Returns:
+        The status dict (``status.json``'s entries, with ``status`` and ``checkpoint`` set as above).
+    """
+    path = pathlib.Path(path)
+    if not path.is_dir():
+        return {"status": "missing", "checkpoint": None}
+    info: dict[str, Any] = {}
+    try:
+        with open(path / STATUS_FILE, encoding="utf-8") as f:
+            data = json.load(f)
+        if isinstance(data, dict):
+            info = data
+    except (OSError, ValueError):
+        pass
+    if info.get("status") != "finished":
+        info["status"] = "running" if _lock_is_held(path) else "interrupted"
+    found = [steps for steps, model, _ in complete_checkpoints(path, needs_replay_buffer=False)
+             if zoo_state_path(model).is_file()]
+    info["checkpoint"] = found[0] if found else None
+    return info
+
+
+def _write_status(path: pathlib.Path, status: str, **extra: Any) -> None:
+    text = json.dumps({"status": status, "time": time.time(), "pid": os.getpid(), **extra}, indent=1) + "\n"
+    atomic_write(path / STATUS_FILE, lambda f: f.write(text.encode("utf-8")))
+
+
+def _lock_file(path: pathlib.Path) -> pathlib.Path:
+    return path / ".train.lock"
+
+
+def _lock_is_held(path: pathlib.Path) -> bool:
+    try:
+        import fcntl
+    except ImportError:  # no advisory locks (Windows): cannot tell
+        return False
+    if not _lock_file(path).is_file():
+        return False
+    with open(_lock_file(path), "a") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            return True
+        fcntl.flock(f, fcntl.LOCK_UN)
+    return False
+
+
+@contextlib.contextmanager
+def run_lock(path: pathlib.Path) -> Iterator[None]:
+    """Hold the run folder's lock (``.train.lock``, an advisory ``flock`` that the OS drops when the process
+    dies, even by SIGKILL) while training, so two processes never write one run.
+
+    Raises:
+        ValueError: if another process holds it.
+    """
+    try:
+        import fcntl
+    except ImportError:
+        yield
+        return
+    with open(_lock_file(path), "a") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            raise ValueError(f"another process is training the run {path} now (it holds {_lock_file(path)}); "
+                             "wait for it to end, or resume it after it stopped") from err
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
+def remove_temporaries(path: pathlib.Path) -> list[pathlib.Path]:
+    """Remove the temporary files that saves killed mid-write left in a run folder (and its ``<EnvId>/``).
+
+    Only files named as :func:`~sb3_marl_gnn.common.save_util.atomic_write` names them
+    (``.<name>.<pid>.<hex>.tmp``) whose process no longer runs are removed.
+
+    Returns:
+        The removed files.
+    """
+    removed = []
+    for folder in [path, *(p for p in path.iterdir() if p.is_dir())]:
+        for candidate in folder.iterdir():
+            match = _TEMPORARY.match(candidate.name)
+            if not match or not candidate.is_file():
+                continue
+            pid = int(match.group(1))
+            if pid == os.getpid():
+                continue
+            try:
+                os.kill(pid, 0)
+                continue  # that process still runs (it may be saving right now)
+            except ProcessLookupError:
+                pass
+            except (PermissionError, OverflowError, OSError):
+                continue
+            with contextlib.suppress(OSError):
+                candidate.unlink()
+                removed.append(candidate)
+    return removed
+
+
+def replay_buffer_beside(model_file: str | pathlib.Path, env_id: str) -> pathlib.Path | None:
+    """The replay buffer file that goes with a run's model file, or None when there is none.
+
+    ``rl_model_<steps>_steps.zip`` -> ``rl_model_replay_buffer_<steps>_steps.npz`` (older zoo checkpoints:
+    ``..._steps.pkl.npz``); the final ``<EnvId>.zip`` -> ``replay_buffer.npz`` (``--save-replay-buffer``);
+    any other ``<name>.zip`` -> ``<name>_replay_buffer.npz`` (``model.checkpoint``).
+    """
+    path = pathlib.Path(model_file)
+    library = default_replay_buffer_path(path)
+    candidates = [library, library.with_name(library.name[:-4] + ".pkl.npz")]
+    if path.name == f"{env_id}.zip":
+        candidates.insert(0, path.parent / "replay_buffer.npz")
+    return next((c for c in candidates if c.is_file()), None)
+
+
+def read_zoo_state(model_path: pathlib.Path) -> dict[str, Any]:
+    """The run state file of a zoo checkpoint (see :class:`~sb3_marl_gnn.zoo.callbacks.ZooCheckpointCallback`).
+
+    Raises:
+        ValueError: if it is missing, too large, not JSON, or not a state of this checkpoint.
+    """
+    file = zoo_state_path(model_path)
+    match = re.search(r"_(\d+)_steps\.zip$", model_path.name)
+    try:
+        size = file.stat().st_size
+        if size > ZOO_STATE_MAX_BYTES:
+            raise ValueError(f"{file} has {size} bytes, more than a run state's {ZOO_STATE_MAX_BYTES}")
+        with open(file, encoding="utf-8") as f:
+            state = json.load(f)
+    except OSError as err:
+        raise ValueError(f"cannot read the run state {file}: {err}") from err
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{file} is not JSON ({err})") from err
+    if not isinstance(state, dict) or state.get("format") != ZOO_STATE_FORMAT \
+            or state.get("version") != ZOO_STATE_VERSION:
+        raise ValueError(f"{file} is not a zoo run state of version {ZOO_STATE_VERSION}")
+    if match is None or state.get("timesteps") != int(match.group(1)):
+        raise ValueError(f"{file} is the state of {state.get('timesteps')!r} timesteps, not of {model_path.name}")
+    for key in ("callbacks", "checkpoint", "run"):
+        if not isinstance(state.get(key), dict):
+            raise ValueError(f"{file}: {key!r} must be a JSON object")
+    total = state["run"].get("total_timesteps")
+    if isinstance(total, bool) or not isinstance(total, int) or total < state["timesteps"]:
+        raise ValueError(f"{file}: run.total_timesteps must be an int of at least {state['timesteps']}")
+    return state
+
+
 class ExperimentManager:
     """Reads the config, builds envs and the model, trains, evaluates and writes the run folder.
 
+    With ``args.resume`` (``train --resume``), the run folder is the latest run of ``args.algo`` /
+    ``args.env`` under ``args.log_folder`` (or run ``args.exp_id``), its arguments are the run's own
+    ``args.yml`` (but for :data:`RESUME_OWN_ARGS`), and :meth:`train` continues it from its last
+    complete checkpoint (docs/checkpoints.md, "Zoo runs").
+
     Args:
         args: the parsed ``train`` (or ``tune``) arguments (see :mod:`sb3_marl_gnn.zoo.cli`).
+
+    Raises:
+        ValueError: for a bad flag or config; with ``resume``: no such run, or a flag or config that
+            differs from the run's.
     """
 
     def __init__(self, args: argparse.Namespace) -> None:
@@ -97,6 +312,16 @@ class ExperimentManager:
         self.algo_class = get_algo_class(self.algo)
         self.env_id = args.env
         parse_env_id(self.env_id)
+        self.save_path: pathlib.Path | None = None
+        self.resuming = bool(getattr(args, "resume", False))
+        if self.resuming:
+            self.save_path = run_folder(args.log_folder, self.algo, self.env_id, _exp_id(args))
+            self._take_run_args(self.save_path)
+        n_timesteps = args.n_timesteps
+        if n_timesteps is not None and n_timesteps != -1 and (isinstance(n_timesteps, bool)
+                                                              or not isinstance(n_timesteps, int) or n_timesteps < 1):
+            raise ValueError(f"-n/--n-timesteps must be a positive number of timesteps (or -1 for the config's "
+                             f"n_timesteps), got {n_timesteps!r}")
         self.seed = int(args.seed) if args.seed is not None and args.seed >= 0 else int(np.random.randint(2**31 - 1))
         path = hp.config_path(self.algo, args.conf_file)
         block = hp.block_for_env(hp.load_config_file(path), self.env_id, where=str(path))
@@ -107,13 +332,63 @@ class ExperimentManager:
         env_kwargs.update(hp.parse_key_values(args.env_kwargs, "--env-kwargs"))
         self.env_kwargs = env_kwargs
         self.n_envs = int(self.hyperparams.get("n_envs", 8))
-        self.n_timesteps = int(args.n_timesteps) if args.n_timesteps and args.n_timesteps > 0 \
+        self.n_timesteps = int(n_timesteps) if n_timesteps is not None and n_timesteps > 0 \
             else int(self.hyperparams.get("n_timesteps", 100_000))
         # VecNormalize arguments (None: off); the goal-conditioned game has Dict observations.
         self.normalize = hp.normalize_kwargs(self.hyperparams.get("normalize"), self.algo_class, self.hyperparams,
                                              dict_obs=bool(self.env_kwargs.get("goal_conditioned", False)))
         self.trained_stats = self._trained_agent_stats()
-        self.save_path: pathlib.Path | None = None
+        if self.resuming:
+            self._check_run_config(self.save_path)
+
+    def _take_run_args(self, path: pathlib.Path) -> None:
+        """Take the run's own arguments (its ``args.yml``) for ``--resume``.
+
+        Raises:
+            ValueError: if the run has no ``args.yml``, or the command line sets a flag to another value
+                than the run's (the resumed run would not be the run that was started).
+        """
+        saved = read_run_config(path, self.env_id, "args.yml")
+        if not isinstance(saved, dict) or not saved:
+            raise ValueError(f"{path} has no {self.env_id}/args.yml: it is not a zoo run folder that --resume "
+                             "can continue")
+        from .cli import build_parser
+
+        defaults = vars(build_parser().parse_args(["train"]))
+        conflicts = []
+        for key, value in saved.items():
+            if key in RESUME_OWN_ARGS or key not in defaults:
+                continue
+            current = getattr(self.args, key, defaults[key])
+            if hp.to_yaml_data(current) != value and current != defaults[key]:
+                conflicts.append(f"{key}={current!r} (the run's: {value!r})")
+            setattr(self.args, key, value)
+        if conflicts:
+            raise ValueError(f"--resume continues {path} with the arguments it was started with; these differ: "
+                             f"{', '.join(conflicts)}. Drop them, or start a new run (without --resume)")
+        threads = getattr(self.args, "num_threads", -1)
+        if isinstance(threads, int) and threads > 0:
+            import torch
+
+            torch.set_num_threads(threads)  # exactness needs the run's thread count
+
+    def _config_data(self) -> dict[str, Any]:
+        """The run's ``config.yml`` content (plain YAML data)."""
+        config = {k: hp.to_yaml_data(v) for k, v in self.hyperparams.items()}
+        config["env_kwargs"] = hp.to_yaml_data(self.env_kwargs)
+        config["n_timesteps"] = self.n_timesteps
+        config["n_envs"] = self.n_envs
+        return config
+
+    def _check_run_config(self, path: pathlib.Path) -> None:
+        """Refuse to resume a run whose config file changed since it started (``ValueError``)."""
+        saved = read_run_config(path, self.env_id)
+        # Through YAML and back, as config.yml was written.
+        current = yaml.safe_load(yaml.safe_dump(self._config_data(), sort_keys=True))
+        if saved != current:
+            keys = sorted(k for k in set(saved) | set(current) if saved.get(k) != current.get(k))
+            raise ValueError(f"the config of {path} ({self.config_source}, -params) changed since the run started: "
+                             f"{keys} differ from {path / self.env_id / 'config.yml'}; restore it to resume the run")
 
     def _trained_agent_stats(self) -> pathlib.Path | None:
         """The statistics file of the ``-i`` model when this run normalises (None: none, or fresh statistics).
@@ -216,9 +491,21 @@ class ExperimentManager:
             for key in STRUCTURAL_KEYS:
                 kwargs.pop(key, None)
             model = self.algo_class.load(path, env=env, **common, **kwargs)
-            buffer = path.parent / "replay_buffer.npz"  # written by --save-replay-buffer
-            if hasattr(model, "load_replay_buffer") and buffer.is_file():
-                model.load_replay_buffer(buffer)
+            if hasattr(model, "load_replay_buffer") and getattr(model, "replay_buffer", None) is not None:
+                buffer = replay_buffer_beside(path, self.env_id)
+                if buffer is not None:
+                    model.load_replay_buffer(buffer)  # its unfinished games are cut: the env starts afresh
+                    what = f"the replay buffer beside it ({buffer.name})"
+                else:
+                    what = (f"an EMPTY replay buffer (none beside it: {default_replay_buffer_path(path).name} or "
+                            "replay_buffer.npz)")
+            else:
+                what = "no replay buffer (on-policy)"
+            warnings.warn(f"-i/--trained-agent {str(path)!r}: training continues from the model's weights, optimiser "
+                          f"states and counters with {what}, on freshly reset games and random streams seeded "
+                          f"by --seed {self.seed}; this is NOT the exact continuation of the run that wrote it. To "
+                          "continue a stopped run bit-for-bit, use train --resume (with its --exp-id) instead",
+                          UserWarning, stacklevel=2)
             return model
         policy = kwargs.pop("policy", "GnnCriticPolicy")
         return self.algo_class(policy, env, **common, **kwargs)
@@ -262,10 +549,7 @@ class ExperimentManager:
 
     def save_config(self, path: pathlib.Path) -> None:
         """``<EnvId>/config.yml`` (the hyperparameters used), ``args.yml`` and ``command.txt``."""
-        config = {k: hp.to_yaml_data(v) for k, v in self.hyperparams.items()}
-        config["env_kwargs"] = hp.to_yaml_data(self.env_kwargs)
-        config["n_timesteps"] = self.n_timesteps
-        config["n_envs"] = self.n_envs
+        config = self._config_data()
         with open(path / self.env_id / "config.yml", "w", encoding="utf-8") as f:
             yaml.safe_dump(config, f, sort_keys=True)
         args = {k: hp.to_yaml_data(v) for k, v in sorted(vars(self.args).items()) if k != "func"}
@@ -278,33 +562,138 @@ class ExperimentManager:
     def _argv(self) -> list[str]:
         return list(getattr(self.args, "argv", None) or sys.argv[1:])
 
+    # ------------------------------------------------------------------ resume
+    def _prepare_resume(self, path: pathlib.Path) -> tuple[pathlib.Path, dict[str, Any]] | None:
+        """Pick the checkpoint ``--resume`` starts from and clean the run folder for it.
+
+        The latest checkpoint whose files are all there (model file, replay buffer for an off-policy
+        algorithm, run state) is taken; files of later (or incomplete) checkpoints and temporary files of
+        killed saves are removed. Without one, the run starts again from its first step in the same folder
+        (its outputs so far are removed; its config and arguments stay).
+
+        Returns:
+            ``(model file, run state)`` or None (start again).
+
+        Raises:
+            ValueError: if the folder has model checkpoints that a resume cannot continue (older zoo
+                versions' files without run state): nothing is removed then.
+        """
+        remove_temporaries(path)
+        needs_buffer = hasattr(self.algo_class, "load_replay_buffer")
+        chosen: tuple[int, pathlib.Path, dict[str, Any]] | None = None
+        for steps, model_path, _ in complete_checkpoints(path, needs_replay_buffer=needs_buffer):
+            if not zoo_state_path(model_path).is_file():
+                continue
+            try:
+                chosen = (steps, model_path, read_zoo_state(model_path))
+                break
+            except ValueError as err:
+                warnings.warn(f"--resume skips the checkpoint {model_path.name}: {err}", UserWarning, stacklevel=3)
+        files = [(int(m.group(1)), f) for f in path.iterdir() if (m := _CHECKPOINT_FILE.match(f.name)) and f.is_file()]
+        if chosen is None:
+            foreign = sorted(f.name for _, f in files if f.suffix == ".zip")
+            if foreign:
+                raise ValueError(f"{path} has checkpoints {foreign[:5]} without the run state or replay buffer that "
+                                 "--resume needs (written by an older version, or without their pair): continue one "
+                                 "with -i <file> in a new run, or move them away to restart this run from scratch")
+            for name in ("games.csv", "evaluations.npz", "best_model.zip", "best_model_vecnormalize.npz",
+                         "curves.png", "curves.svg", f"{self.env_id}.zip", "replay_buffer.npz",
+                         f"{self.env_id}/vecnormalize.npz", STATUS_FILE):
+                with contextlib.suppress(FileNotFoundError):
+                    (path / name).unlink()
+            for _, f in files:
+                f.unlink()
+            print(f"--resume: {path} has no complete checkpoint; training it again from the start", flush=True)
+            return None
+        steps, model_path, state = chosen
+        for file_steps, f in files:
+            if file_steps > steps:
+                f.unlink()  # written after the checkpoint (or half-written): the resumed run writes them again
+        print(f"--resume: continuing {path} from {model_path.name} ({steps} of "
+              f"{state['run']['total_timesteps']} timesteps)", flush=True)
+        return model_path, state
+
     # ------------------------------------------------------------------ train
     def train(self) -> dict[str, Any]:
-        """The ``train`` command; returns paths and the before/after evaluations."""
+        """The ``train`` command; returns paths and the before/after evaluations.
+
+        With ``args.resume``: continues the run (see the class docstring); a run that already finished is
+        not trained again (the summary then has ``"skipped": True``).
+
+        Raises:
+            ValueError: for a bad config or run folder, or when another process trains the run now.
+        """
+        if self.resuming:
+            assert self.save_path is not None  # set by __init__
+            path = self.save_path
+        else:
+            path = self.make_run_folder()
+            self.save_config(path)
+        with run_lock(path):
+            if self.resuming and run_status(path)["status"] == "finished":
+                print(f"--resume: {path} has finished; nothing to do", flush=True)
+                return {"path": path, "algo": self.algo, "env_id": self.env_id, "status": "finished", "skipped": True}
+            return self._train(path)
+
+    def _train(self, path: pathlib.Path) -> dict[str, Any]:
         args = self.args
-        path = self.make_run_folder()
-        self.save_config(path)
+        checkpoint = self._prepare_resume(path) if self.resuming else None
+        _write_status(path, "running")
         env = self.create_env(self.n_envs, self.seed)
-        model = self.create_model(env)
-        evaluate = self.evaluator(args.eval_episodes, args.n_eval_envs, seed=self.seed + 10_000)
-        table_eval = self.evaluator(args.table_episodes, max(args.n_eval_envs, 50), seed=self.seed + 20_000)
-        summary: dict[str, Any] = {"path": path, "algo": self.algo, "env_id": self.env_id}
-        if args.table_episodes > 0:
+        if checkpoint is None:
+            model = self.create_model(env)
+            evaluate = self.evaluator(args.eval_episodes, args.n_eval_envs, seed=self.seed + 10_000)
+            table_eval = self.evaluator(args.table_episodes, max(args.n_eval_envs, 50), seed=self.seed + 20_000)
+        else:
+            # Everything else first: resume() restores the random streams last, so nothing may draw from
+            # them between it and learn.
+            evaluate = self.evaluator(args.eval_episodes, args.n_eval_envs, seed=self.seed + 10_000)
+            table_eval = self.evaluator(args.table_episodes, max(args.n_eval_envs, 50), seed=self.seed + 20_000)
+            if self.hyperparams.get("callback"):
+                warnings.warn("--resume: the config's callback entries start with fresh state (only the zoo's own "
+                              "callbacks are saved with a checkpoint); the run is exact only if they keep none",
+                              UserWarning, stacklevel=2)
+            model = self.algo_class.resume(checkpoint[0], env, device=args.device)
+        summary: dict[str, Any] = {"path": path, "algo": self.algo, "env_id": self.env_id,
+                                   "resumed_from": checkpoint[0] if checkpoint else None}
+        if args.table_episodes > 0 and checkpoint is None:
             summary["before"] = table_eval.full(model, args.table_episodes)
             print(format_tables(summary["before"], "before training"), flush=True)
-        callbacks: list[Any] = [GameCSVCallback(path / "games.csv", env_id=self.env_id)]
+        csv_cb = GameCSVCallback(path / "games.csv", env_id=self.env_id)
+        callbacks: list[Any] = [csv_cb]
+        stateful: dict[str, Any] = {"games_csv": csv_cb}
         eval_cb = None
         if args.eval_freq > 0:
             eval_cb = TeamEvalCallback(evaluate, args.eval_freq, log_path=path, best_model_save_path=path,
                                        verbose=args.verbose)
             callbacks.append(eval_cb)
+            stateful["evaluations"] = eval_cb
+        checkpoint_cb = None
         if args.save_freq > 0:
-            callbacks.append(SafeCheckpointCallback(max(args.save_freq // env.num_envs, 1), str(path), "rl_model",
-                                                    save_replay_buffer=args.save_replay_buffer))
+            checkpoint_cb = ZooCheckpointCallback(max(args.save_freq // env.num_envs, 1), path, stateful,
+                                                  run_state=lambda: {"total_timesteps": int(model._total_timesteps)})
+            callbacks.append(checkpoint_cb)
         callbacks += hp.make_callbacks(self.hyperparams.get("callback"), args.allow_import)
+        if checkpoint is not None:
+            state = checkpoint[1]
+            where = str(zoo_state_path(checkpoint[0]))
+            for name, cb in stateful.items():
+                if name not in state["callbacks"]:
+                    raise ValueError(f"{where} has no {name!r} state: the checkpoint is not of this run's flags")
+                cb.set_resume_state(state["callbacks"][name], where)
+            if checkpoint_cb is not None:
+                checkpoint_cb.set_resume_state(state["checkpoint"], where)
+            if eval_cb is not None:
+                if eval_cb.history:
+                    eval_cb.save_npz(path / "evaluations.npz")  # as it was at the checkpoint
+                else:
+                    with contextlib.suppress(FileNotFoundError):
+                        (path / "evaluations.npz").unlink()
+            n_timesteps, reset = state["run"]["total_timesteps"] - model.num_timesteps, False
+        else:
+            n_timesteps, reset = self.n_timesteps, not args.trained_agent
         start = time.perf_counter()
-        model.learn(self.n_timesteps, callback=callbacks, progress_bar=args.progress,
-                    reset_num_timesteps=not args.trained_agent)
+        model.learn(n_timesteps, callback=callbacks, progress_bar=args.progress, reset_num_timesteps=reset)
         summary["train_seconds"] = time.perf_counter() - start
         if eval_cb is not None and (not eval_cb.history or eval_cb.history[-1][0] != model.num_timesteps):
             eval_cb.run_evaluation()  # the final model is evaluated too, and may be the best one
@@ -324,5 +713,7 @@ class ExperimentManager:
             from .plots import plot_training_curves
 
             summary["plots"] = plot_training_curves([path], path / "curves", title=f"{self.algo} {self.env_id}")
+        _write_status(path, "finished", timesteps=int(model.num_timesteps))  # last: every file is there
+        summary["status"] = "finished"
         summary["model"] = model
         return summary
