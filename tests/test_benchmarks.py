@@ -23,6 +23,7 @@ TABLE_HEADER = {
     "plot_curves.py": "| timesteps |",
     "scripted_outcomes.py": "| blue | red | size |",
     "train_throughput.py": "| algorithm | env-steps/s |",
+    "thread_defaults.py": "| setting |",
 }
 
 

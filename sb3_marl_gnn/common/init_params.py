@@ -30,7 +30,7 @@ from typing import Any
 __all__ = ["DEFAULT_INIT_PARAM_LIMITS", "MACHINE_SPECIFIC", "InitParamLimits", "validate_init_params"]
 
 #: Constructor arguments that describe the machine, not the model: never taken from a file.
-MACHINE_SPECIFIC = frozenset({"tensorboard_log", "device"})
+MACHINE_SPECIFIC = frozenset({"tensorboard_log", "device", "n_threads"})
 
 #: Constructor arguments that ``load`` supplies itself; a file setting them is malformed.
 _SUPPLIED_BY_LOAD = frozenset({"self", "policy", "env", "_init_setup_model"})

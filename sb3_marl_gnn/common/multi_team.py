@@ -31,6 +31,7 @@ from .layout import TeamLayout
 from .opponents import TeamDriver, make_driver, register_algorithm, resolve_opponent
 from .persistence import SafeSaveMixin, load_state_dicts
 from .save_util import load_zip
+from .threads import torch_threads
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 
@@ -278,6 +279,11 @@ class MultiTeamMixin(SafeSaveMixin):
             ValueError: if the rows are not whole games, or a dict is neither an agent dict holding every
                 agent nor goal-mode rows.
         """
+        with torch_threads(getattr(self, "n_threads", None)):  # docs/design.md, "Threads"
+            return self._predict_any(observation, deterministic)
+
+    def _predict_any(self, observation: Any, deterministic: bool) -> tuple[Any, None]:
+        """:meth:`predict`'s body: rows or an agent dict, under the model's thread count."""
         agents = self._agent_names()
         if isinstance(observation, dict) and any(k in agents for k in observation):
             missing = [a for a in agents if a not in observation]

@@ -27,6 +27,7 @@ from ..common.layout import TeamLayout
 from ..common.multi_team import MultiTeamMixin, warn_dropped_buffer
 from ..common.persistence import plain_init_params
 from ..common.team_buffer import TeamReplayBuffer, check_n_steps
+from ..common.threads import check_n_threads, torch_threads
 from .policies import GnnCriticPolicy, MlpCriticPolicy, MultiTeamPolicy, map_obs
 
 
@@ -135,6 +136,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         verbose: int = 0,
         seed: int | None = None,
         device: th.device | str = "auto",
+        n_threads: int | None = 1,
         _init_setup_model: bool = True,
     ) -> None:
         if isinstance(policy, str) and policy not in self.policy_aliases:
@@ -159,6 +161,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
                              f"{replay_buffer_class.__name__} has none (its supports_n_steps is False): "
                              "use n_steps=1 or a buffer class that supports them")
         self._init_teams(env, learning_teams, opponent)
+        self.n_threads = check_n_threads(n_threads)
         self.max_grad_norm = max_grad_norm
         self.exploration_std = exploration_std
         self.exploration_decay = exploration_decay
@@ -481,9 +484,10 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
               ) -> MADDPG:
         """Train for ``total_timesteps`` drone steps. ``log_interval`` counts finished games (env copies)."""
         n_agents = sum(self._team_sizes.values())
-        return super().learn(total_timesteps=total_timesteps, callback=callback, log_interval=log_interval * n_agents,
-                             tb_log_name=tb_log_name, reset_num_timesteps=reset_num_timesteps,
-                             progress_bar=progress_bar)
+        with torch_threads(self.n_threads):  # docs/design.md, "Threads"
+            return super().learn(total_timesteps=total_timesteps, callback=callback,
+                                 log_interval=log_interval * n_agents, tb_log_name=tb_log_name,
+                                 reset_num_timesteps=reset_num_timesteps, progress_bar=progress_bar)
 
     def save_replay_buffer(self, path: Any) -> None:
         """Save the team replay buffer (arrays + JSON metadata, no pickle).

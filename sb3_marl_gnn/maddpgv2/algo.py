@@ -100,6 +100,7 @@ class MADDPGv2(MADDPG):
         verbose: int = 0,
         seed: int | None = None,
         device: th.device | str = "auto",
+        n_threads: int | None = 1,
         _init_setup_model: bool = True,
     ) -> None:
         if env is not None:
@@ -137,7 +138,8 @@ class MADDPGv2(MADDPG):
             target_policy_noise=target_policy_noise, target_noise_clip=target_noise_clip,
             actor_gradient=actor_gradient, critic_dtype=critic_dtype, learning_teams=learning_teams, opponent=opponent,
             share_parameters=share_parameters, policy_kwargs=policy_kwargs, stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log, verbose=verbose, seed=seed, device=device, _init_setup_model=False,
+            tensorboard_log=tensorboard_log, verbose=verbose, seed=seed, device=device, n_threads=n_threads,
+            _init_setup_model=False,
         )
         # Saved arguments are MADDPGv2's own (the buffer class is fixed, its kwargs are the user's).
         params = dict(self._init_params)

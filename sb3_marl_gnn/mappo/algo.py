@@ -26,6 +26,7 @@ from ..common.layout import TeamLayout
 from ..common.multi_team import MultiTeamMixin
 from ..common.persistence import plain_init_params
 from ..common.team_rollout_buffer import TeamRolloutBuffer
+from ..common.threads import check_n_threads, torch_threads
 from ..envs.core import ObservationLayout
 from .policies import GnnCriticPolicy, MAPPOPolicy, MlpCriticPolicy, rows_status
 
@@ -128,11 +129,13 @@ class MAPPO(MultiTeamMixin, PPO):
         verbose: int = 0,
         seed: int | None = None,
         device: th.device | str = "auto",
+        n_threads: int | None = 1,
         _init_setup_model: bool = True,
     ) -> None:
         if isinstance(policy, str) and policy not in self.policy_aliases:
             raise ValueError(f"unknown policy {policy!r}; {type(self).__name__} offers {sorted(self.policy_aliases)}")
         self._init_teams(env, learning_teams, opponent)
+        self.n_threads = check_n_threads(n_threads)
         if env is not None:
             if not isinstance(env.action_space, spaces.Box):
                 raise ValueError(f"MAPPO needs a Box action space (continuous Gaussian actions), got "
@@ -463,6 +466,7 @@ class MAPPO(MultiTeamMixin, PPO):
         """Train for ``total_timesteps`` drone steps; ``log_interval`` counts rollouts (as PPO)."""
         if self.env is None:
             raise ValueError("this model has no env: pass env= to MAPPO(...) / MAPPO.load(...), or call set_env")
-        return super().learn(total_timesteps=total_timesteps, callback=callback, log_interval=log_interval,
-                             tb_log_name=tb_log_name, reset_num_timesteps=reset_num_timesteps,
-                             progress_bar=progress_bar)
+        with torch_threads(self.n_threads):  # docs/design.md, "Threads"
+            return super().learn(total_timesteps=total_timesteps, callback=callback, log_interval=log_interval,
+                                 tb_log_name=tb_log_name, reset_num_timesteps=reset_num_timesteps,
+                                 progress_bar=progress_bar)
