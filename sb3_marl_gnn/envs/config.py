@@ -13,13 +13,42 @@ the entities' discs may occupy. Well below the 0.547 jamming density of random s
 rejection sampling finishes in a few rounds (mean 1.1 redraw rounds at 3v3, 3.4 at 8v8); blue's disc widens to stay
 under it (5 or more default-size blues)."""
 
+SMALLEST = 1e-6
+"""Least value of a positive physical parameter (sizes, radii, masses, speeds, forces, dt, margins)."""
+LARGEST = 1e6
+"""Largest value of every physical and reward parameter except ``far_distance``.
+
+Why these bounds: within them every intermediate of a step stays finite by many orders of magnitude. A
+drone's force is at most ``√2 · max_accel · action_range`` plus the contact forces (each at most about
+``contact_force · (size_i + size_j)``, as ``contact_margin >= 1e-6`` and centre distances below 1e-9
+exert none), so ``dt / mass · force <= 1e12 · 1e12 · 2e6``; the speed is then clipped to ``max_speed <= 1e6``
+and positions stay below ``screen_radius + max_speed · dt <= 1e12``, far inside float32 (3.4e38), the
+observations' dtype; ``size ** 2`` (spawn density) stays above 1e-12. Outside them ``blue_mass = 1e-320``
+(``dt / mass`` overflows) or ``max_accel · action_range = 1e308 · 10`` give inf / NaN observations."""
+
+_POSITIVE = ("restricted_radius", "intercept_radius", "screen_radius", "landmark_size", "dt", "contact_margin",
+             *(f"{team}_{p}" for team in ("blue", "red") for p in
+               ("size", "drone_radius", "density", "mass", "max_speed", "max_accel", "action_range")))
+_NON_NEGATIVE = ("contact_force", "radar_pos_noise", "radar_vel_noise", "comm_noise", "big_reward", "tag_reward",
+                 "hindsight_reward", "exit_penalty", "red_survival_reward", "blue_pursuit_shaping",
+                 "red_approach_shaping")
+_RANGES: dict[str, tuple[float, float]] = {
+    **dict.fromkeys(_POSITIVE, (SMALLEST, LARGEST)),
+    **dict.fromkeys(_NON_NEGATIVE, (0.0, LARGEST)),
+    # Only ever an observed value (red's achieved goal with no red left); it must exceed screen_radius.
+    "far_distance": (SMALLEST, 1e9),
+}
+
 
 @dataclass(frozen=True)
 class DefenceConfig:
     """Parameters of the area-defence game. Every field can be overridden by keyword.
 
     Distances are in world units; the arena is the disc of radius ``screen_radius`` around the origin.
-    Drone parameters exist once per team (``blue_*`` and ``red_*``).
+    Drone parameters exist once per team (``blue_*`` and ``red_*``). Every float field is finite; the
+    physical ones lie in ``[1e-6, 1e6]``, the noise, force and reward ones in ``[0, 1e6]`` and
+    ``far_distance`` in ``(screen_radius, 1e9]``, the ranges in which a step stays finite (see
+    :data:`LARGEST`); ``damping`` is in ``[0, 1)`` and ``shaping_gamma`` in ``(0, 1]``.
 
     Attributes:
         n_blue: number of blue (defending) drones, >= 1.
@@ -135,20 +164,12 @@ class DefenceConfig:
                 value = getattr(self, f.name)
                 if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                     raise ValueError(f"{f.name} must be a finite number, got {value!r}")
-        positive = [
-            "restricted_radius", "intercept_radius", "screen_radius", "landmark_size", "dt",
-            "contact_margin", "far_distance",
-        ] + [f"{team}_{p}" for team in ("blue", "red") for p in
-             ("size", "drone_radius", "density", "mass", "max_speed", "max_accel", "action_range")]
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        non_negative = ["contact_force", "radar_pos_noise", "radar_vel_noise", "comm_noise", "big_reward",
-                        "tag_reward", "hindsight_reward", "exit_penalty", "red_survival_reward",
-                        "blue_pursuit_shaping", "red_approach_shaping"]
-        for name in non_negative:
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name, (low, high) in _RANGES.items():
+            value = getattr(self, name)
+            if not low <= value <= high:
+                sign = ">= 0" if low == 0 else "> 0"
+                raise ValueError(f"{name} must be {sign} and in [{low:g}, {high:g}] (the range in which the game's "
+                                 f"physics, observations and rewards stay finite), got {value!r}")
         if not 0 < self.shaping_gamma <= 1:
             raise ValueError(f"shaping_gamma must be in (0, 1] (the algorithm's gamma), got {self.shaping_gamma}")
         if not 0 <= self.damping < 1:

@@ -506,13 +506,26 @@ class DefenceCore:
 
     # ------------------------------------------------------------------ step
     def check_actions(self, actions: np.ndarray) -> np.ndarray:
-        """Validate and clip ``(E, A, 3)`` actions to the action space ``[-1, 1]``."""
+        """Validate and clip ``(E, A, 3)`` actions to the action space ``[-1, 1]``.
+
+        Returns:
+            ``(E, A, 3)`` float64, a new array (never a view of ``actions``).
+
+        Raises:
+            ValueError: a wrong shape, a non-numeric dtype (strings, objects, bools), or NaN / inf.
+            TypeError: a complex dtype.
+        """
         actions = np.asarray(actions)
         expected = (self.n_envs, self.n_agents, 3)
         if actions.shape != expected:
             raise ValueError(f"actions must have shape {expected} (copies, agents, [force_x, force_y, comm]), "
                              f"got {actions.shape}")
-        if not np.issubdtype(actions.dtype, np.number):
+        kind = actions.dtype.kind
+        if kind == "c":
+            # A complex action has no meaning here; casting would silently drop the imaginary part.
+            raise TypeError(f"actions must be real numbers (float or int), got dtype {actions.dtype}; "
+                            "pass np.real(actions) if the imaginary part is meant to be dropped")
+        if kind not in "iuf":  # bool, strings, objects, datetimes
             raise ValueError(f"actions must be numeric, got dtype {actions.dtype}")
         # One reduction detects NaN/inf (a finite sum can only overflow for absurd, still finite, values;
         # the exact test below then decides).

@@ -155,15 +155,13 @@ class DefenceParallelEnv(ParallelEnv):
             unknown = [a for a in actions if a not in agents]
             raise ValueError(f"step() needs one action per live agent; missing {missing}, unknown {unknown}")
         try:
-            joint = np.array([actions[a] for a in agents], dtype=np.float64)
-        except (ValueError, TypeError):  # ragged or non-numeric: find the agent to name below
+            # No dtype here: a cast to float64 would silently drop a complex action's imaginary part.
+            # The core casts (exactly) and clips to float64 after its own checks.
+            joint = np.array([actions[a] for a in agents])
+        except (ValueError, TypeError):  # ragged: find the agent to name below
             joint = None
-        if joint is None or joint.shape != (len(agents), 3):
-            for agent in agents:
-                a = np.asarray(actions[agent], dtype=np.float64)
-                if a.shape != (3,):
-                    raise ValueError(f"action of {agent} must have shape (3,) [force_x, force_y, comm], "
-                                     f"got {a.shape}")
+        if joint is None or joint.shape != (len(agents), 3) or joint.dtype.kind not in "iuf":
+            joint = self._check_joint_action(actions, joint)
         obs, rewards, terminated, info = self.core.step(joint[None])
         done = bool(terminated[0])
         core = self.core
@@ -192,6 +190,31 @@ class DefenceParallelEnv(ParallelEnv):
         if self.render_mode == "human":
             self.render()
         return observations, rew, term, trunc, infos
+
+    def _check_joint_action(self, actions: dict[str, Any], joint: np.ndarray | None) -> np.ndarray:
+        """The slow path of :meth:`step`: name the agent whose action is malformed, or return the
+        ``(n_agents, 3)`` joint action when only its dtype needs converting (booleans count as 0 / 1).
+
+        Raises:
+            ValueError: an action of the wrong shape, or not made of numbers.
+            TypeError: a complex action.
+        """
+        for agent in self.possible_agents:
+            try:
+                a = np.asarray(actions[agent])
+            except (ValueError, TypeError):  # ragged nested sequence
+                raise ValueError(f"action of {agent} must be 3 numbers [force_x, force_y, comm], got "
+                                 f"{actions[agent]!r}") from None
+            if a.shape != (3,):
+                raise ValueError(f"action of {agent} must have shape (3,) [force_x, force_y, comm], got {a.shape}")
+            if a.dtype.kind == "c":
+                raise TypeError(f"action of {agent} must be real numbers (float or int), got dtype {a.dtype}; "
+                                "pass np.real(action) if the imaginary part is meant to be dropped")
+            if a.dtype.kind not in "biuf":
+                raise ValueError(f"action of {agent} must be numbers [force_x, force_y, comm], got dtype "
+                                 f"{a.dtype} ({actions[agent]!r})")
+        # Every action is 3 real numbers: the joint array differs only in dtype (bool, or a mix).
+        return np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """See :meth:`DefenceCore.compute_reward`."""
@@ -230,10 +253,30 @@ class DefenceParallelEnv(ParallelEnv):
         return state
 
 
+class DefenceAECEnv(parallel_to_aec_wrapper):
+    """PettingZoo's ``parallel_to_aec_wrapper`` of :class:`DefenceParallelEnv`, with PettingZoo's own
+    rule for finished agents enforced as a clear error.
+
+    A terminated or truncated agent still gets one turn so that ``last()`` can report its final
+    transition; the only valid action on that turn is ``None`` (``AECEnv._was_dead_step``). The stock
+    wrapper checks this with a bare ``assert`` *after* it has dropped the agent's pending action, so a
+    refused call left the env unable to take the correct ``step(None)``. Here the action is checked
+    first and the env is left untouched: the caller can retry with ``None``.
+    """
+
+    def step(self, action: Any) -> None:
+        agent = self.agent_selection
+        if action is not None and (self.terminations.get(agent) or self.truncations.get(agent)):
+            # The message PettingZoo's _was_dead_step gives, plus the agent and the fix.
+            raise ValueError(f"when an agent is dead, the only valid action is None: {agent} has terminated "
+                             f"or been truncated; call step(None) for it (its final turn), got {action!r}")
+        super().step(action)
+
+
 def raw_env(**kwargs: Any) -> AECEnv:
     """The game as a bare PettingZoo ``AECEnv`` (no order-enforcing wrapper), as PettingZoo's own
     ``raw_env`` is the AEC env; keywords as in :class:`DefenceParallelEnv`."""
-    return parallel_to_aec_wrapper(DefenceParallelEnv(**kwargs))
+    return DefenceAECEnv(DefenceParallelEnv(**kwargs))
 
 
 def parallel_env(**kwargs: Any) -> DefenceParallelEnv:
