@@ -1,20 +1,170 @@
-"""Class-valued constructor arguments saved by import path (``docs/design.md``, "Safe loading").
+"""Dotted class paths from data, resolved to a class of the expected kind only (docs/safe_loading.md,
+"What a config or a model file may name").
 
 A model file holds plain JSON data only, so a class such as ``optimizer_class=th.optim.AdamW`` or
-``replay_buffer_class=TeamReplayBuffer`` is written as ``{"__class_path__": "torch.optim.adamw.AdamW"}``
-and resolved on load by importing the module only when it lies in an allow-listed package. A file can
-therefore name a class but never make ``load`` import or run code outside those packages.
+``replay_buffer_class=TeamReplayBuffer`` is written as ``{"__class_path__": "torch.optim.adamw.AdamW"}``.
+On load the path is resolved by :func:`resolve_class`, which admits an object only if
+
+1. the path is a plain dotted name inside the packages allowed for it (so nothing else is imported);
+2. the object it reaches is a class whose *own* ``__module__ + "." + __qualname__`` is the path (a
+   re-export such as ``torch.utils.cpp_extension.subprocess.Popen`` reaches ``subprocess.Popen``,
+   whose own path is ``subprocess.Popen``: refused);
+3. the class is a subclass of the base the argument needs (an optimiser for ``optimizer_class``, a
+   buffer for ``replay_buffer_class``, ...; :data:`CLASS_KINDS`). A class path under a key that is
+   not a class-valued argument is refused.
+
+All three are checked before the class is returned; nothing is called. A module prefix alone is not
+an allow-list: ``stable_baselines3.`` also holds functions that unpickle their input.
+The zoo's ``callback`` / ``vec_env_wrapper`` keys use the same :func:`resolve_class`.
 """
 
 from __future__ import annotations
 
 import importlib
+import keyword
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
+
+__all__ = ["ALLOWED_PREFIXES", "CLASS_KEY", "CLASS_KINDS", "ClassKind", "class_from_data", "class_to_data",
+           "decode_classes", "encode_classes", "is_class_data", "resolve_class"]
 
 CLASS_KEY = "__class_path__"
 
-# Packages whose classes a model file may name. Importing their modules runs only their own code.
+#: Packages whose classes a model file may name at all (each kind narrows this further).
 ALLOWED_PREFIXES: tuple[str, ...] = ("torch.", "stable_baselines3.", "sb3_marl_gnn.", "torch_geometric.")
+
+
+def _torch_optimizer() -> tuple[type, ...]:
+    import torch
+
+    return (torch.optim.Optimizer,)
+
+
+def _torch_module() -> tuple[type, ...]:
+    import torch
+
+    return (torch.nn.Module,)
+
+
+def _replay_buffer() -> tuple[type, ...]:
+    from stable_baselines3.common.buffers import BaseBuffer
+
+    return (BaseBuffer,)
+
+
+def _rollout_buffer() -> tuple[type, ...]:
+    from stable_baselines3.common.buffers import BaseBuffer
+
+    from .team_rollout_buffer import TeamRolloutBuffer
+
+    return (BaseBuffer, TeamRolloutBuffer)
+
+
+def _features_extractor() -> tuple[type, ...]:
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+
+    return (BaseFeaturesExtractor,)
+
+
+def _policy() -> tuple[type, ...]:
+    from stable_baselines3.common.policies import BasePolicy
+
+    return (BasePolicy,)
+
+
+@dataclass(frozen=True)
+class ClassKind:
+    """What a class-valued argument may name.
+
+    Args:
+        description: for messages, e.g. ``"an optimiser (subclass of torch.optim.Optimizer)"``.
+        bases: returns the classes one of which the named class must subclass (imported lazily:
+            the buffers' module imports this one).
+        prefixes: packages (``"torch.optim."``) the path must lie in.
+    """
+
+    description: str
+    bases: Callable[[], tuple[type, ...]]
+    prefixes: tuple[str, ...]
+
+
+_OURS = ("stable_baselines3.", "sb3_marl_gnn.")
+
+#: The constructor arguments (at any depth of ``init_params``, e.g. inside ``policy_kwargs``) that the
+#: package saves by class path, and what each may name.
+CLASS_KINDS: dict[str, ClassKind] = {
+    "optimizer_class": ClassKind("an optimiser (subclass of torch.optim.Optimizer)", _torch_optimizer,
+                                 ("torch.optim.", *_OURS)),
+    "activation_fn": ClassKind("an activation (subclass of torch.nn.Module)", _torch_module,
+                               ("torch.nn.", *_OURS, "torch_geometric.")),
+    "replay_buffer_class": ClassKind("a replay buffer (subclass of stable_baselines3's BaseBuffer)",
+                                     _replay_buffer, _OURS),
+    "rollout_buffer_class": ClassKind("a rollout buffer (subclass of BaseBuffer or TeamRolloutBuffer)",
+                                      _rollout_buffer, _OURS),
+    "features_extractor_class": ClassKind("a features extractor (subclass of BaseFeaturesExtractor)",
+                                          _features_extractor, _OURS),
+    "policy_class": ClassKind("a policy (subclass of stable_baselines3's BasePolicy)", _policy, _OURS),
+}
+
+
+def _is_dotted_name(path: str) -> bool:
+    parts = path.split(".")
+    return len(parts) >= 2 and all(p.isidentifier() and not keyword.iskeyword(p) for p in parts)
+
+
+def resolve_class(path: Any, bases: tuple[type, ...], prefixes: tuple[str, ...] | None, where: str,
+                  kind: str = "a class") -> type:
+    """Import the class ``path`` names, if it is one of ``bases`` defined at that very path.
+
+    Args:
+        path: ``"package.module.QualName"``.
+        bases: the named class must be a subclass of one of these.
+        prefixes: the packages the path must start with (``None``: any, e.g. the zoo's
+            ``--allow-import``; the other checks still apply).
+        where: what is being read, for messages (a file and key).
+        kind: how to name the expected kind in messages.
+
+    Returns:
+        The class.
+
+    Raises:
+        ValueError: if ``path`` is not a dotted name, lies outside ``prefixes``, does not import,
+            names something that is not a class, a class re-exported from elsewhere (its own module
+            and qualified name differ from ``path``), or a class of another kind. Nothing named is
+            called or instantiated.
+    """
+    if not isinstance(path, str) or not _is_dotted_name(path):
+        raise ValueError(f"{where}: a class path looks like package.module.ClassName, got {path!r}")
+    if prefixes is not None and not path.startswith(prefixes):
+        raise ValueError(f"{where}: the class {path!r} is outside the allowed packages "
+                         f"{[p.rstrip('.') for p in prefixes]} for {kind}")
+    # The qualified name may be nested (Outer.Inner): import the longest module prefix that exists.
+    parts = path.split(".")
+    obj: Any = None
+    for cut in range(len(parts) - 1, 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:cut]))
+        except ImportError:
+            continue
+        try:
+            for attr in parts[cut:]:
+                obj = getattr(obj, attr)
+        except AttributeError:
+            obj = None
+        break
+    if obj is None:
+        raise ValueError(f"{where}: {path!r} does not exist in this installation")
+    if not isinstance(obj, type):
+        raise ValueError(f"{where}: {path!r} is a {type(obj).__name__}, not a class; only {kind} may be named "
+                         "here")
+    own = f"{obj.__module__}.{obj.__qualname__}"
+    if own != path:
+        raise ValueError(f"{where}: {path!r} is a re-export of {own!r}; only a class named by the module that "
+                         f"defines it is accepted{' (name it ' + repr(own) + ')' if issubclass(obj, bases) else ''}")
+    if not issubclass(obj, bases):
+        raise ValueError(f"{where}: {path!r} is not {kind}")
+    return obj
 
 
 def class_to_data(cls: type) -> dict[str, str]:
@@ -41,44 +191,38 @@ def class_to_data(cls: type) -> dict[str, str]:
 
 def is_class_data(value: Any) -> bool:
     """Whether ``value`` is the plain-data form written by :func:`class_to_data`."""
-    return isinstance(value, dict) and set(value) == {CLASS_KEY} and isinstance(value[CLASS_KEY], str)
+    return isinstance(value, dict) and CLASS_KEY in value
 
 
-def class_from_data(value: dict[str, str], where: str = "class") -> type:
-    """Resolve the class named by :func:`class_to_data`'s output.
+def class_from_data(value: dict[str, str], where: str = "class", key: str | None = None) -> type:
+    """Resolve the class named by :func:`class_to_data`'s output, for the argument ``key``.
 
     Args:
         value: ``{"__class_path__": "module.QualName"}``.
         where: what is being read, for error messages.
+        key: the argument the class is for (``"optimizer_class"``, a key of :data:`CLASS_KINDS`);
+            ``None`` takes the last ``[...]`` key of ``where`` (``"f: init_params['optimizer_class']"``).
 
     Returns:
         The class.
 
     Raises:
-        ValueError: if the path is outside the allow-list, does not exist, or is not a class.
+        ValueError: if the entry is malformed, ``key`` is not a class-valued argument, or
+            :func:`resolve_class` refuses the path for that argument's kind.
     """
+    if not (isinstance(value, dict) and set(value) == {CLASS_KEY} and isinstance(value[CLASS_KEY], str)):
+        raise ValueError(f"{where}: a class entry is {{{CLASS_KEY!r}: 'module.ClassName'}} alone, got {value!r}")
     path = value[CLASS_KEY]
+    if key is None and where.endswith("']"):
+        key = where[where.rfind("['") + 2:-2]
     if not path.startswith(ALLOWED_PREFIXES):
         raise ValueError(f"{where}: the class {path!r} is outside the allowed packages "
                          f"{[p.rstrip('.') for p in ALLOWED_PREFIXES]}; pass the class to load() instead")
-    module_name, _, qualname = path.rpartition(".")
-    # The qualified name may be nested (Outer.Inner): import the longest module prefix that exists.
-    parts = path.split(".")
-    obj: Any = None
-    for cut in range(len(parts) - 1, 0, -1):
-        try:
-            obj = importlib.import_module(".".join(parts[:cut]))
-        except ImportError:
-            continue
-        try:
-            for attr in parts[cut:]:
-                obj = getattr(obj, attr)
-        except AttributeError:
-            obj = None
-        break
-    if not isinstance(obj, type):
-        raise ValueError(f"{where}: {path!r} ({module_name}.{qualname}) is not a class of this installation")
-    return obj
+    kind = CLASS_KINDS.get(key) if key is not None else None
+    if kind is None:
+        raise ValueError(f"{where}: names the class {path!r}, but {key!r} is not an argument saved by class path "
+                         f"(those are {', '.join(sorted(CLASS_KINDS))}); pass the value to load() instead")
+    return resolve_class(path, kind.bases(), kind.prefixes, where, kind.description)
 
 
 def encode_classes(value: Any) -> Any:
@@ -92,12 +236,25 @@ def encode_classes(value: Any) -> Any:
     return value
 
 
-def decode_classes(value: Any, where: str = "data") -> Any:
-    """Inverse of :func:`encode_classes`: resolve every class path inside ``value``."""
+def decode_classes(value: Any, where: str = "data", key: str | None = None) -> Any:
+    """Inverse of :func:`encode_classes`: resolve every class path inside ``value``.
+
+    Each class path is resolved for the mapping key it sits under (at any depth: ``init_params
+    ['policy_kwargs']['optimizer_class']`` is an optimiser), which fixes the kind it must be.
+
+    Args:
+        value: plain data read from a file.
+        where: what is being read, for messages.
+        key: the mapping key ``value`` sits under, when it is not itself a mapping entry of a
+            decoded dict (a caller decoding one argument's value).
+
+    Raises:
+        ValueError: see :func:`class_from_data`.
+    """
     if is_class_data(value):
-        return class_from_data(value, where)
+        return class_from_data(value, where, key)
     if isinstance(value, dict):
-        return {k: decode_classes(v, f"{where}[{k!r}]") for k, v in value.items()}
+        return {k: decode_classes(v, f"{where}[{k!r}]", k if isinstance(k, str) else None) for k, v in value.items()}
     if isinstance(value, list):
-        return [decode_classes(v, where) for v in value]
+        return [decode_classes(v, where, key) for v in value]
     return value

@@ -2,23 +2,28 @@
 
 A file such as ``zoo_configs/maddpg.yml`` maps env ids (and ``default``) to blocks of keys. A block's keys
 are the algorithm's constructor arguments plus the zoo's own keys (:data:`ZOO_KEYS`). Files are read with
-``yaml.safe_load``; strings in rl-zoo's Python form go through :func:`~sb3_marl_gnn.zoo.literal.parse_literal`;
-nothing is ``eval``-ed (docs/design.md, "Configuration is data").
+:func:`~sb3_marl_gnn.common.safe_yaml.load_yaml_file` (``yaml.SafeLoader`` with a budget on alias expansion);
+strings in rl-zoo's Python form go through :func:`~sb3_marl_gnn.zoo.literal.parse_literal`; nothing is
+``eval``-ed (docs/design.md, "Configuration is data"). Values are checked against the constructor's type hints
+before anything is built, and ``callback`` / ``vec_env_wrapper`` name only classes of those kinds, with plain-data
+arguments (docs/safe_loading.md, "What a config or a model file may name").
 """
 
 from __future__ import annotations
 
 import copy
 import difflib
-import importlib
 import inspect
+import math
 import pathlib
 import re
 from typing import Any
 
-import yaml
 from stable_baselines3.common.utils import LinearSchedule
 
+from ..common.class_paths import CLASS_KEY, resolve_class
+from ..common.init_params import _accepts, _describe, _signature_params, _wants_tuple
+from ..common.safe_yaml import load_yaml_file
 from .literal import parse_literal
 
 #: Keys a block may hold besides the constructor's arguments.
@@ -57,19 +62,38 @@ def config_path(algo: str, conf_file: str | pathlib.Path | None = None) -> pathl
 
 
 def load_config_file(path: str | pathlib.Path) -> dict[str, dict[str, Any]]:
-    """Read a config file with ``yaml.safe_load``.
+    """Read a config file with :func:`~sb3_marl_gnn.common.safe_yaml.load_yaml_file`.
 
     Returns:
         ``{env_id or "default": block}``.
 
     Raises:
-        ValueError: if the file is not a mapping of mappings.
+        ValueError: naming the file (and the line where YAML knows it), for a syntax error, a ``!!python``
+            or other unknown tag, an alias expansion over the budget, a duplicate key, or a file that is not a
+            mapping of env ids to mappings.
     """
-    with open(path, encoding="utf-8") as f:
-        data = yaml.safe_load(f) or {}
-    if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
-        raise ValueError(f"{path}: a config file maps env ids (or 'default') to blocks of key: value")
+    data = load_yaml_file(path)
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: a config file maps env ids (or 'default') to blocks of key: value, but this one "
+                         f"holds a {type(data).__name__}")
+    for env_id, block in data.items():
+        if not isinstance(env_id, str):
+            raise ValueError(f"{path}: the top-level keys are env ids (or 'default'), got {env_id!r}")
+        if not isinstance(block, dict):
+            raise ValueError(f"{path}: the block of {env_id!r} must be a mapping of key: value, got "
+                             f"{type(block).__name__} {_short(block)}")
+        bad = [k for k in block if not isinstance(k, str)]
+        if bad:
+            raise ValueError(f"{path}: block {env_id!r}: keys are argument names, got {bad[0]!r}")
     return data
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    """``repr(value)``, cut to ``limit`` characters (a message never prints a whole large value)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def block_for_env(data: dict[str, dict[str, Any]], env_id: str, where: str = "config") -> dict[str, Any]:
@@ -139,14 +163,23 @@ def parse_key_values(items: list[str] | None, flag: str) -> dict[str, Any]:
     return out
 
 
-def _maybe_literal(value: Any, key: str) -> Any:
+def _maybe_literal(value: Any, key: str, where: str = "config") -> Any:
+    """A mapping key's value: a mapping, ``None``, or rl-zoo's string form of a mapping (``"dict(a=1)"``)."""
     if isinstance(value, str):
-        parsed = parse_literal(value)
+        try:
+            parsed = parse_literal(value)
+        except ValueError as err:
+            raise ValueError(f"{where}: {key} must be a mapping, or its string form such as \"dict(a=1, b=[2, 3])\"; "
+                             f"{err}") from None
         if not isinstance(parsed, dict):
-            raise ValueError(f"{key} must be a mapping (or its dict(...) string), got {value!r}")
-        return parsed
+            raise ValueError(f"{where}: {key} must be a mapping (or its dict(...) string), got {_short(value)}")
+        value = parsed
     if value is not None and not isinstance(value, dict):
-        raise ValueError(f"{key} must be a mapping, got {value!r}")
+        raise ValueError(f"{where}: {key} must be a mapping, got {type(value).__name__} {_short(value)}")
+    if isinstance(value, dict):
+        bad = [k for k in value if not isinstance(k, str)]
+        if bad:
+            raise ValueError(f"{where}: {key}: keys are argument names (strings), got {bad[0]!r}")
     return value
 
 
@@ -165,56 +198,277 @@ def to_schedule(value: Any) -> Any:
     return value
 
 
-def import_object(path: str, allow_import: bool = False) -> Any:
-    """Import ``package.module.Name`` from ``sb3_marl_gnn.`` / ``stable_baselines3.`` (or anywhere with
-    ``allow_import``).
+#: Arguments the zoo passes to a ``vec_env_wrapper`` itself.
+_WRAPPER_SUPPLIED = ("venv",)
+#: Policy constructor arguments the algorithm passes itself (its own keys), never ``policy_kwargs``.
+_POLICY_SUPPLIED = ("observation_space", "action_space", "lr_schedule", "team_sizes", "learning_teams",
+                    "share_parameters", "normalize_value")
+
+
+def _object_kind(key: str) -> tuple[type, str]:
+    """The base class a ``callback`` / ``vec_env_wrapper`` entry must subclass, and its description."""
+    if key == "callback":
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        return BaseCallback, "a callback (a subclass of stable_baselines3's BaseCallback)"
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    return VecEnvWrapper, "a VecEnv wrapper (a subclass of stable_baselines3's VecEnvWrapper)"
+
+
+def resolve_object_class(path: Any, key: str, allow_import: bool = False, where: str = "config") -> type:
+    """The class a ``callback`` / ``vec_env_wrapper`` entry names, checked before anything is called.
+
+    The path must be where the class is defined (its own ``__module__.__qualname__``, not a re-export), the
+    class a subclass of SB3's ``BaseCallback`` (``callback``) or ``VecEnvWrapper`` (``vec_env_wrapper``), and
+    its module under :data:`SAFE_IMPORT_PREFIXES` unless ``allow_import``. ``allow_import`` widens only which
+    modules may be imported, never the kind.
+
+    Args:
+        path: ``"package.module.ClassName"``.
+        key: ``"callback"`` or ``"vec_env_wrapper"``.
+        allow_import: the command line's ``--allow-import``.
+        where: the config file, for messages.
+
+    Returns:
+        The class (not instantiated).
 
     Raises:
-        ValueError: for a path outside the allowed packages or one that does not import.
+        ValueError: for a path that is not such a class (a function, a re-export, a class of another kind,
+            a ``VecNormalize``: use ``normalize``), lies outside the allowed packages, or does not import.
     """
-    if not isinstance(path, str) or "." not in path:
-        raise ValueError(f"an import path looks like package.module.Name, got {path!r}")
-    if not allow_import and not path.startswith(SAFE_IMPORT_PREFIXES):
-        raise ValueError(f"import path {path!r} is outside {', '.join(SAFE_IMPORT_PREFIXES)}: importing it "
-                         "runs its code; pass --allow-import if you trust it")
-    module_name, _, attr = path.rpartition(".")
-    try:
-        return getattr(importlib.import_module(module_name), attr)
-    except (ImportError, AttributeError) as err:
-        raise ValueError(f"cannot import {path!r}: {err}") from err
+    base, kind = _object_kind(key)
+    label = f"{where}: {key}"
+    if key == "vec_env_wrapper" and isinstance(path, str) and path.rpartition(".")[2] == "VecNormalize":
+        raise ValueError(f"{label}: {path!r} is a VecNormalize: use the normalize key instead (normalize: "
+                         "\"dict(norm_reward=False)\"), so that its statistics are saved with the run")
+    if not allow_import and isinstance(path, str) and not path.startswith(SAFE_IMPORT_PREFIXES):
+        raise ValueError(f"{label}: the import path {path!r} is outside {', '.join(SAFE_IMPORT_PREFIXES)}: importing "
+                         "it runs its code; pass --allow-import if you trust it (it must still be "
+                         f"{kind})")
+    cls = resolve_class(path, (base,), None if allow_import else SAFE_IMPORT_PREFIXES, label, kind)
+    if key == "vec_env_wrapper":
+        from stable_baselines3.common.vec_env import VecNormalize
+
+        if issubclass(cls, VecNormalize):
+            raise ValueError(f"{label}: {path!r} is a VecNormalize: use the normalize key instead")
+    return cls
 
 
-def _objects_with_kwargs(spec: Any, key: str, allow_import: bool) -> list[tuple[Any, dict[str, Any]]]:
-    """``"a.B"``, ``{"a.B": {kwargs}}`` or a list of those -> ``[(object, kwargs)]``."""
+def check_plain_data(value: Any, where: str, depth: int = 0) -> None:
+    """Refuse anything in ``value`` but plain data: ``None``, bools, numbers, strings, lists and string-keyed
+    mappings of those.
+
+    Strings holding ``:serialized:`` (SB3's pickled-object marker) and ``{"__class_path__": ...}`` entries are
+    refused too: an argument is data, never something to deserialise or import.
+
+    Raises:
+        ValueError: naming the first offending entry.
+    """
+    if depth > 32:
+        raise ValueError(f"{where}: nested too deeply")
+    if value is None or isinstance(value, (bool, int)):
+        return
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise ValueError(f"{where}: must be a finite number, got {value!r}")
+        return
+    if isinstance(value, str):
+        if ":serialized:" in value:
+            raise ValueError(f"{where}: holds ':serialized:' (a pickled object); arguments are plain data only")
+        return
+    if isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            check_plain_data(item, f"{where}[{i}]", depth + 1)
+        return
+    if isinstance(value, dict):
+        if CLASS_KEY in value:
+            raise ValueError(f"{where}: a {CLASS_KEY!r} entry names a class; arguments are plain data only")
+        for k, item in value.items():
+            if not isinstance(k, str):
+                raise ValueError(f"{where}: mapping keys must be strings, got {k!r}")
+            check_plain_data(item, f"{where}[{k!r}]", depth + 1)
+        return
+    raise ValueError(f"{where}: {type(value).__name__} {_short(value)} is not plain data (numbers, strings, "
+                     "booleans, lists, mappings)")
+
+
+def _object_specs(spec: Any, key: str, where: str = "config") -> list[tuple[str, dict[str, Any]]]:
+    """``"a.B"``, ``{"a.B": {kwargs}}`` or a list of those -> ``[(path, kwargs)]``, shapes and data checked
+    (nothing imported)."""
     if spec is None:
         return []
     items = spec if isinstance(spec, list) else [spec]
     out = []
-    for item in items:
+    for i, item in enumerate(items):
+        label = f"{where}: {key}" + (f"[{i}]" if isinstance(spec, list) else "")
         if isinstance(item, str):
-            out.append((import_object(item, allow_import), {}))
-        elif isinstance(item, dict) and len(item) == 1:
+            path, kwargs = item, {}
+        elif isinstance(item, dict) and len(item) == 1 and isinstance(next(iter(item)), str):
             path, kwargs = next(iter(item.items()))
-            out.append((import_object(path, allow_import), dict(kwargs or {})))
+            if kwargs is None:
+                kwargs = {}
+            if not isinstance(kwargs, dict):
+                raise ValueError(f"{label}: the arguments of {path!r} must be a mapping of name: value, got "
+                                 f"{type(kwargs).__name__} {_short(kwargs)}")
         else:
-            raise ValueError(f"{key} items are 'package.Name' or {{'package.Name': {{kwargs}}}}, got {item!r}")
+            raise ValueError(f"{label}: items are 'package.ClassName' or {{'package.ClassName': {{kwargs}}}}, got "
+                             f"{_short(item)}")
+        check_plain_data(kwargs, f"{label}[{path!r}]")
+        out.append((path, dict(kwargs)))
     return out
 
 
-def make_callbacks(spec: Any, allow_import: bool = False) -> list[Any]:
-    """Instantiate the ``callback`` key's callbacks."""
-    return [cls(**kwargs) for cls, kwargs in _objects_with_kwargs(spec, "callback", allow_import)]
+def _checked_kwargs(cls: type, kwargs: dict[str, Any], supplied: tuple[str, ...], label: str) -> dict[str, Any]:
+    """``kwargs`` checked against ``cls``'s constructor (names and type hints); lists become tuples where the
+    hint takes a tuple only."""
+    params = {n: h for n, (p, h) in _signature_params(cls).items() if n != "self"}
+    out = {}
+    for name, value in kwargs.items():
+        if name in supplied:
+            raise ValueError(f"{label}: {name!r} is supplied by the zoo, not the config")
+        if name not in params:
+            valid = sorted(n for n in params if n not in supplied)
+            raise ValueError(f"{label}: {cls.__name__} takes no argument {name!r}; it takes {', '.join(valid)}")
+        if not _accepts(value, params[name]):
+            raise ValueError(f"{label}: {name} must be {_describe(params[name])} (plain data only), got "
+                             f"{type(value).__name__} {_short(value)}")
+        out[name] = tuple(value) if isinstance(value, list) and _wants_tuple(params[name]) else value
+    return out
 
 
-def wrap_vec_env(env: Any, spec: Any, allow_import: bool = False) -> Any:
-    """Apply the ``vec_env_wrapper`` key's VecEnv wrappers in order."""
-    for cls, kwargs in _objects_with_kwargs(spec, "vec_env_wrapper", allow_import):
-        env = cls(env, **kwargs)
-    return env
+def _build_objects(spec: Any, key: str, allow_import: bool, where: str, *args: Any) -> list[Any]:
+    """Resolve, check and instantiate each entry of ``spec`` (``args`` first, e.g. the env to wrap)."""
+    entries = [(path, kwargs, resolve_object_class(path, key, allow_import, where))
+               for path, kwargs in _object_specs(spec, key, where)]  # every entry checked before any is built
+    supplied = _WRAPPER_SUPPLIED if key == "vec_env_wrapper" else ()
+    checked = [(path, cls, _checked_kwargs(cls, kwargs, supplied, f"{where}: {key}[{path!r}]"))
+               for path, kwargs, cls in entries]
+    out = []
+    for path, cls, kwargs in checked:
+        try:
+            out.append(cls(*args, **kwargs))
+        except TypeError as err:
+            raise ValueError(f"{where}: {key} {path!r}: {err}") from err
+        if args:
+            args = (out[-1], *args[1:])  # wrappers stack: each wraps the previous one
+    return out
 
 
-def prepare_block(block: dict[str, Any], algo_class: type, where: str = "config") -> dict[str, Any]:
+def make_callbacks(spec: Any, allow_import: bool = False, where: str = "config") -> list[Any]:
+    """Instantiate the ``callback`` key's callbacks, each a ``BaseCallback`` subclass with plain-data arguments.
+
+    Raises:
+        ValueError: see :func:`resolve_object_class` and :func:`check_plain_data`; for an argument the class does
+            not take or one of the wrong type.
+    """
+    return _build_objects(spec, "callback", allow_import, where)
+
+
+def wrap_vec_env(env: Any, spec: Any, allow_import: bool = False, where: str = "config") -> Any:
+    """Apply the ``vec_env_wrapper`` key's VecEnv wrappers in order (each a ``VecEnvWrapper`` subclass).
+
+    Raises:
+        ValueError: as :func:`make_callbacks`.
+    """
+    built = _build_objects(spec, "vec_env_wrapper", allow_import, where, env)
+    return built[-1] if built else env
+
+
+def _fits(value: Any, hint: Any) -> bool:
+    """:func:`~sb3_marl_gnn.common.init_params._accepts`, plus classes for ``type[X]`` hints (a config string
+    may name ``nn.ReLU`` / ``th.optim.AdamW``)."""
+    if not isinstance(value, type):
+        return _accepts(value, hint)
+    if hint is Any or hint is inspect.Parameter.empty:
+        return True
+    import types
+    import typing
+
+    origin = typing.get_origin(hint)
+    if origin is typing.Union or origin is types.UnionType:
+        return any(_fits(value, arg) for arg in typing.get_args(hint))
+    if origin is type:
+        args = typing.get_args(hint)
+        return not args or not isinstance(args[0], type) or issubclass(value, args[0])
+    return False
+
+
+def _number_from_text(value: str, hint: Any) -> Any:
+    """YAML 1.1 reads ``1e-3`` and ``1e5`` (no dot) as strings: give the number when the hint takes one."""
+    try:
+        number = float(value)
+    except ValueError:
+        return value
+    if not math.isfinite(number):
+        return value
+    if number.is_integer() and _accepts(int(number), hint) and not _accepts(number, hint):
+        return int(number)
+    return number if _accepts(number, hint) else value
+
+
+def check_argument_types(values: dict[str, Any], cls: type, where: str, supplied: tuple[str, ...] = (),
+                         label: str = "") -> dict[str, Any]:
+    """Check config values against ``cls``'s constructor's names and type hints, before anything is built.
+
+    A number written as ``1e-3`` (a string to YAML) becomes a number where the hint takes one and no string; an
+    integral float (``1.0e5``) becomes an int where the hint takes an int and no float. Schedules (callables) are
+    the constructor's to check.
+
+    Args:
+        values: ``{argument: value}``.
+        cls: the class whose ``__init__`` receives them (its ``**kwargs`` followed up the MRO).
+        where: the config file, for messages.
+        supplied: names the caller passes itself (refused here).
+        label: prefix of the names in messages (``"policy_kwargs"``).
+
+    Returns:
+        ``values`` with those conversions.
+
+    Raises:
+        ValueError: for an unknown or supplied name, or a value the hint does not allow (e.g. ``tau: [1, 2]``).
+    """
+    params = {n: h for n, (p, h) in _signature_params(cls).items() if n != "self"}
+    out = dict(values)
+    for name, value in values.items():
+        item = f"{label}[{name!r}]" if label else name
+        if name in supplied:
+            raise ValueError(f"{where}: {item} is set by the algorithm from its own key {name!r}; set that key "
+                             "instead")
+        if name not in params:
+            valid = sorted(n for n in params if n not in supplied)
+            close = difflib.get_close_matches(str(name), valid, n=1)
+            hint = f" did you mean {close[0]!r}?" if close else ""
+            raise ValueError(f"{where}: {item}: {cls.__name__} takes no argument {name!r};{hint} it takes "
+                             f"{', '.join(valid)}")
+        hint = params[name]
+        if callable(value) and not isinstance(value, type):
+            continue  # a schedule (lin_<v>): the constructor checks it
+        if isinstance(value, str) and not _accepts(value, hint):
+            value = out[name] = _number_from_text(value, hint)
+        if isinstance(value, float) and value.is_integer() and not _accepts(value, hint) \
+                and _accepts(int(value), hint):
+            value = out[name] = int(value)  # YAML reads 1.0e5 as a float
+        if not _fits(value, hint):
+            raise ValueError(f"{where}: {item} must be {_describe(hint)}, got {type(value).__name__} {_short(value)}")
+    return out
+
+
+def prepare_block(block: dict[str, Any], algo_class: type, where: str = "config",
+                  allow_import: bool | None = None) -> dict[str, Any]:
     """Check a merged block and convert its values (literal strings, ``lin_`` schedules, normalize).
+
+    Constructor arguments are checked against the constructor's type hints (and ``policy_kwargs`` against the
+    policy's), ``env_kwargs`` must be a mapping of plain data, and the ``callback`` / ``vec_env_wrapper`` entries
+    are checked (shape, plain-data arguments; the classes are resolved and kind-checked here when they lie in
+    :data:`SAFE_IMPORT_PREFIXES` or ``allow_import`` is given, else when they are built).
+
+    Args:
+        block: the merged block (file and ``-params``).
+        algo_class: the algorithm.
+        where: the config file, for messages.
+        allow_import: the command line's ``--allow-import``; ``None``: not known yet (paths outside
+            :data:`SAFE_IMPORT_PREFIXES` are checked by :func:`make_callbacks` / :func:`wrap_vec_env`).
 
     Returns:
         A new dict; ``policy_kwargs`` / ``env_kwargs`` / ``normalize`` as mappings (or bools).
@@ -226,24 +480,42 @@ def prepare_block(block: dict[str, Any], algo_class: type, where: str = "config"
     out = dict(block)
     for key in ("policy_kwargs", "env_kwargs"):
         if key in out:
-            out[key] = _maybe_literal(out[key], key)
+            out[key] = _maybe_literal(out[key], key, where)
+    if out.get("env_kwargs") is not None:
+        check_plain_data(out["env_kwargs"], f"{where}: env_kwargs")
     if isinstance(out.get("normalize"), str):
         text = out["normalize"].strip()
         # -params normalize:true arrives as the bare word "true" (YAML would have read a bool).
         out["normalize"] = {"true": True, "false": False}.get(text.lower()) if text.lower() in ("true", "false") \
-            else _maybe_literal(text, "normalize")
+            else _maybe_literal(text, "normalize", where)
     for key, value in list(out.items()):
         if key not in ZOO_KEYS:
             out[key] = to_schedule(value)
+    for key in ("callback", "vec_env_wrapper"):
+        for path, kwargs in _object_specs(out.get(key), key, where):
+            if allow_import or (isinstance(path, str) and path.startswith(SAFE_IMPORT_PREFIXES)):
+                cls = resolve_object_class(path, key, bool(allow_import), where)
+                _checked_kwargs(cls, kwargs, _WRAPPER_SUPPLIED if key == "vec_env_wrapper" else (),
+                                f"{where}: {key}[{path!r}]")
+    args = check_argument_types({k: v for k, v in out.items() if k not in ZOO_KEYS}, algo_class, where)
+    out.update(args)
+    policy_kwargs = out.get("policy_kwargs")
+    policy = out.get("policy", getattr(_signature_params(algo_class).get("policy", (None, None))[0], "default", None))
+    aliases = getattr(algo_class, "policy_aliases", {})
+    if isinstance(policy_kwargs, dict) and isinstance(policy, str) and policy in aliases:
+        out["policy_kwargs"] = check_argument_types(policy_kwargs, aliases[policy], where, _POLICY_SUPPLIED,
+                                                    "policy_kwargs")
     if isinstance(out.get("train_freq"), list):  # YAML has no tuples; SB3 wants (n, "step")
         out["train_freq"] = tuple(out["train_freq"])
     for key in ("n_envs", "n_timesteps"):
         if key in out:
             value = out[key]
+            if isinstance(value, str):
+                value = _number_from_text(value, int)
             if isinstance(value, float) and value.is_integer():
-                value = int(value)  # YAML reads 1e5 as a float
+                value = int(value)  # YAML reads 1.0e5 as a float
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{where}: {key} must be a positive int, got {out[key]!r}")
+                raise ValueError(f"{where}: {key} must be a positive int, got {_short(out[key])}")
             out[key] = value
     return out
 

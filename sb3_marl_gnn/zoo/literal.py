@@ -21,6 +21,9 @@ ALLOWED_NAMES: dict[str, tuple[str, str]] = {
        for name in ("Adam", "AdamW", "SGD", "RMSprop")},
 }
 _CONSTANTS = {"True": True, "False": False, "None": None}
+#: Longest string :func:`parse_literal` reads (rl-zoo's strings are a line or two); parsing costs memory
+#: proportional to the text, so a huge ``-params`` value or YAML string is refused before ``ast.parse``.
+MAX_LITERAL_CHARS = 10_000
 
 
 def resolve_allowed_name(name: str) -> Any:
@@ -105,13 +108,19 @@ def parse_literal(text: str) -> Any:
 
     Raises:
         TypeError: if ``text`` is not a string.
-        ValueError: on a syntax error or anything outside the allow-list (calls, lambdas,
-            comprehensions, subscripts, operators, unknown names, attribute chains on values).
+        ValueError: on a syntax error, a string over :data:`MAX_LITERAL_CHARS` or nested too deeply, or
+            anything outside the allow-list (calls, lambdas, comprehensions, subscripts, operators, unknown
+            names, attribute chains on values).
     """
     if not isinstance(text, str):
         raise TypeError(f"parse_literal takes a string, got {type(text).__name__}")
+    if len(text) > MAX_LITERAL_CHARS:
+        raise ValueError(f"a config string of {len(text):,} characters is longer than the {MAX_LITERAL_CHARS:,} "
+                         "allowed; write the value as YAML instead")
     try:
         tree = ast.parse(text.strip(), mode="eval")
+        return _convert(tree.body, text)
     except SyntaxError as err:
         raise ValueError(f"cannot parse config string {text!r}: {err.msg}") from err
-    return _convert(tree.body, text)
+    except (RecursionError, MemoryError):
+        raise ValueError(f"config string nested too deeply: {text[:80]!r}...") from None

@@ -117,10 +117,14 @@ def test_import_paths_are_allow_listed():
     cbs = hp.make_callbacks([{"stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes": {"max_episodes": 3}}])
     assert isinstance(cbs[0], StopTrainingOnMaxEpisodes) and cbs[0].max_episodes == 3
     with pytest.raises(ValueError, match="--allow-import"):
-        hp.import_object("os.system")
-    assert hp.import_object("os.path.join", allow_import=True) is pathlib.os.path.join
-    with pytest.raises(ValueError, match="cannot import"):
-        hp.import_object("sb3_marl_gnn.no_such_module.Thing")
+        hp.resolve_object_class("os.system", "callback")
+    # --allow-import widens which modules may be imported, never what kind of object may be named.
+    with pytest.raises(ValueError, match="not a class"):
+        hp.resolve_object_class("os.path.join", "callback", allow_import=True)
+    assert hp.resolve_object_class("stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes", "callback",
+                                   allow_import=True) is StopTrainingOnMaxEpisodes
+    with pytest.raises(ValueError, match="does not exist"):
+        hp.resolve_object_class("sb3_marl_gnn.no_such_module.Thing", "callback")
 
 
 def test_env_ids_and_game_fields():
