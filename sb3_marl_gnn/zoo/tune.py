@@ -256,7 +256,10 @@ def check_storage(storage: str) -> str:
         url = sqlalchemy.engine.make_url(url_text)
     except sqlalchemy.exc.ArgumentError as err:
         raise ValueError(f"--storage {storage!r} is not a valid database URL ({err}); give {_FORMS}") from err
-    shown = url.render_as_string(hide_password=True)
+    try:  # the URL as the user wrote it, without its password
+        shown = sqlalchemy.engine.make_url(storage).render_as_string(hide_password=True)
+    except sqlalchemy.exc.ArgumentError:
+        shown = url.render_as_string(hide_password=True)
     try:
         dialect = url.get_dialect()
     except sqlalchemy.exc.NoSuchModuleError as err:
@@ -276,8 +279,6 @@ def check_storage(storage: str) -> str:
             except OSError as err:
                 raise ValueError(f"--storage {shown!r}: cannot create the folder {str(folder)!r} ({err})") from err
         return url_text
-    if not url.host:
-        raise ValueError(f"--storage {shown!r} names no server host; give {_FORMS}")
     engine = sqlalchemy.create_engine(url, poolclass=sqlalchemy.pool.NullPool, connect_args=_connect_args(url))
     try:
         with engine.connect():
@@ -467,6 +468,7 @@ def write_plots(study: Any, folder: pathlib.Path) -> list[pathlib.Path]:
     written = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        warnings.simplefilter("ignore", UserWarning)  # PED-ANOVA's "importances will be equal" on few trials
         plots = {
             "optimization_history": lambda: optuna_plots.plot_optimization_history(study),
             "param_importances": lambda: optuna_plots.plot_param_importances(
