@@ -265,11 +265,30 @@ class DefenceVecEnv(VecEnv):
         self.reset_infos = [{"team": t} for t in self._row_team]
         return self._rows(obs)
 
-    def step_async(self, actions: np.ndarray) -> None:
-        actions = np.asarray(actions)
+    def step_async(self, actions: np.ndarray | Sequence[Any]) -> None:
+        """Take one action per row for the next :meth:`step_wait`.
+
+        Args:
+            actions: ``(n_envs * n_agents, 3)`` real numbers — an array or any array-like (a list of rows,
+                a list of per-row arrays), as SB3's VecEnvs accept. It is copied here: changing the
+                caller's array before ``step_wait()`` does not change what is played.
+
+        Raises:
+            ValueError: a wrong shape, a ragged sequence, or a non-numeric dtype.
+            TypeError: a complex dtype.
+        """
+        expected = f"({self.num_envs}, 3): one (force_x, force_y, comm) per row ({self.n_copies} copies x " \
+                   f"{self.n_agents} drones)"
+        try:
+            # np.array copies (np.asarray would keep a reference to the caller's array, which SB3's own
+            # VecEnvs do not expose to later mutation either: they send or stack the actions at once).
+            actions = np.array(actions)
+        except (ValueError, TypeError):  # ragged nested lists
+            raise ValueError(f"actions must have shape {expected}, got a ragged {type(actions).__name__}") from None
         if actions.shape != (self.num_envs, 3):
-            raise ValueError(f"actions must have shape ({self.num_envs}, 3): one (force_x, force_y, comm) per row "
-                             f"({self.n_copies} copies x {self.n_agents} drones), got {actions.shape}")
+            raise ValueError(f"actions must have shape {expected}, got {actions.shape}")
+        if actions.dtype.kind not in "iuf":  # refuse here, not one call later in step_wait()
+            self.core.check_actions(actions.reshape(self.n_copies, self.n_agents, 3))
         self._actions = actions
 
     def step_wait(self) -> VecEnvStepReturn:
@@ -277,8 +296,9 @@ class DefenceVecEnv(VecEnv):
             raise RuntimeError("step_wait() called without step_async()")
         core = self.core
         A = self.n_agents
-        obs, rewards, terminated, info = core.step(self._actions.reshape(self.n_copies, A, 3))
-        self._actions = None
+        # Taken before the core checks them: refused actions (NaN) do not stay pending.
+        actions, self._actions = self._actions, None
+        obs, rewards, terminated, info = core.step(actions.reshape(self.n_copies, A, 3))
         rows_obs = self._rows(obs)
         dones = np.repeat(terminated, A)
         if self._goal_mode:

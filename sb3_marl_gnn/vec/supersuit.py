@@ -66,7 +66,9 @@ class SuperSuitDefenceVecEnv(VecEnvWrapper):
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._gym_venv.step_async(actions)
+        # SuperSuit keeps a reference until step_wait(): copy, so that a caller changing its array in
+        # between does not change what is played (as in DefenceVecEnv.step_async).
+        self._gym_venv.step_async(np.array(actions))
 
     def step_wait(self) -> VecEnvStepReturn:
         obs, rewards, terminations, truncations, infos = self._gym_venv.step_wait()

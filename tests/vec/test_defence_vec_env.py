@@ -149,3 +149,60 @@ def test_options_and_seed_apply_to_the_next_reset_only():
     np.testing.assert_array_equal(env.core.pos[0, 0], (0.05, 0.05))
     env.reset()
     assert not np.allclose(env.core.pos[0, 0], (0.05, 0.05))
+
+
+# ---------------------------------------------------------------- issue 23, item 7
+def _played(actions_for, n_steps=6):
+    """Observations and rewards of ``n_steps`` steps of a seeded 2-copy 2v1 env driven by ``actions_for(t)``."""
+    env = make_defence_vec_env(n_envs=2, n_blue=2, n_red=1, seed=3)
+    env.reset()
+    out = [env.step(actions_for(t))[:2] for t in range(n_steps)]
+    return [np.concatenate([o, r[:, None]], axis=1) for o, r in out]
+
+
+def _actions(t):
+    return np.random.default_rng(t).uniform(-1, 1, (6, 3)).astype(np.float32)
+
+
+@pytest.mark.parametrize("as_list", [
+    lambda a: a.tolist(),                     # nested Python lists of floats
+    lambda a: list(a),                        # a list of per-row arrays
+    lambda a: [tuple(r) for r in a.tolist()],  # a list of tuples
+    lambda a: a.astype(np.float64),
+])
+def test_step_takes_array_likes_of_the_right_shape_as_sb3_vec_envs_do(as_list):
+    for ref, got in zip(_played(_actions), _played(lambda t: as_list(_actions(t)))):
+        np.testing.assert_array_equal(ref, got)
+
+
+def test_step_rejects_ragged_misshapen_and_non_real_lists_clearly_and_keeps_nothing_pending():
+    env = make_defence_vec_env(n_envs=2, n_blue=1, n_red=1, seed=0)
+    env.reset()
+    with pytest.raises(ValueError, match=r"shape \(4, 3\).*ragged list"):
+        env.step([[0.0, 0.0, 0.0]] * 3 + [[0.0, 0.0]])
+    with pytest.raises(ValueError, match=r"shape \(4, 3\).*got \(3, 3\)"):
+        env.step([[0.0, 0.0, 0.0]] * 3)
+    with pytest.raises(ValueError, match="numeric"):
+        env.step([["a", "b", "c"]] * 4)
+    with pytest.raises(TypeError, match="real numbers"):
+        env.step([[0j, 0.0, 0.0]] * 4)
+    with pytest.raises(ValueError, match="NaN"):
+        env.step([[np.nan, 0.0, 0.0]] * 4)
+    env.get_state()  # no refused action stays pending (this raised "between step_async() and step_wait()")
+    with pytest.raises(RuntimeError, match="without step_async"):
+        env.step_wait()
+    assert np.isfinite(env.step([[0.0, 0.0, 0.0]] * 4)[0]).all()
+
+
+def test_step_async_copies_the_actions_so_later_mutation_changes_nothing():
+    env = make_defence_vec_env(n_envs=2, n_blue=2, n_red=1, seed=3)
+    env.reset()
+    got = []
+    for t in range(6):
+        a = _actions(t)
+        env.step_async(a)
+        a[:] = 1.0  # the caller reuses its buffer before step_wait()
+        obs, rew, *_ = env.step_wait()
+        got.append(np.concatenate([obs, rew[:, None]], axis=1))
+    for ref, g in zip(_played(_actions), got):
+        np.testing.assert_array_equal(ref, g)

@@ -48,3 +48,19 @@ def test_supersuit_and_fast_env_agree():
 def test_from_supersuit_rejects_other_envs():
     with pytest.raises(TypeError, match="make_defence_vec_env"):
         from_supersuit(DummyVecEnv([lambda: __import__("gymnasium").make("CartPole-v1")]))
+
+
+def test_adapter_step_async_copies_the_actions():
+    kw = dict(n_blue=1, n_red=1, max_cycles=12)
+    envs = [supersuit_env(2, **kw) for _ in range(2)]
+    for env in envs:
+        env.seed(5)
+        env.reset()
+    for t in range(4):
+        a = np.random.default_rng(t).uniform(-1, 1, (4, 3)).astype(np.float32)
+        ref = envs[0].step(a.copy())
+        envs[1].step_async(a)
+        a[:] = -1.0  # changed before step_wait(): must not be what is played
+        got = envs[1].step_wait()
+        np.testing.assert_array_equal(ref[0], got[0])
+        np.testing.assert_array_equal(ref[1], got[1])
