@@ -5,6 +5,9 @@ free port) and stops it afterwards, so the test runs in CI and on any machine wi
 (``apt-get install postgresql``) and ``psycopg2-binary``; it skips, saying why, where it cannot. The
 server refuses to run as root, so as root it runs as the unprivileged user ``nobody``. Marked slow (two
 fresh Python processes: 15-50 s on a shared 2-core machine); ``.ci/run`` runs it with the slow tests.
+The second test runs the same command (the same ``--seed``, TPE) in two processes, as zoo.md tells
+users to on many machines: no two trials may share parameters, and the per-study best file must be the
+storage's best trial.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import tempfile
 
 import pytest
 from conftest import FAST_TRAIN, SMALL_PARAMS
+from test_zoo_tune import _workers, check_divided_study
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 
@@ -105,3 +109,14 @@ def test_two_processes_share_one_study(postgres_url, tmp_path):
     done = [t for t in study.trials if t.state in (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED)]
     assert sorted(t.number for t in done) == [0, 1, 2] == sorted(ran[0] | ran[1])
     assert all(t.user_attrs.get("over_limit") for t in study.trials if t not in done)
+
+
+@pytest.mark.slow
+def test_two_processes_with_the_same_command_divide_the_work(postgres_url, tmp_path):
+    import optuna
+
+    from sb3_marl_gnn.zoo.tune import storage_url
+
+    _workers(tmp_path, postgres_url, "divided")
+    check_divided_study(optuna.load_study(study_name="divided", storage=storage_url(postgres_url)),
+                        tmp_path / "maddpg" / "best_divided.yml")
