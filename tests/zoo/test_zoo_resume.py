@@ -1,0 +1,156 @@
+"""``zoo train --resume``: a run killed with SIGKILL and resumed equals the uninterrupted run (docs/checkpoints.md,
+"Zoo runs"); the library's ``resume()`` reads a zoo checkpoint; ``-i`` loads the buffer beside the model and
+warns; ``-n 0`` / ``-n -5`` are refused."""
+
+from __future__ import annotations
+
+import csv
+import os
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+from conftest import FAST_TRAIN, SMALL_PARAMS
+
+from sb3_marl_gnn import MADDPG, make_defence_vec_env
+from sb3_marl_gnn.zoo.cli import main
+from sb3_marl_gnn.zoo.exp_manager import run_status
+
+ENV = "Defence-1v1-v0"
+#: 480 timesteps of 4 copies x 2 drones, a checkpoint and an evaluation every 160: the kill lands after
+#: the first checkpoint (training rounds from timestep 64 on) with two still to come.
+TRAIN = ["train", "--algo", "maddpg", "--env", ENV, "-n", "480", "--eval-freq", "160", "--save-freq", "160",
+         *FAST_TRAIN, "-params", *SMALL_PARAMS, "n_envs:4"]
+
+
+def run_path(folder: pathlib.Path, n: int = 1) -> pathlib.Path:
+    return folder / "maddpg" / f"{ENV}_{n}"
+
+
+def csv_rows(path: pathlib.Path) -> list[list[str]]:
+    """games.csv without the header line's start time and the wall-clock column ``t``."""
+    lines = path.read_text().splitlines()
+    return [row[1:] for row in csv.reader(lines[1:])]
+
+
+def weights(path: pathlib.Path) -> dict[str, torch.Tensor]:
+    return MADDPG.load(path).policy.state_dict()
+
+
+def assert_same_run(a: pathlib.Path, b: pathlib.Path) -> None:
+    for name in (f"{ENV}.zip", "best_model.zip"):
+        wa, wb = weights(a / name), weights(b / name)
+        assert wa.keys() == wb.keys()
+        for key in wa:
+            assert torch.equal(wa[key], wb[key]), (name, key)
+    assert csv_rows(a / "games.csv") == csv_rows(b / "games.csv")
+    with np.load(a / "evaluations.npz") as ea, np.load(b / "evaluations.npz") as eb:
+        assert sorted(ea.files) == sorted(eb.files)
+        for key in ea.files:
+            assert ea[key].dtype == eb[key].dtype and np.array_equal(ea[key], eb[key]), key
+    assert sorted(p.name for p in a.iterdir()) == sorted(p.name for p in b.iterdir())
+
+
+def no_temporaries(path: pathlib.Path) -> bool:
+    return not [p for p in path.rglob("*") if p.name.endswith(".tmp")]
+
+
+@pytest.fixture(scope="module")
+def straight(tmp_path_factory):
+    """The uninterrupted run."""
+    folder = tmp_path_factory.mktemp("straight")
+    main([*TRAIN, "-f", str(folder)])
+    return run_path(folder)
+
+
+def test_sigkill_then_resume_equals_straight_run(straight, tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.Popen([sys.executable, "-m", "sb3_marl_gnn.zoo", *TRAIN, "-f", str(tmp_path)], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    killed = run_path(tmp_path)
+    deadline = time.monotonic() + 120
+    try:
+        while not (killed / "rl_model_160_steps.zip").exists():
+            assert proc.poll() is None, proc.stderr.read().decode()[-2000:]
+            assert time.monotonic() < deadline, "no checkpoint after 120 s"
+            time.sleep(0.02)
+        proc.send_signal(signal.SIGKILL)
+    finally:
+        proc.wait()
+        proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL, "the run ended before it could be killed"
+    assert not (killed / f"{ENV}.zip").exists()
+    status = run_status(killed)
+    assert status["status"] == "interrupted" and status["checkpoint"] >= 160
+    assert len(csv_rows(killed / "games.csv")) > 0  # flushed per game: not the 0-byte file of a killed run
+    # What a kill in the middle of a save leaves: a temporary file of the dead process, and a checkpoint's
+    # buffer whose model file was never written.
+    (killed / f".rl_model_replay_buffer_960_steps.npz.{proc.pid}.0123456789ab.tmp").write_bytes(b"partial")
+    shutil.copy(killed / "rl_model_replay_buffer_160_steps.npz", killed / "rl_model_replay_buffer_960_steps.npz")
+
+    summary = main(["train", "--resume", "--algo", "maddpg", "--env", ENV, "-f", str(tmp_path), "--verbose", "0",
+                    "--no-plot"])
+    assert summary["resumed_from"].name == f"rl_model_{status['checkpoint']}_steps.zip"
+    assert_same_run(straight, killed)
+    assert no_temporaries(killed)
+    assert run_status(killed)["status"] == "finished"
+    # A finished run is not trained again.
+    again = main(["train", "--resume", "--algo", "maddpg", "--env", ENV, "-f", str(tmp_path), "--verbose", "0"])
+    assert again["skipped"] and again["model"].num_timesteps == 480
+
+
+@pytest.mark.slow
+def test_resume_without_checkpoint_trains_again_from_the_start(straight, tmp_path):
+    # A run killed before its first checkpoint: its outputs so far go, and it trains again from step 0.
+    copy = run_path(tmp_path)
+    shutil.copytree(straight, copy)
+    for path in copy.glob("rl_model_*"):
+        path.unlink()
+    (copy / f"{ENV}.zip").unlink()
+    (copy / "status.json").unlink()
+    with open(copy / "games.csv", "a") as f:
+        f.write("half a row")
+    main(["train", "--resume", "--algo", "maddpg", "--env", ENV, "-f", str(tmp_path), "--verbose", "0",
+          "--no-plot"])
+    assert_same_run(straight, copy)
+
+
+def test_library_resume_finds_a_zoo_checkpoint_buffer(straight):
+    checkpoint = straight / "rl_model_160_steps.zip"
+    assert (straight / "rl_model_replay_buffer_160_steps.npz").is_file()
+    model = MADDPG.resume(checkpoint, make_defence_vec_env(n_envs=4, n_blue=1, n_red=1, max_cycles=10, seed=0))
+    assert model.num_timesteps == 160
+    assert model.replay_buffer.size() > 0
+
+
+def test_resume_refuses_other_flags(straight):
+    with pytest.raises(ValueError, match="n_timesteps=999"):
+        main(["train", "--resume", "--algo", "maddpg", "--env", ENV, "-f", str(straight.parent.parent), "-n", "999"])
+
+
+def test_trained_agent_loads_the_buffer_beside_it_and_warns(straight, tmp_path):
+    base = ["train", "--algo", "maddpg", "--env", ENV, "-f", str(tmp_path), "-n", "16", "--eval-freq", "-1",
+            *FAST_TRAIN, "-params", *SMALL_PARAMS, "n_envs:4"]
+    with pytest.warns(UserWarning, match=r"replay buffer beside it \(rl_model_replay_buffer_160_steps.npz\).*NOT the "
+                                         r"exact continuation.*--resume"):
+        summary = main([*base, "-i", str(straight / "rl_model_160_steps.zip")])
+    assert summary["model"].replay_buffer.size() > 16  # the checkpoint's transitions, then 16 timesteps more
+    alone = tmp_path / "alone.zip"
+    shutil.copy(straight / "rl_model_160_steps.zip", alone)
+    with pytest.warns(UserWarning, match="EMPTY replay buffer"):
+        main([*base, "-i", str(alone)])
+
+
+@pytest.mark.parametrize("n", ["0", "-5"])
+def test_n_timesteps_below_one_exits_2(tmp_path, capsys, n):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", "--algo", "maddpg", "--env", ENV, "-f", str(tmp_path), "-n", n], exit_on_error=True)
+    assert exit_info.value.code == 2
+    assert "-n/--n-timesteps must be a positive number" in capsys.readouterr().err
+    assert not (tmp_path / "maddpg").exists()  # refused before anything was written
