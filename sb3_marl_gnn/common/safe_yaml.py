@@ -174,7 +174,12 @@ def load_yaml_file(path: str | os.PathLike[str], max_bytes: int = DEFAULT_MAX_BY
     """
     path = pathlib.Path(path)
     with open(path, "rb") as f:
-        raw = f.read(max_bytes + 1)
+        # The size first: read(n) reserves n bytes, so it is given the file's size, not the limit.
+        size = os.fstat(f.fileno()).st_size
+        if size > max_bytes:
+            raise ValueError(f"{path}: a YAML file of {size:,} bytes, more than {max_bytes:,}; config files are a "
+                             "few KiB")
+        raw = f.read(size + 1)
     if len(raw) > max_bytes:
         raise ValueError(f"{path}: a YAML file of more than {max_bytes:,} bytes; config files are a few KiB")
     try:

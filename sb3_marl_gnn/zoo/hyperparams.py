@@ -294,8 +294,8 @@ def check_plain_data(value: Any, where: str, depth: int = 0) -> None:
 
 
 def _object_specs(spec: Any, key: str, where: str = "config") -> list[tuple[str, dict[str, Any]]]:
-    """``"a.B"``, ``{"a.B": {kwargs}}`` or a list of those -> ``[(path, kwargs)]``, shapes and data checked
-    (nothing imported)."""
+    """``"a.B"``, ``{"a.B": {kwargs}}`` or a list of those -> ``[(path, kwargs)]``, shapes checked (nothing
+    imported; the arguments are checked by :func:`_checked_kwargs`)."""
     if spec is None:
         return []
     items = spec if isinstance(spec, list) else [spec]
@@ -314,7 +314,6 @@ def _object_specs(spec: Any, key: str, where: str = "config") -> list[tuple[str,
         else:
             raise ValueError(f"{label}: items are 'package.ClassName' or {{'package.ClassName': {{kwargs}}}}, got "
                              f"{_short(item)}")
-        check_plain_data(kwargs, f"{label}[{path!r}]")
         out.append((path, dict(kwargs)))
     return out
 
@@ -322,6 +321,7 @@ def _object_specs(spec: Any, key: str, where: str = "config") -> list[tuple[str,
 def _checked_kwargs(cls: type, kwargs: dict[str, Any], supplied: tuple[str, ...], label: str) -> dict[str, Any]:
     """``kwargs`` checked against ``cls``'s constructor (names and type hints); lists become tuples where the
     hint takes a tuple only."""
+    check_plain_data(kwargs, label)
     params = {n: h for n, (p, h) in _signature_params(cls).items() if n != "self"}
     out = {}
     for name, value in kwargs.items():
@@ -497,6 +497,8 @@ def prepare_block(block: dict[str, Any], algo_class: type, where: str = "config"
                 cls = resolve_object_class(path, key, bool(allow_import), where)
                 _checked_kwargs(cls, kwargs, _WRAPPER_SUPPLIED if key == "vec_env_wrapper" else (),
                                 f"{where}: {key}[{path!r}]")
+            else:  # resolved (or refused) when built, once --allow-import is known; the data is checked now
+                check_plain_data(kwargs, f"{where}: {key}[{path!r}]")
     args = check_argument_types({k: v for k, v in out.items() if k not in ZOO_KEYS}, algo_class, where)
     out.update(args)
     policy_kwargs = out.get("policy_kwargs")
