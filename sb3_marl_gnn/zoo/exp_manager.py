@@ -118,8 +118,12 @@ def read_run_config(path: pathlib.Path, env_id: str, name: str = "config.yml") -
     file = path / env_id / name
     if not file.is_file():
         return {}
-    with open(file, encoding="utf-8") as f:
-        return yaml.safe_load(f) or {}
+    from ..common.safe_yaml import load_yaml_file  # aliases budgeted before expansion (docs/safe_loading.md)
+
+    data = load_yaml_file(file) or {}
+    if not isinstance(data, dict):
+        raise ValueError(f"{file}: a run's {name} is a mapping of key: value, got {type(data).__name__}")
+    return data
 
 
 def _exp_id(args: argparse.Namespace) -> int:
