@@ -486,9 +486,8 @@ class ExperimentManager:
             ValueError: if ``-i`` names no file, or the algorithm refuses an argument.
         """
         kwargs = {**self.algo_kwargs(), **(extra or {})}
-        threads = getattr(self.args, "num_threads", 1)
         common = dict(seed=self.seed, device=self.args.device, verbose=self.args.verbose,
-                      tensorboard_log=self.args.tensorboard_log, n_threads=threads if threads > 0 else None)
+                      tensorboard_log=self.args.tensorboard_log)
         if self.args.trained_agent:
             path = pathlib.Path(self.args.trained_agent)
             if not path.is_file():
@@ -637,7 +636,9 @@ class ExperimentManager:
         with run_lock(path):
             if self.resuming and run_status(path)["status"] == "finished":
                 print(f"--resume: {path} has finished; nothing to do", flush=True)
-                return {"path": path, "algo": self.algo, "env_id": self.env_id, "status": "finished", "skipped": True}
+                model = self.algo_class.load(path / f"{self.env_id}.zip", device=self.args.device)
+                return {"path": path, "algo": self.algo, "env_id": self.env_id, "status": "finished", "skipped": True,
+                        "model": model}
             return self._train(path)
 
     def _train(self, path: pathlib.Path) -> dict[str, Any]:
@@ -654,10 +655,6 @@ class ExperimentManager:
             # them between it and learn.
             evaluate = self.evaluator(args.eval_episodes, args.n_eval_envs, seed=self.seed + 10_000)
             table_eval = self.evaluator(args.table_episodes, max(args.n_eval_envs, 50), seed=self.seed + 20_000)
-            if self.hyperparams.get("callback"):
-                warnings.warn("--resume: the config's callback entries start with fresh state (only the zoo's own "
-                              "callbacks are saved with a checkpoint); the run is exact only if they keep none",
-                              UserWarning, stacklevel=2)
             model = self.algo_class.resume(checkpoint[0], env, device=args.device)
         summary: dict[str, Any] = {"path": path, "algo": self.algo, "env_id": self.env_id,
                                    "resumed_from": checkpoint[0] if checkpoint else None}
@@ -673,12 +670,23 @@ class ExperimentManager:
                                        verbose=args.verbose)
             callbacks.append(eval_cb)
             stateful["evaluations"] = eval_cb
+        extra = hp.make_callbacks(self.hyperparams.get("callback"), args.allow_import)
+        stateless = []
+        for i, cb in enumerate(extra):  # a config callback with get/set_resume_state is saved with checkpoints
+            if callable(getattr(cb, "get_resume_state", None)) and callable(getattr(cb, "set_resume_state", None)):
+                stateful[f"callback_{i}"] = cb
+            else:
+                stateless.append(type(cb).__name__)
         checkpoint_cb = None
         if args.save_freq > 0:
             checkpoint_cb = ZooCheckpointCallback(max(args.save_freq // env.num_envs, 1), path, stateful,
                                                   run_state=lambda: {"total_timesteps": int(model._total_timesteps)})
             callbacks.append(checkpoint_cb)
-        callbacks += hp.make_callbacks(self.hyperparams.get("callback"), args.allow_import)
+        callbacks += extra
+        if checkpoint is not None and stateless:
+            warnings.warn(f"--resume: the config's callbacks {stateless} have no get_resume_state / set_resume_state, "
+                          "so they start afresh; the run is exact only if they keep no state (docs/checkpoints.md)",
+                          UserWarning, stacklevel=2)
         if checkpoint is not None:
             state = checkpoint[1]
             where = str(zoo_state_path(checkpoint[0]))
