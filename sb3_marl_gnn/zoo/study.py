@@ -36,10 +36,11 @@ import yaml
 from .registry import ALGOS, parse_env_id
 
 #: Top-level keys of a study file.
-STUDY_KEYS = ("name", "description", "seeds", "protocol", "factors", "setups", "quick")
+STUDY_KEYS = ("name", "description", "seeds", "protocol", "factors", "setups", "quick", "templates")
+#: ``templates`` holds YAML anchors (``&name``) for the set-ups to merge (``<<: *name``); it is not read.
 #: Keys of a set-up.
 SETUP_KEYS = ("env", "algo", "config", "block", "params", "env_kwargs", "learning_teams", "opponent", "games",
-              "factors", "description")
+              "seeds", "factors", "description")
 #: Keys of a factor value given as a named bundle (``recipe: {params: ..., env_kwargs: ...}``).
 BUNDLE_KEYS = ("params", "env_kwargs", "description")
 #: Keys of the ``quick`` section (``--quick``: a smoke test of the whole study).
@@ -279,6 +280,8 @@ def _check_setup(name: Any, setup: Any, where: str, study_dir: pathlib.Path) -> 
         raise ValueError(f"{where}.params: normalize is not supported by studies yet (the best interim policies "
                          "would need their statistics); remove it")
     setup["factors"] = _check_factors(setup.get("factors"), f"{where}.factors")
+    if "seeds" in setup:
+        setup["seeds"] = _seeds(setup["seeds"], f"{where}.seeds")
     return setup
 
 
@@ -342,7 +345,7 @@ def quick_study(study: Study) -> Study:
     env_kwargs = _mapping(quick.get("env_kwargs"), f"{study.path}.quick.env_kwargs")
     setups = {}
     for name, setup in study.setups.items():
-        setups[name] = {**setup, "games": games, "params": {**setup["params"], **params},
+        setups[name] = {**{k: v for k, v in setup.items() if k != "seeds"}, "games": games, "params": {**setup["params"], **params},
                         "env_kwargs": {**setup["env_kwargs"], **env_kwargs}}
     seeds = _seeds(quick.get("seeds", 1), f"{study.path}.quick.seeds")
     return dataclasses.replace(study, name=study.name + "_quick", seeds=seeds, protocol=protocol, setups=setups)
@@ -366,7 +369,7 @@ def expand(study: Study, log_folder: str | pathlib.Path, seeds: int | None = Non
     Args:
         study: the parsed study.
         log_folder: the ``-f`` folder; runs go to ``<log_folder>/studies/<name>/runs/<run_id>/``.
-        seeds: ``--seeds N`` (seeds 0..N-1) instead of the file's.
+        seeds: ``--seeds N`` (seeds 0..N-1) instead of the file's (and the set-ups' own ``seeds``).
 
     Returns:
         The runs, in a fixed order.
@@ -376,13 +379,16 @@ def expand(study: Study, log_folder: str | pathlib.Path, seeds: int | None = Non
     """
     from .hyperparams import config_path
 
-    seed_list = tuple(range(_positive_int(seeds, "--seeds", maximum=MAX_SEEDS))) if seeds is not None \
-        else study.seeds
+    forced = tuple(range(_positive_int(seeds, "--seeds", maximum=MAX_SEEDS))) if seeds is not None else None
+
+    def seeds_of(setup: dict[str, Any]) -> tuple[int, ...]:
+        return forced if forced is not None else setup.get("seeds", study.seeds)
+
     study_dir = (pathlib.Path(log_folder) / "studies" / study.name).resolve()
     n_runs = 0
     for setup in study.setups.values():
         factors = {**study.factors, **setup["factors"]}
-        n_runs += math.prod(len(v) for v in factors.values()) * len(seed_list)
+        n_runs += math.prod(len(v) for v in factors.values()) * len(seeds_of(setup))
     if n_runs > MAX_RUNS:
         raise ValueError(f"{study.path}: {n_runs} runs, more than the {MAX_RUNS} a study may hold")
     runs = []
@@ -418,7 +424,7 @@ def expand(study: Study, log_folder: str | pathlib.Path, seeds: int | None = Non
                     params["policy"] = critic
                 variant = ";".join(labels)
                 critic_name = critic or "config"
-                for seed in seed_list:
+                for seed in seeds_of(setup):
                     run_id = f"{setup_name}/{critic_name}/{variant or 'default'}/seed_{seed}"
                     runs.append(RunSpec(study=study.name, setup=setup_name, env_id=setup["env"], algo=setup["algo"],
                                         critic=critic_name, variant=variant, seed=int(seed), run_id=run_id,

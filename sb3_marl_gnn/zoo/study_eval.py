@@ -158,6 +158,7 @@ class StudyEvalCallback(BaseCallback):
         self.points = eval_points(games, n_evaluations)
         self.records: list[dict[str, Any]] = []
         self.games = 0
+        self._restored: dict[str, Any] | None = None
 
     @property
     def interim_path(self) -> pathlib.Path:
@@ -168,12 +169,22 @@ class StudyEvalCallback(BaseCallback):
         layout = self.training_env.team_layout
         self._n_agents = layout.n_agents
         self.games = games_of(self.model)
-        # A resumed run keeps the evaluations up to its checkpoint (made at or after their step) and
-        # redoes the later ones: they would otherwise be counted twice.
-        kept = [r for r in read_interim(self.interim_path) if r["timesteps"] <= self.model.num_timesteps]
+        # A resumed run keeps the evaluations up to its checkpoint and redoes the later ones: they would
+        # otherwise be counted twice. With the checkpoint's state (zoo train --resume) the count is the
+        # state's; without it, the evaluations made at or before the model's timesteps.
+        restored, self._restored = self._restored, None
+        records = read_interim(self.interim_path)
+        if restored is not None:
+            if len(records) < restored["n_records"]:
+                raise ValueError(f"{self.interim_path} has {len(records)} evaluations, fewer than the "
+                                 f"{restored['n_records']} of the checkpoint: restore it to resume this run")
+            kept = records[:restored["n_records"]]
+        else:
+            kept = [r for r in records if r["timesteps"] <= self.model.num_timesteps]
         self.records = kept
         _write_jsonl(self.interim_path, kept)
-        self._cpu_offset = kept[-1]["cpu_seconds"] if kept else 0.0
+        self._cpu_offset = restored["cpu_seconds"] if restored is not None else \
+            kept[-1]["cpu_seconds"] if kept else 0.0
         self._cpu_start = time.process_time()
         self._eval_cpu = 0.0
         self._env = make_eval_env(self.training_env, self.n_eval_envs, self.eval_seed)
@@ -181,6 +192,24 @@ class StudyEvalCallback(BaseCallback):
     def cpu_seconds(self) -> float:
         """CPU time of this run's training so far (evaluations excluded), over resumes."""
         return self._cpu_offset + (time.process_time() - self._cpu_start) - self._eval_cpu
+
+    def get_resume_state(self) -> dict[str, Any]:
+        """The callback's state at a checkpoint (JSON data): evaluations made, training CPU seconds."""
+        return {"n_records": len(self.records), "cpu_seconds": float(self.cpu_seconds())}
+
+    def set_resume_state(self, state: Any, where: str = "resume state") -> None:
+        """Go on from :meth:`get_resume_state`'s ``state`` at the next ``learn``.
+
+        Raises:
+            ValueError: if ``state`` is malformed.
+        """
+        n = state.get("n_records") if isinstance(state, dict) else None
+        cpu = state.get("cpu_seconds") if isinstance(state, dict) else None
+        if isinstance(n, bool) or not isinstance(n, int) or not 0 <= n <= self.n_evaluations \
+                or isinstance(cpu, bool) or not isinstance(cpu, (int, float)) or not math.isfinite(cpu) or cpu < 0:
+            raise ValueError(f"{where}: the study callback's state must be {{n_records: 0..{self.n_evaluations}, "
+                             f"cpu_seconds: number >= 0}}, got {state!r}")
+        self._restored = {"n_records": n, "cpu_seconds": float(cpu)}
 
     def _on_step(self) -> bool:
         dones = np.asarray(self.locals["dones"])
@@ -251,7 +280,7 @@ def best_interim(records: list[dict[str, Any]]) -> dict[str, int]:
     return best
 
 
-def final_and_absolute(model: Any, state_dir: str | pathlib.Path, protocol: Any, n_eval_envs: int | None = None,
+def final_and_absolute(model: Any, state_dir: str | pathlib.Path, protocol: Any, game_env: Any = None,
                        ) -> tuple[dict[str, Any], dict[str, Any]]:
     """The final evaluation of ``model`` and the absolute metric of the run's best interim policies.
 
@@ -259,7 +288,7 @@ def final_and_absolute(model: Any, state_dir: str | pathlib.Path, protocol: Any,
         model: the final model (on its training env).
         state_dir: the run's study folder (``interim.jsonl``, ``snapshots/``).
         protocol: the study's :class:`~sb3_marl_gnn.zoo.study.Protocol`.
-        n_eval_envs: copies of the evaluation env (default the protocol's).
+        game_env: an env of the run's game (default the model's env).
 
     Returns:
         ``(final, absolute)``: ``final`` as an interim record (``eval_index`` -1); ``absolute`` as
@@ -268,8 +297,8 @@ def final_and_absolute(model: Any, state_dir: str | pathlib.Path, protocol: Any,
     """
     state_dir = pathlib.Path(state_dir)
     records = read_interim(state_dir / "interim.jsonl")
-    n_envs = n_eval_envs or protocol.n_eval_envs
-    env = make_eval_env(model.get_env(), n_envs, protocol.final_seed)
+    env = make_eval_env(game_env if game_env is not None else model.get_env(), protocol.n_eval_envs,
+                        protocol.final_seed)
     with _RandomStates():
         results = _plain(evaluate_protocol(model, env, protocol.final_games, protocol.final_seed))
     last = records[-1] if records else None

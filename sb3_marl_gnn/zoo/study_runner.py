@@ -174,20 +174,22 @@ def run_one(spec: RunSpec) -> list[list[Any]]:
             argv, manager = prepare(spec)
             previous = _latest_zoo_run(spec)
             if previous is not None and _resume_supported():
+                # zoo train --resume: the last complete checkpoint, bit-for-bit (a finished run is only
+                # loaded: the driver was killed during its final evaluations).
                 argv = [*argv, "--resume"]
                 from .exp_manager import ExperimentManager
 
                 manager = ExperimentManager(_parse(argv))
             elif previous is not None:
-                # No exact resume here: the run starts again in a new zoo run folder (the same seeds
-                # give the same numbers); the abandoned attempt's evaluations go.
-                for path in (run_dir / "interim.jsonl",):
-                    path.unlink(missing_ok=True)
+                # No exact resume in this installation: the run starts again in a new zoo run folder (the
+                # same seeds give the same numbers); the abandoned attempt's evaluations go.
+                (run_dir / "interim.jsonl").unlink(missing_ok=True)
             print(f"zoo {' '.join(argv)}", flush=True)
             start = time.perf_counter()
             summary = manager.train()
             model = summary["model"]
-            final, absolute = final_and_absolute(model, run_dir, spec.protocol)
+            game_env = model.get_env() if model.get_env() is not None else manager.create_env(1, spec.seed)
+            final, absolute = final_and_absolute(model, run_dir, spec.protocol, game_env=game_env)
             rows = result_rows(spec, read_interim(run_dir / "interim.jsonl"), final, absolute)
             print(f"{spec.run_id}: {time.perf_counter() - start:.0f} s, {len(rows)} rows", flush=True)
         write_results(results, rows)

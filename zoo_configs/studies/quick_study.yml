@@ -22,7 +22,7 @@ setups:
       n_envs: 4
       learning_starts: 32
       batch_size: 16
-      policy_kwargs: "dict(net_arch=[16], critic_kwargs=dict(gnn_hidden=8, pool_hidden=8, action_hidden=8, head_hidden=8))"
+      policy_kwargs: "dict(net_arch=[16])"
     env_kwargs: {max_cycles: 10}
   1v1_mappo:
     env: Defence-1v1-v0
@@ -33,5 +33,5 @@ setups:
       n_envs: 4
       n_steps: 16
       batch_size: 32
-      policy_kwargs: "dict(net_arch=[16], critic_kwargs=dict(gnn_hidden=8, pool_hidden=8, action_hidden=8, head_hidden=8))"
+      policy_kwargs: "dict(net_arch=[16])"
     env_kwargs: {max_cycles: 10}

@@ -1,0 +1,295 @@
+"""``zoo study``: study files, expansion, the evaluation protocol, the local and Ray executors, restarts.
+
+The quick study (zoo_configs/studies/quick_study.yml: 1v1 MADDPG and MAPPO, both teams learning, both
+critics, 2 seeds, 24 games per run) is run once with the local executor (module fixture); the Ray
+executor, the two-node cluster with a worker killed, and a driver killed with SIGKILL then restarted
+must give the same ``results.csv`` (all columns but ``cpu_seconds``, a measurement of the machine).
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import pytest
+import yaml
+
+from sb3_marl_gnn.zoo.study import expand, load_study, parse_study
+from sb3_marl_gnn.zoo.study_eval import COLUMNS, eval_points, read_interim, read_results
+from sb3_marl_gnn.zoo.study_runner import prepare, run_one, run_study
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+QUICK = ROOT / "zoo_configs" / "studies" / "quick_study.yml"
+SEED_STUDY = ROOT / "zoo_configs" / "studies" / "seed_study.yml"
+CPU = COLUMNS.index("cpu_seconds")
+
+
+def _without_cpu(path: pathlib.Path) -> list[str]:
+    """The file's lines with the cpu_seconds field blanked (everything else must match byte for byte)."""
+    lines = path.read_text(encoding="utf-8").splitlines()
+    out = []
+    for line in lines:
+        fields = line.split(",")
+        out.append(",".join(fields[:CPU] + [""] + fields[CPU + 1:]) if len(fields) == len(COLUMNS) else line)
+    return out
+
+
+def _study_file(tmp_path: pathlib.Path, name: str = "quick_study", **changes) -> pathlib.Path:
+    data = yaml.safe_load(QUICK.read_text(encoding="utf-8"))
+    data["name"] = name
+    for key, value in changes.items():
+        if key == "setups_only":
+            data["setups"] = {k: v for k, v in data["setups"].items() if k in value}
+        else:
+            data[key] = value
+    path = tmp_path / f"{name}.yml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    return path
+
+
+# ------------------------------------------------------------------ study files (fast)
+def test_quick_study_expands_to_setups_x_critics_x_seeds(tmp_path):
+    runs = expand(load_study(QUICK), tmp_path)
+    assert len(runs) == 2 * 2 * 2
+    ids = [r.run_id for r in runs]
+    assert ids[0] == "1v1_maddpg/GnnCriticPolicy/default/seed_0"
+    assert ids[-1] == "1v1_mappo/MlpCriticPolicy/default/seed_1"
+    assert len(set(ids)) == len(ids)
+    for r in runs:
+        assert r.params["policy"] == r.critic and r.params["learning_teams"] == ["blue", "red"]
+        assert r.run_dir == str((tmp_path / "studies" / "quick_study" / "runs" / r.run_id).resolve())
+        assert r.variant == ""
+    assert [r.seed for r in expand(load_study(QUICK), tmp_path, seeds=3)][:3] == [0, 1, 2]
+
+
+def test_factors_cross_config_keys_and_named_bundles(tmp_path):
+    study = parse_study({
+        "name": "s", "seeds": [3, 5],
+        "factors": {"critic": ["MlpCriticPolicy"], "learning_rate": [5e-4, 1e-3]},
+        "setups": {"a": {"env": "Defence-1v1-v0", "algo": "maddpg", "games": 10,
+                         "factors": {"settings": {"study": {}, "recipe": {"params": {"n_steps": 3},
+                                                                          "env_kwargs": {"exit_penalty": 10.0}}}}}},
+    }, tmp_path / "s.yml")
+    runs = expand(study, tmp_path)
+    assert len(runs) == 1 * 2 * 2 * 2
+    variants = sorted({r.variant for r in runs})
+    assert variants == ["learning_rate=0.0005;settings=recipe", "learning_rate=0.0005;settings=study",
+                        "learning_rate=0.001;settings=recipe", "learning_rate=0.001;settings=study"]
+    recipe = next(r for r in runs if r.variant == "learning_rate=0.001;settings=recipe" and r.seed == 5)
+    assert recipe.params["n_steps"] == 3 and recipe.params["learning_rate"] == 1e-3
+    assert recipe.env_kwargs == {"exit_penalty": 10.0}
+    assert recipe.run_id == "a/MlpCriticPolicy/learning_rate=0.001;settings=recipe/seed_5"
+    prepare(recipe)  # a valid zoo train run
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"setup": {}}, "did you mean 'setups'"),
+    ({"setups": {"a": {"env": "Defence-1v1-v0", "algo": "maddpg", "game": 10}}}, "did you mean 'games'"),
+    ({"setups": {"a": {"env": "Defence-1v1-v0", "algo": "madpg", "games": 10}}}, "unknown algorithm 'madpg'"),
+    ({"setups": {"a": {"env": "Defence-1v1", "algo": "maddpg", "games": 10}}}, "unknown env id"),
+    ({"setups": {"a": {"env": "Defence-1v1-v0", "algo": "maddpg", "games": 0}}}, "games must be an int >= 1"),
+    ({"factors": {"critic": ["GnnCritic"]}}, "did you mean 'GnnCriticPolicy'"),
+    ({"protocol": {"n_evaluation": 20}}, "did you mean 'n_evaluations'"),
+    ({"seeds": "ten"}, "seeds must be a number of seeds"),
+])
+def test_bad_study_file_gives_a_clear_error(tmp_path, change, message):
+    data = {"name": "s", "setups": {"a": {"env": "Defence-1v1-v0", "algo": "maddpg", "games": 10}}, **change}
+    path = tmp_path / "bad.yml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    with pytest.raises(ValueError, match=message):
+        load_study(path)
+
+
+def test_bad_config_key_is_refused_before_any_run(tmp_path, capsys):
+    from sb3_marl_gnn.zoo.cli import main
+
+    data = {"name": "s", "setups": {"a": {"env": "Defence-1v1-v0", "algo": "maddpg", "games": 10,
+                                          "params": {"learning_rat": 1e-3}}}}
+    path = tmp_path / "bad.yml"
+    path.write_text(yaml.safe_dump(data), encoding="utf-8")
+    with pytest.raises(ValueError, match="did you mean 'learning_rate'"):
+        run_study(path, tmp_path / "logs")
+    assert not (tmp_path / "logs" / "studies" / "s" / "runs").exists()
+    with pytest.raises(SystemExit) as exit_info:
+        main(["study", str(path), "-f", str(tmp_path / "logs")], exit_on_error=True)
+    assert exit_info.value.code == 2 and "learning_rat" in capsys.readouterr().err
+
+
+def test_seed_study_holds_the_study_experiments(tmp_path):
+    study = load_study(SEED_STUDY)
+    runs = expand(study, tmp_path)
+    setups = {r.setup: r for r in runs}
+    assert {s: (r.algo, r.env_id, r.games) for s, r in setups.items()} == {
+        "1v1_maddpg": ("maddpg", "Defence-1v1-v0", 5000), "1v1_maddpgv2": ("maddpgv2", "Defence-1v1-v0", 5000),
+        "1v1_mappo": ("mappo", "Defence-1v1-v0", 5000), "2v2_maddpgv2": ("maddpgv2", "Defence-2v2-v0", 10000),
+        "3v3_maddpgv2": ("maddpgv2", "Defence-3v3-v0", 10000)}
+    assert {r.critic for r in runs} == {"GnnCriticPolicy", "MlpCriticPolicy"}
+    assert all(r.params["learning_teams"] == ["blue", "red"] for r in runs)
+    assert study.protocol.n_evaluations >= 20 and study.protocol.final_games == 1000
+    assert study.protocol.absolute_factor == 10
+    assert any("recipe" in r.variant for r in runs if r.setup == "3v3_maddpgv2")
+    for r in {(r.setup, r.critic, r.variant): r for r in runs}.values():
+        prepare(r)  # every set-up is a valid zoo train run
+
+
+def test_eval_points_are_evenly_spaced_in_games():
+    assert eval_points(5000, 20) == list(range(250, 5001, 250))
+    assert eval_points(24, 3) == [8, 16, 24]
+    assert eval_points(10, 3) == [4, 7, 10]
+
+
+# ------------------------------------------------------------------ one run (fast: ~10 s)
+def test_run_one_writes_the_protocol_rows(tmp_path):
+    spec = next(r for r in expand(load_study(QUICK), tmp_path) if r.run_id == "1v1_maddpg/MlpCriticPolicy/default/seed_0")
+    rows = run_one(spec)
+    path = pathlib.Path(spec.run_dir) / "results.csv"
+    assert path.read_text(encoding="utf-8").splitlines()[0] == ",".join(COLUMNS)
+    assert read_results(path) == rows
+    col = {c: i for i, c in enumerate(COLUMNS)}
+    interim = [r for r in rows if r[col["kind"]] == "interim"]
+    protocol = spec.protocol
+    assert sorted({r[col["eval_index"]] for r in interim}) == list(range(protocol.n_evaluations))
+    games = {r[col["eval_index"]]: r[col["games"]] for r in interim}
+    assert all(games[k] >= p for k, p in enumerate(eval_points(spec.games, protocol.n_evaluations)))
+    assert all(games[k] < games[k + 1] for k in range(protocol.n_evaluations - 1)) or spec.games < 4 * 3
+    assert {(r[col["team"]], r[col["opponent"]]) for r in rows} == {
+        ("blue", "heuristic"), ("red", "heuristic"), ("blue", "head_to_head"), ("red", "head_to_head")}
+    assert {r[col["metric"]] for r in rows} == {"win_rate", "exit_rate", "collisions_opponents"}
+    n = {k: {r[col["n_episodes"]] for r in rows if r[col["kind"]] == k} for k in ("interim", "final", "absolute")}
+    assert n == {"interim": {protocol.eval_games}, "final": {protocol.final_games},
+                 "absolute": {protocol.absolute_factor * protocol.eval_games}}
+    # The absolute metric re-evaluates each team's best interim policy (its games / timesteps).
+    records = read_interim(pathlib.Path(spec.run_dir) / "interim.jsonl")
+    for team in ("blue", "red"):
+        best = max(records, key=lambda r: (r["results"][team]["heuristic"]["win_rate"], -r["eval_index"]))
+        absolute = [r for r in rows if r[col["kind"]] == "absolute" and r[col["team"]] == team]
+        assert {r[col["games"]] for r in absolute} == {best["games"]}
+    # The zoo run folder is an ordinary zoo train run, and it finished.
+    zoo_run = pathlib.Path(spec.run_dir) / "maddpg" / "Defence-1v1-v0_1"
+    assert (zoo_run / "Defence-1v1-v0.zip").is_file() and (zoo_run / "Defence-1v1-v0" / "command.txt").is_file()
+    # Again: a finished run is read back, not trained again.
+    mtime = path.stat().st_mtime_ns
+    assert run_one(spec) == rows and path.stat().st_mtime_ns == mtime
+
+
+# ------------------------------------------------------------------ whole studies (slow)
+@pytest.fixture(scope="module")
+def local_quick(tmp_path_factory):
+    """The quick study with the local executor, 2 jobs (the reference results)."""
+    folder = tmp_path_factory.mktemp("local")
+    out = run_study(QUICK, folder, jobs=2, report=False)
+    return out["results"]
+
+
+@pytest.mark.slow
+def test_local_quick_study(local_quick, tmp_path):
+    rows = read_results(local_quick)
+    assert len({r[COLUMNS.index("run_id")] for r in rows}) == 8
+    lines = local_quick.read_text(encoding="utf-8").splitlines()
+    assert lines[0] == ",".join(COLUMNS)
+    # The merged file is the runs' files, sorted; a rerun skips every finished run and writes the same file.
+    text = local_quick.read_text(encoding="utf-8")
+    out = run_study(QUICK, local_quick.parents[2], jobs=2, report=False)
+    assert out["results"].read_text(encoding="utf-8") == text
+
+
+def _subset(lines: list[str], setup: str, critic: str) -> list[str]:
+    return [lines[0]] + [line for line in lines[1:] if line.split(",")[1] == setup and line.split(",")[4] == critic]
+
+
+@pytest.mark.slow
+def test_driver_killed_and_restarted_gives_the_same_results(local_quick, tmp_path):
+    """SIGKILL of the driver (and its pool) mid-run, then the same command: the same results.csv."""
+    study = _study_file(tmp_path, setups_only=["1v1_maddpg"], factors={"critic": ["MlpCriticPolicy"]})
+    logs = tmp_path / "logs"
+    cmd = [sys.executable, "-m", "sb3_marl_gnn.zoo", "study", str(study), "--jobs", "1", "-f", str(logs), "--no-report"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen(cmd, env=env, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    runs = logs / "studies" / "quick_study" / "runs" / "1v1_maddpg" / "MlpCriticPolicy" / "default"
+    deadline = time.time() + 300
+    # Kill once the second run has an exact checkpoint and an evaluation, before it finishes.
+    while time.time() < deadline:
+        second = runs / "seed_1"
+        if (runs / "seed_0" / "results.csv").is_file() and list(second.glob("maddpg/*/rl_model_zoo_state_*.json")) \
+                and read_interim(second / "interim.jsonl"):
+            break
+        assert proc.poll() is None, proc.stderr.read().decode()
+        time.sleep(0.05)
+    else:
+        pytest.fail("the study did not reach its second run's checkpoint in time")
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    interrupted = not (runs / "seed_1" / "results.csv").is_file()
+    assert not (logs / "studies" / "quick_study" / "results.csv").is_file()
+    subprocess.run(cmd, env=env, check=True, timeout=600, capture_output=True)
+    merged = logs / "studies" / "quick_study" / "results.csv"
+    assert _without_cpu(merged) == _subset(_without_cpu(local_quick), "1v1_maddpg", "MlpCriticPolicy")
+    if interrupted:
+        log = (runs / "seed_1" / "run.log").read_text(encoding="utf-8")
+        assert "--resume: continuing" in log  # it went on from its checkpoint
+
+
+def _ray_or_skip() -> None:
+    pytest.importorskip("ray")
+    if shutil.which("ray") is None:
+        pytest.skip("the ray command line is not installed")
+
+
+@pytest.mark.slow
+def test_ray_executor_gives_the_same_results(local_quick, tmp_path):
+    _ray_or_skip()
+    study = _study_file(tmp_path, setups_only=["1v1_mappo"], factors={"critic": ["GnnCriticPolicy"]})
+    out = run_study(study, tmp_path / "logs", jobs=2, executor="ray", report=False)
+    assert _without_cpu(out["results"]) == _subset(_without_cpu(local_quick), "1v1_mappo", "GnnCriticPolicy")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_two_node_ray_cluster_with_a_killed_worker(local_quick, tmp_path):
+    """A head and a second node on loopback, one CPU each; one run's worker is killed mid-run; the task is
+    retried, resumes from the run's checkpoint, and the study's results are the same."""
+    _ray_or_skip()
+    port = _free_port()
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "RAY_USAGE_STATS_ENABLED": "0"}
+    ray = shutil.which("ray")
+    common = ["--num-cpus=1", "--disable-usage-stats"]
+    try:
+        subprocess.run([ray, "start", "--head", f"--port={port}", "--node-ip-address=127.0.0.1",
+                        "--include-dashboard=false", *common], env=env, check=True, timeout=120, capture_output=True)
+        subprocess.run([ray, "start", f"--address=127.0.0.1:{port}", "--node-ip-address=127.0.0.1", *common],
+                       env=env, check=True, timeout=120, capture_output=True)
+        study = _study_file(tmp_path, setups_only=["1v1_maddpg"], factors={"critic": ["GnnCriticPolicy"]})
+        logs = tmp_path / "logs"
+        cmd = [sys.executable, "-m", "sb3_marl_gnn.zoo", "study", str(study), "--executor", "ray", "--address",
+               f"127.0.0.1:{port}", "-f", str(logs), "--no-report"]
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        runs = logs / "studies" / "quick_study" / "runs" / "1v1_maddpg" / "GnnCriticPolicy" / "default"
+        killed = None
+        deadline = time.time() + 300
+        while killed is None and time.time() < deadline and proc.poll() is None:
+            for run in sorted(runs.glob("seed_*")):
+                pid_file = run / ".worker_pid"
+                if not (run / "results.csv").is_file() and pid_file.is_file() and \
+                        list(run.glob("maddpg/*/rl_model_zoo_state_*.json")):
+                    killed = int(pid_file.read_text().strip())
+                    os.kill(killed, signal.SIGKILL)
+                    break
+            time.sleep(0.05)
+        output, _ = proc.communicate(timeout=600)
+        assert proc.returncode == 0, output.decode()
+        assert killed is not None, "no run was caught mid-run"
+        merged = logs / "studies" / "quick_study" / "results.csv"
+        assert _without_cpu(merged) == _subset(_without_cpu(local_quick), "1v1_maddpg", "GnnCriticPolicy")
+    finally:
+        subprocess.run([ray, "stop", "--force"], env=env, timeout=120, capture_output=True)
