@@ -43,6 +43,8 @@ setup(
             "tensorboard",
             "psycopg2-binary",
         ],
+        # zoo study --executor ray (docs/study.md, "Executors")
+        "distributed": ["ray>=2.9"],
     },
     entry_points={"console_scripts": ["sb3-marl-gnn-zoo=sb3_marl_gnn.zoo.cli:console_main"]},
     license="MIT",
