@@ -13,8 +13,9 @@ Dividing the work between workers:
   number once, whichever process or machine asks;
 - a trial whose parameters equal those of an earlier trial of the study (a small categorical space can
   still repeat by chance) is not trained: it is recorded as FAIL with the user attribute ``duplicate_of``;
-- ``--max-total-trials`` holds across processes: a trial whose study-wide number is at or past the limit
-  is not run (FAIL with ``over_limit``), and each process stops asking once the limit is reached;
+- ``--max-total-trials`` holds across processes: a trial with that many live trials (running, complete,
+  pruned) numbered before it is not run (FAIL with ``over_limit``), and each process stops asking once
+  the limit is reached;
 - the best-trial file, ``<log-folder>/<algo>/best_<study>.yml``, holds the best complete trial in the
   storage (all workers' trials), re-read and replaced atomically under a file lock at the end of each
   process.
@@ -345,6 +346,14 @@ def _finished(study: Any) -> int:
     return len(study.get_trials(deepcopy=False, states=states))
 
 
+def _live_before(study: Any, number: int) -> int:
+    """Live trials (running, complete, pruned) numbered below ``number``: trial ``number`` is past
+    ``--max-total-trials`` when there are that many (counting live trials rather than comparing trial
+    numbers, so the FAIL records of repeats and over-limit trials do not use up the limit)."""
+    states = (optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED, optuna.trial.TrialState.RUNNING)
+    return sum(t.number < number for t in study.get_trials(deepcopy=False, states=states))
+
+
 def _duplicate_of(study: Any, number: int, params: dict[str, Any]) -> int | None:
     """The smallest number of another live trial (running, complete, pruned) with these parameters.
 
@@ -609,7 +618,7 @@ def tune(args: argparse.Namespace) -> dict[str, Any]:
 
     def objective(trial: Any) -> float:
         trial.set_user_attr("worker", worker)
-        if max_total is not None and trial.number >= max_total:
+        if max_total is not None and _live_before(study, trial.number) >= max_total:
             trial.set_user_attr("over_limit", True)
             raise _OverLimit(f"trial {trial.number} is past --max-total-trials {max_total}")
         trial.set_user_attr("sampler_seed", sampler.seed_for(trial.number))
@@ -648,9 +657,11 @@ def tune(args: argparse.Namespace) -> dict[str, Any]:
         if max_total is not None and _finished(study) >= max_total:
             study.stop()
 
+    # Not capped at the limit minus the live trials: repeats (FAIL) use up asks, and stop_at_limit ends
+    # the loop once the study has max_total live trials.
     n_trials = args.n_trials
-    if max_total is not None:
-        n_trials = min(n_trials, max(max_total - _finished(study), 0))
+    if max_total is not None and _finished(study) >= max_total:
+        n_trials = 0
     if n_trials > 0:
         study.optimize(objective, n_trials=n_trials, n_jobs=args.n_jobs, callbacks=[stop_at_limit],
                        catch=(_OverLimit, _Duplicate), gc_after_trial=True)

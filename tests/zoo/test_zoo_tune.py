@@ -139,16 +139,20 @@ def test_journal_storage_repeats_and_trial_id(tmp_path, monkeypatch):
 
     monkeypatch.setitem(zoo_tune.SAMPLERS, "maddpg", tiny)
     log = tmp_path / "studies" / "journal.log"  # the folder is created, as rl-zoo does
-    out = main(tune_args(tmp_path, "--n-trials", "5", "--sampler", "random", "--storage", str(log),
-                         "--study-name", "j"))
+    # Study j2's trial seeds propose 0.95, 0.95, 0.95, 0.95, 0.99: trials 1-3 repeat trial 0, and trial 4 is
+    # the second of --max-total-trials 2 (repeats do not use up the limit).
+    out = main(tune_args(tmp_path, "--n-trials", "5", "--max-total-trials", "2", "--sampler", "random",
+                         "--storage", str(log), "--study-name", "j2"))
+    assert out["trials"] == [0, 4]
     assert out["storage"] == str(log) and log.is_file()
     storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(log)))
-    study = optuna.load_study(study_name="j", storage=storage)
+    study = optuna.load_study(study_name="j2", storage=storage)
     live = study.get_trials(states=LIVE)
     assert {t.state for t in live} == {optuna.trial.TrialState.COMPLETE}
     assert sorted(t.params["gamma"] for t in live) == [0.95, 0.99] and [t.number for t in live] == out["trials"]
     skipped = [t for t in study.trials if "duplicate_of" in t.user_attrs]
     assert len(skipped) == 3 and all(t.state == optuna.trial.TrialState.FAIL for t in skipped)
+    assert not any("over_limit" in t.user_attrs for t in study.trials)
     for t in skipped:  # not trained: no hyperparams, the earlier trial with the same values named
         original = study.trials[t.user_attrs["duplicate_of"]]
         assert original.number < t.number and original.params == t.params and "hyperparams" not in t.user_attrs
@@ -157,17 +161,17 @@ def test_journal_storage_repeats_and_trial_id(tmp_path, monkeypatch):
     number = out["trials"][1]
     wanted = study.trials[number].user_attrs["hyperparams"]
     summary = main(["train", "--algo", "maddpg", "--env", ENV, "-f", str(tmp_path), "-n", "64", "--storage",
-                    str(log), "--study-name", "j", "--trial-id", str(number), *FAST_TRAIN, "-params", *SMALL_PARAMS,
+                    str(log), "--study-name", "j2", "--trial-id", str(number), *FAST_TRAIN, "-params", *SMALL_PARAMS,
                     "learning_rate:0.0007"])
     model = summary["model"]
     assert model.gamma == wanted["gamma"] and model.learning_rate == 0.0007 and model.batch_size == 16
-    with pytest.raises(ValueError, match="study 'j' has trials 0-4"):
-        main(["train", "--algo", "maddpg", "-f", str(tmp_path), "--storage", str(log), "--study-name", "j",
+    with pytest.raises(ValueError, match="study 'j2' has trials 0-4"):
+        main(["train", "--algo", "maddpg", "-f", str(tmp_path), "--storage", str(log), "--study-name", "j2",
               "--trial-id", "5"])
     with pytest.raises(ValueError, match="--trial-id must be a trial number >= 0, got -1"):
-        main(["train", "--algo", "maddpg", "-f", str(tmp_path), "--storage", str(log), "--study-name", "j",
+        main(["train", "--algo", "maddpg", "-f", str(tmp_path), "--storage", str(log), "--study-name", "j2",
               "--trial-id", "-1"])
-    with pytest.raises(ValueError, match=r"no study 'nope' in the storage; its studies: \['j'\]"):
+    with pytest.raises(ValueError, match=r"no study 'nope' in the storage; its studies: \['j2'\]"):
         main(["train", "--algo", "maddpg", "-f", str(tmp_path), "--storage", str(log), "--study-name", "nope",
               "--trial-id", "0"])
     with pytest.raises(ValueError, match="no --storage given and no study file"):
