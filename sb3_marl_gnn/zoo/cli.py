@@ -77,8 +77,9 @@ def _tune_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--n-evaluations", type=int, default=4, help="evaluations per trial (pruning points)")
     p.add_argument("--storage", default=None,
                    help="Optuna storage URL (default: sqlite:///<log-folder>/<algo>/<EnvId>_optuna.db; "
-                        "postgresql://user@host:port/db for many machines)")
-    p.add_argument("--study-name", default=None, help="study name (default <algo>_<EnvId>)")
+                        "postgresql://user@host:port/db for many machines; a path ending in .log: a JournalStorage "
+                        "file, no database server)")
+    p.add_argument("--study-name", default=None, help="study name (default <algo>_<EnvId>); names best_<study>.yml")
     p.add_argument("--optimization-log-path", default=None,
                    help="folder of each trial's evaluations.npz / best_model.zip and the study's report.csv and "
                         "plots, under <path>/<study>/ (default: none)")
