@@ -345,8 +345,8 @@ def quick_study(study: Study) -> Study:
     env_kwargs = _mapping(quick.get("env_kwargs"), f"{study.path}.quick.env_kwargs")
     setups = {}
     for name, setup in study.setups.items():
-        setups[name] = {**{k: v for k, v in setup.items() if k != "seeds"}, "games": games, "params": {**setup["params"], **params},
-                        "env_kwargs": {**setup["env_kwargs"], **env_kwargs}}
+        setups[name] = {**{k: v for k, v in setup.items() if k != "seeds"}, "games": games,
+                        "params": {**setup["params"], **params}, "env_kwargs": {**setup["env_kwargs"], **env_kwargs}}
     seeds = _seeds(quick.get("seeds", 1), f"{study.path}.quick.seeds")
     return dataclasses.replace(study, name=study.name + "_quick", seeds=seeds, protocol=protocol, setups=setups)
 

@@ -71,7 +71,8 @@ def make_eval_env(training_env: Any, n_envs: int, seed: int) -> Any:
     return make_defence_vec_env(n_envs=n_envs, seed=seed, **fields)
 
 
-def evaluate_protocol(model: Any, env: Any, n_games: int, seed: int) -> dict[str, dict[str, dict[str, float]]]:
+def evaluate_protocol(model: Any, env: Any, n_games: int, seed: int, teams: tuple[str, ...] | None = None,
+                      ) -> dict[str, dict[str, dict[str, float]]]:
     """Each learning team against the scripted opponent and, when both teams learn, head-to-head.
 
     Every evaluation reseeds ``env`` with ``seed`` first, so it plays the same games whatever the model.
@@ -81,6 +82,7 @@ def evaluate_protocol(model: Any, env: Any, n_games: int, seed: int) -> dict[str
         env: an evaluation env (:func:`make_eval_env`).
         n_games: games per evaluation.
         seed: seed of the games.
+        teams: only these learning teams (default all).
 
     Returns:
         ``{team: {"heuristic": metrics, "head_to_head": metrics}}`` (metrics of
@@ -90,14 +92,15 @@ def evaluate_protocol(model: Any, env: Any, n_games: int, seed: int) -> dict[str
     from ..common.evaluation import evaluate_teams
     from .evaluation import learning_teams_of
 
-    teams = learning_teams_of(model)
+    learning = learning_teams_of(model)
+    teams = tuple(t for t in learning if teams is None or t in teams)
     all_teams = tuple(env.team_layout.teams)
     out: dict[str, dict[str, dict[str, float]]] = {}
     for team in teams:
         env.seed(seed)
         specs = {t: (model if t == team else "heuristic") for t in all_teams}
         out.setdefault(team, {})["heuristic"] = evaluate_teams(specs, env, n_episodes=n_games)[team]
-    if set(teams) == set(all_teams) and len(all_teams) > 1:
+    if set(learning) == set(all_teams) and len(all_teams) > 1:
         env.seed(seed)
         both = evaluate_teams(model, env, n_episodes=n_games)
         for team in teams:
@@ -312,7 +315,7 @@ def final_and_absolute(model: Any, state_dir: str | pathlib.Path, protocol: Any,
         if snapshot is None:
             snapshot = type(model).load(state_dir / record["snapshot"], device="cpu")
         with _RandomStates():
-            res = _plain(evaluate_protocol(snapshot, env, n_games, protocol.absolute_seed))
+            res = _plain(evaluate_protocol(snapshot, env, n_games, protocol.absolute_seed, teams=(team,)))
         absolute[team] = {"games": record["games"], "timesteps": record["timesteps"],
                           "cpu_seconds": record["cpu_seconds"], "results": {team: res[team]}}
     return final, absolute

@@ -193,7 +193,20 @@ def run_one(spec: RunSpec) -> list[list[Any]]:
             rows = result_rows(spec, read_interim(run_dir / "interim.jsonl"), final, absolute)
             print(f"{spec.run_id}: {time.perf_counter() - start:.0f} s, {len(rows)} rows", flush=True)
         write_results(results, rows)
+        _prune_snapshots(run_dir)
         return rows
+
+
+def _prune_snapshots(run_dir: pathlib.Path) -> None:
+    """Keep only the snapshots of the teams' best interim policies once the run is finished (each is a
+    whole model file; the absolute metric, already written, was their only use)."""
+    from .study_eval import best_interim, read_interim
+
+    records = read_interim(run_dir / "interim.jsonl")
+    keep = {records[i]["snapshot"] for i in best_interim(records).values() if records[i]["snapshot"]}
+    for path in (run_dir / "snapshots").glob("eval_*.zip"):
+        if str(path.relative_to(run_dir)) not in keep:
+            path.unlink()
 
 
 # ---------------------------------------------------------------------------------------------- executors
@@ -472,7 +485,12 @@ def _report(folder: pathlib.Path, out: TextIO) -> Any:
     if write_report is None:
         print("[study] sb3_marl_gnn.zoo.study_report has no write_report: results.csv only", file=out)
         return None
-    return write_report(folder)
+    try:
+        return write_report(folder)
+    except ImportError as err:  # an optional dependency of the report (rliable, ...): results.csv stays
+        print(f"[study] no report: {err} (install the report's dependencies, then run the command again)",
+              file=out)
+        return None
 
 
 def study_command(args: argparse.Namespace) -> dict[str, Any]:

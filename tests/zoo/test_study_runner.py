@@ -146,7 +146,8 @@ def test_eval_points_are_evenly_spaced_in_games():
 
 # ------------------------------------------------------------------ one run (fast: ~10 s)
 def test_run_one_writes_the_protocol_rows(tmp_path):
-    spec = next(r for r in expand(load_study(QUICK), tmp_path) if r.run_id == "1v1_maddpg/MlpCriticPolicy/default/seed_0")
+    spec = next(r for r in expand(load_study(QUICK), tmp_path)
+                if r.run_id == "1v1_maddpg/MlpCriticPolicy/default/seed_0")
     rows = run_one(spec)
     path = pathlib.Path(spec.run_dir) / "results.csv"
     assert path.read_text(encoding="utf-8").splitlines()[0] == ",".join(COLUMNS)

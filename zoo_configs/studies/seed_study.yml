@@ -16,7 +16,7 @@ protocol:
   absolute_factor: 10    # best interim policy per team on 1,000 fresh games
   n_eval_envs: 20
   eval_seed: 1000000
-  checkpoints: 20        # exact-resume checkpoints per run
+  checkpoints: 10        # exact-resume checkpoints per run (each a model + replay buffer file)
 factors:
   critic: [GnnCriticPolicy, MlpCriticPolicy]
 
