@@ -31,6 +31,11 @@ setup(
         "matplotlib",
         "imageio",
         "imageio-ffmpeg",
+        # Interval estimates of the study report and every figure (sb3_marl_gnn/common/intervals.py).
+        "rliable>=1.2",
+        "scipy",
+        # rliable 1.2 pins arch<8, and arch 7 fails to import under pandas 3 (docs/study.md).
+        "pandas<3",
     ],
     extras_require={
         "test": [
