@@ -154,3 +154,36 @@ def test_n_timesteps_below_one_exits_2(tmp_path, capsys, n):
     assert exit_info.value.code == 2
     assert "-n/--n-timesteps must be a positive number" in capsys.readouterr().err
     assert not (tmp_path / "maddpg").exists()  # refused before anything was written
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("algo, params", [
+    ("maddpgv2", [*SMALL_PARAMS, "n_envs:4"]),
+    ("mappo", ["policy_kwargs:dict(net_arch=[16])", "n_envs:4", "n_steps:20", "batch_size:40"]),
+    ("maddpg", [*SMALL_PARAMS, "n_envs:4", "normalize:true"]),
+])
+def test_resume_is_exact_for_every_algorithm(tmp_path, algo, params):
+    # A stop after the first checkpoint, as a kill leaves it: the later checkpoints, the final model and the
+    # finished marker are gone, games.csv and evaluations.npz hold rows written after the checkpoint.
+    base = ["train", "--algo", algo, "--env", ENV, "-n", "480", "--eval-freq", "160", "--save-freq", "160",
+            *FAST_TRAIN, "-params", *params]
+    main([*base, "-f", str(tmp_path / "a")])
+    straight = tmp_path / "a" / algo / f"{ENV}_1"
+    stopped = tmp_path / "b" / algo / f"{ENV}_1"
+    shutil.copytree(straight, stopped)
+    for path in stopped.glob("rl_model_*"):
+        if "_160_" not in path.name:
+            path.unlink()
+    (stopped / f"{ENV}.zip").unlink()
+    (stopped / "status.json").unlink()
+    summary = main(["train", "--resume", "--algo", algo, "--env", ENV, "-f", str(tmp_path / "b"), "--verbose", "0",
+                    "--no-plot"])
+    assert summary["resumed_from"].name == "rl_model_160_steps.zip"
+    cls = type(summary["model"])
+    for name in (f"{ENV}.zip", "best_model.zip"):
+        wa, wb = cls.load(straight / name).policy.state_dict(), cls.load(stopped / name).policy.state_dict()
+        assert all(torch.equal(wa[k], wb[k]) for k in wa), name
+    assert csv_rows(straight / "games.csv") == csv_rows(stopped / "games.csv")
+    with np.load(straight / "evaluations.npz") as ea, np.load(stopped / "evaluations.npz") as eb:
+        assert all(np.array_equal(ea[k], eb[k]) for k in ea.files)
+    assert sorted(p.name for p in straight.iterdir()) == sorted(p.name for p in stopped.iterdir())
