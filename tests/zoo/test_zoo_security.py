@@ -293,3 +293,36 @@ def test_the_command_line_exits_2_on_a_bad_config(tmp_path):
                           timeout=120)
     assert proc.returncode == 2, proc.stderr
     assert f"{conf}: a config file maps env ids" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_allow_import_admits_your_own_callback_class(tmp_path, monkeypatch):
+    (tmp_path / "my_callbacks.py").write_text(
+        "from stable_baselines3.common.callbacks import BaseCallback\n\n\n"
+        "class Count(BaseCallback):\n"
+        "    def __init__(self, every: int = 1):\n"
+        "        super().__init__()\n"
+        "        self.every = every\n\n"
+        "    def _on_step(self) -> bool:\n"
+        "        return True\n\n\n"
+        "def helper(x):\n"
+        "    return x\n", encoding="utf-8")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(ValueError, match="--allow-import"):
+        hp.make_callbacks({"my_callbacks.Count": {"every": 2}})
+    (cb,) = hp.make_callbacks({"my_callbacks.Count": {"every": 2}}, allow_import=True)
+    assert type(cb).__name__ == "Count" and cb.every == 2
+    with pytest.raises(ValueError, match="not a class"):
+        hp.make_callbacks("my_callbacks.helper", allow_import=True)
+    with pytest.raises(ValueError, match="re-export"):
+        hp.make_callbacks("my_callbacks.BaseCallback", allow_import=True)
+
+
+def test_literal_strings_are_bounded():
+    from sb3_marl_gnn.zoo.literal import MAX_LITERAL_CHARS, parse_literal
+
+    with pytest.raises(ValueError, match="longer than"):
+        parse_literal("[" + "1, " * MAX_LITERAL_CHARS + "1]")
+    with pytest.raises(ValueError):
+        parse_literal("[" * 5000 + "]" * 5000)
+    with pytest.raises(ValueError, match="policy_kwargs must be a mapping"):
+        hp.prepare_block({"policy_kwargs": "[" * 5000 + "]" * 5000}, MADDPG)
