@@ -134,6 +134,47 @@ def test_resume_refuses_other_flags(straight):
         main(["train", "--resume", "--algo", "maddpg", "--env", ENV, "-f", str(straight.parent.parent), "-n", "999"])
 
 
+def resume_copy(straight, tmp_path):
+    """A copy of the straight run, made interrupted (no final model, no finished marker)."""
+    copy = run_path(tmp_path)
+    shutil.copytree(straight, copy)
+    (copy / f"{ENV}.zip").unlink()
+    (copy / "status.json").unlink()
+    return copy
+
+
+RESUME = ["train", "--resume", "--algo", "maddpg", "--env", ENV, "--verbose", "0", "--no-plot"]
+
+
+def test_resume_refuses_a_changed_config(straight, tmp_path):
+    copy = resume_copy(straight, tmp_path)
+    config = copy / ENV / "config.yml"
+    config.write_text(config.read_text().replace("batch_size: 16", "batch_size: 32"))
+    with pytest.raises(ValueError, match=r"changed since the run started: \['batch_size'\]"):
+        main([*RESUME, "-f", str(tmp_path)])
+
+
+def test_resume_refuses_checkpoints_it_cannot_continue_and_keeps_them(straight, tmp_path):
+    copy = resume_copy(straight, tmp_path)
+    for path in copy.glob("rl_model_zoo_state_*"):
+        path.unlink()  # as an older zoo version's checkpoints: no run state
+    before = sorted(p.name for p in copy.iterdir())
+    with pytest.raises(ValueError, match="without the run state or replay buffer"):
+        main([*RESUME, "-f", str(tmp_path)])
+    assert sorted(p.name for p in copy.iterdir()) == before  # nothing removed
+
+
+def test_a_run_in_training_is_not_resumed_twice(straight, tmp_path):
+    from sb3_marl_gnn.zoo.exp_manager import run_lock
+
+    copy = resume_copy(straight, tmp_path)
+    with run_lock(copy):  # as the process training it holds it
+        assert run_status(copy)["status"] == "running"
+        with pytest.raises(ValueError, match="another process is training the run"):
+            main([*RESUME, "-f", str(tmp_path)])
+    assert run_status(copy) == {"status": "interrupted", "checkpoint": 480}
+
+
 def test_trained_agent_loads_the_buffer_beside_it_and_warns(straight, tmp_path):
     base = ["train", "--algo", "maddpg", "--env", ENV, "-f", str(tmp_path), "-n", "16", "--eval-freq", "-1",
             *FAST_TRAIN, "-params", *SMALL_PARAMS, "n_envs:4"]
