@@ -330,7 +330,7 @@ def _checked_kwargs(cls: type, kwargs: dict[str, Any], supplied: tuple[str, ...]
         if name not in params:
             valid = sorted(n for n in params if n not in supplied)
             raise ValueError(f"{label}: {cls.__name__} takes no argument {name!r}; it takes {', '.join(valid)}")
-        if not _accepts(value, params[name]):
+        if not _fits(value, params[name]):
             raise ValueError(f"{label}: {name} must be {_describe(params[name])} (plain data only), got "
                              f"{type(value).__name__} {_short(value)}")
         out[name] = tuple(value) if isinstance(value, list) and _wants_tuple(params[name]) else value
@@ -377,7 +377,10 @@ def wrap_vec_env(env: Any, spec: Any, allow_import: bool = False, where: str = "
 
 def _fits(value: Any, hint: Any) -> bool:
     """:func:`~sb3_marl_gnn.common.init_params._accepts`, plus classes for ``type[X]`` hints (a config string
-    may name ``nn.ReLU`` / ``th.optim.AdamW``)."""
+    may name ``nn.ReLU`` / ``th.optim.AdamW``). An annotation left as a string (it did not resolve) allows
+    anything: the constructor checks that argument itself."""
+    if isinstance(hint, str):
+        return True
     if not isinstance(value, type):
         return _accepts(value, hint)
     if hint is Any or hint is inspect.Parameter.empty:
