@@ -621,8 +621,11 @@ class ExperimentManager:
     def train(self) -> dict[str, Any]:
         """The ``train`` command; returns paths and the before/after evaluations.
 
-        With ``args.resume``: continues the run (see the class docstring); a run that already finished is
-        not trained again (the summary then has ``"skipped": True``).
+        The summary holds ``path`` (the run folder), ``model`` (the trained model), ``status``
+        (``"finished"``), ``resumed_from`` (the checkpoint file a ``--resume`` started from, else None),
+        ``train_seconds``, and ``before`` / ``after`` (the tables, when played). With ``args.resume``: continues
+        the run (see the class docstring); a run that already finished is not trained again: the summary is
+        then ``path``, ``status``, ``"skipped": True`` and ``model`` (its final model, loaded without env).
 
         Raises:
             ValueError: for a bad config or run folder, or when another process trains the run now.
