@@ -326,18 +326,19 @@ def check_study_name(name: str) -> str:
     return name
 
 
-def _create_or_join(optuna: Any, attempts: int = 5, **kwargs: Any) -> Any:
-    """``optuna.create_study(load_if_exists=True)``, retried: processes that start together on a new
-    database race to create its tables and the study, and the loser sees an integrity error. (The server
-    was reached by :func:`check_storage` first, so the retries do not hide a wrong URL.)"""
+def _create_or_join(optuna: Any, storage: str, attempts: int = 5, **kwargs: Any) -> Any:
+    """``optuna.create_study(load_if_exists=True)`` on :func:`open_storage` ``(storage)``, both retried:
+    processes that start together on a new database race to create its tables (in the storage's
+    constructor) and the study, and the loser sees an integrity error. (The server was reached by
+    :func:`check_storage` first, so the retries do not hide a wrong URL.)"""
     import sqlalchemy.exc
 
     for attempt in range(attempts - 1):
         try:
-            return optuna.create_study(**kwargs)
+            return optuna.create_study(storage=open_storage(storage), **kwargs)
         except (optuna.exceptions.DuplicatedStudyError, sqlalchemy.exc.SQLAlchemyError):
             time.sleep(0.5 + attempt)
-    return optuna.create_study(**kwargs)
+    return optuna.create_study(storage=open_storage(storage), **kwargs)
 
 
 def _finished(study: Any) -> int:
@@ -609,7 +610,7 @@ def tune(args: argparse.Namespace) -> dict[str, Any]:
     n_evaluations = max(int(args.n_evaluations), 1)
     sampler = make_sampler(args.sampler, args.n_startup_trials, study_name, manager.seed)
     study = _create_or_join(
-        optuna, study_name=study_name, storage=open_storage(storage), load_if_exists=True, direction="maximize",
+        optuna, storage, study_name=study_name, load_if_exists=True, direction="maximize",
         sampler=sampler, pruner=_pruner(args.pruner, args.n_startup_trials, n_evaluations))
     valid = set(hp.constructor_keys(manager.algo_class))
     ran: list[int] = []
