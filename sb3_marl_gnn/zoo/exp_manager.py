@@ -486,8 +486,9 @@ class ExperimentManager:
             ValueError: if ``-i`` names no file, or the algorithm refuses an argument.
         """
         kwargs = {**self.algo_kwargs(), **(extra or {})}
+        threads = getattr(self.args, "num_threads", 1)
         common = dict(seed=self.seed, device=self.args.device, verbose=self.args.verbose,
-                      tensorboard_log=self.args.tensorboard_log)
+                      tensorboard_log=self.args.tensorboard_log, n_threads=threads if threads > 0 else None)
         if self.args.trained_agent:
             path = pathlib.Path(self.args.trained_agent)
             if not path.is_file():
