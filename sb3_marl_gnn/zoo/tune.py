@@ -279,16 +279,19 @@ def check_storage(storage: str) -> str:
                 folder.mkdir(parents=True, exist_ok=True)
             except OSError as err:
                 raise ValueError(f"--storage {shown!r}: cannot create the folder {str(folder)!r} ({err})") from err
-        return url_text
+    # One connection now, so that a server that is down (or a SQLite path that is a folder) fails here
+    # instead of in the join retries.
     engine = sqlalchemy.create_engine(url, poolclass=sqlalchemy.pool.NullPool, connect_args=_connect_args(url))
     try:
         with engine.connect():
             pass
     except sqlalchemy.exc.SQLAlchemyError as err:
         reason = str(getattr(err, "orig", None) or err).strip().splitlines()
-        raise ValueError(f"--storage {shown!r}: cannot connect to the database server "
-                         f"({reason[0] if reason else type(err).__name__}); check the host, port, user, password "
-                         "and database name, and that the server is running") from err
+        reason_text = reason[0] if reason else type(err).__name__
+        if backend == "sqlite":
+            raise ValueError(f"--storage {shown!r}: cannot open the SQLite database file ({reason_text})") from err
+        raise ValueError(f"--storage {shown!r}: cannot connect to the database server ({reason_text}); check the "
+                         "host, port, user, password and database name, and that the server is running") from err
     finally:
         engine.dispose()
     return url_text
@@ -305,7 +308,6 @@ def open_storage(storage: str) -> Any:
     """The Optuna storage of a checked ``--storage`` (see :func:`check_storage`): a ``JournalStorage`` on
     Optuna's ``JournalFileBackend`` (its default lock, ``JournalFileSymlinkLock``, works on local disks and
     NFS) for a ``.log`` path, else an ``RDBStorage`` (with the connect timeout for network databases)."""
-
     if is_journal_path(storage):
         return optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(storage))
     import sqlalchemy

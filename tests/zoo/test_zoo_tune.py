@@ -190,10 +190,11 @@ def _closed_port() -> int:
     ("postgresql://user:secret@127.0.0.1:{port}/optuna", "'postgresql://user:***@127.0.0.1:{port}/optuna': "
                                                           "cannot connect to the database server"),
     ("sqlite:////proc/no-such-folder/study.db", "cannot create the folder '/proc/no-such-folder'"),
+    ("sqlite:///{tmp}", "cannot open the SQLite database file"),  # a folder
 ])
 def test_bad_storage_exits_2_quickly_naming_it(storage, message, tmp_path, capsys):
     port = _closed_port()
-    storage, message = storage.format(port=port), message.format(port=port)
+    storage, message = storage.format(port=port, tmp=tmp_path), message.format(port=port)
     start = time.monotonic()
     with pytest.raises(SystemExit) as exit_info:
         main(tune_args(tmp_path, "--storage", storage), exit_on_error=True)
