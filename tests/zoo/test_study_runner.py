@@ -189,7 +189,7 @@ def local_quick(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_local_quick_study(local_quick, tmp_path):
+def test_local_quick_study(local_quick, reference):
     rows = read_results(local_quick)
     assert len({r[COLUMNS.index("run_id")] for r in rows}) == 8
     lines = local_quick.read_text(encoding="utf-8").splitlines()
@@ -198,14 +198,41 @@ def test_local_quick_study(local_quick, tmp_path):
     text = local_quick.read_text(encoding="utf-8")
     out = run_study(QUICK, local_quick.parents[2], jobs=2, report=False)
     assert out["results"].read_text(encoding="utf-8") == text
+    # A run's rows do not depend on the other runs of the study, nor on the jobs or order.
+    assert _subset(_without_cpu(local_quick), "1v1_mappo", "MlpCriticPolicy") == \
+        reference("1v1_mappo", "MlpCriticPolicy")
 
 
 def _subset(lines: list[str], setup: str, critic: str) -> list[str]:
     return [lines[0]] + [line for line in lines[1:] if line.split(",")[1] == setup and line.split(",")[4] == critic]
 
 
+_REFERENCES: dict[tuple[str, str], pathlib.Path] = {}
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """``reference(setup, critic)``: that part of the quick study (2 seeds), uninterrupted, local executor."""
+
+    def get(setup: str, critic: str) -> list[str]:
+        if (setup, critic) not in _REFERENCES:
+            folder = tmp_path_factory.mktemp("reference")
+            study = _study_file(folder, setups_only=[setup], factors={"critic": [critic]})
+            _REFERENCES[(setup, critic)] = run_study(study, folder / "logs", jobs=2, report=False)["results"]
+        return _without_cpu(_REFERENCES[(setup, critic)])
+
+    return get
+
+
+def _checkpointed(run: pathlib.Path) -> bool:
+    """The run has a complete exact checkpoint (its model file is written last, atomically) and an
+    interim evaluation, and has not finished."""
+    return not (run / "results.csv").is_file() and bool(read_interim(run / "interim.jsonl")) and \
+        any(p.name.split("_")[2].isdigit() for p in run.glob("*/*/rl_model_*_steps.zip"))
+
+
 @pytest.mark.slow
-def test_driver_killed_and_restarted_gives_the_same_results(local_quick, tmp_path):
+def test_driver_killed_and_restarted_gives_the_same_results(reference, tmp_path):
     """SIGKILL of the driver (and its pool) mid-run, then the same command: the same results.csv."""
     study = _study_file(tmp_path, setups_only=["1v1_maddpg"], factors={"critic": ["MlpCriticPolicy"]})
     logs = tmp_path / "logs"
@@ -216,9 +243,7 @@ def test_driver_killed_and_restarted_gives_the_same_results(local_quick, tmp_pat
     deadline = time.time() + 300
     # Kill once the second run has an exact checkpoint and an evaluation, before it finishes.
     while time.time() < deadline:
-        second = runs / "seed_1"
-        if (runs / "seed_0" / "results.csv").is_file() and list(second.glob("maddpg/*/rl_model_zoo_state_*.json")) \
-                and read_interim(second / "interim.jsonl"):
+        if (runs / "seed_0" / "results.csv").is_file() and _checkpointed(runs / "seed_1"):
             break
         assert proc.poll() is None, proc.stderr.read().decode()
         time.sleep(0.05)
@@ -230,7 +255,7 @@ def test_driver_killed_and_restarted_gives_the_same_results(local_quick, tmp_pat
     assert not (logs / "studies" / "quick_study" / "results.csv").is_file()
     subprocess.run(cmd, env=env, check=True, timeout=600, capture_output=True)
     merged = logs / "studies" / "quick_study" / "results.csv"
-    assert _without_cpu(merged) == _subset(_without_cpu(local_quick), "1v1_maddpg", "MlpCriticPolicy")
+    assert _without_cpu(merged) == reference("1v1_maddpg", "MlpCriticPolicy")
     if interrupted:
         log = (runs / "seed_1" / "run.log").read_text(encoding="utf-8")
         assert "--resume: continuing" in log  # it went on from its checkpoint
@@ -243,11 +268,11 @@ def _ray_or_skip() -> None:
 
 
 @pytest.mark.slow
-def test_ray_executor_gives_the_same_results(local_quick, tmp_path):
+def test_ray_executor_gives_the_same_results(reference, tmp_path):
     _ray_or_skip()
     study = _study_file(tmp_path, setups_only=["1v1_mappo"], factors={"critic": ["GnnCriticPolicy"]})
     out = run_study(study, tmp_path / "logs", jobs=2, executor="ray", report=False)
-    assert _without_cpu(out["results"]) == _subset(_without_cpu(local_quick), "1v1_mappo", "GnnCriticPolicy")
+    assert _without_cpu(out["results"]) == reference("1v1_mappo", "GnnCriticPolicy")
 
 
 def _free_port() -> int:
@@ -257,7 +282,7 @@ def _free_port() -> int:
 
 
 @pytest.mark.slow
-def test_two_node_ray_cluster_with_a_killed_worker(local_quick, tmp_path):
+def test_two_node_ray_cluster_with_a_killed_worker(reference, tmp_path):
     """A head and a second node on loopback, one CPU each; one run's worker is killed mid-run; the task is
     retried, resumes from the run's checkpoint, and the study's results are the same."""
     _ray_or_skip()
@@ -281,8 +306,7 @@ def test_two_node_ray_cluster_with_a_killed_worker(local_quick, tmp_path):
         while killed is None and time.time() < deadline and proc.poll() is None:
             for run in sorted(runs.glob("seed_*")):
                 pid_file = run / ".worker_pid"
-                if not (run / "results.csv").is_file() and pid_file.is_file() and \
-                        list(run.glob("maddpg/*/rl_model_zoo_state_*.json")):
+                if pid_file.is_file() and _checkpointed(run):
                     killed = int(pid_file.read_text().strip())
                     os.kill(killed, signal.SIGKILL)
                     break
@@ -291,6 +315,6 @@ def test_two_node_ray_cluster_with_a_killed_worker(local_quick, tmp_path):
         assert proc.returncode == 0, output.decode()
         assert killed is not None, "no run was caught mid-run"
         merged = logs / "studies" / "quick_study" / "results.csv"
-        assert _without_cpu(merged) == _subset(_without_cpu(local_quick), "1v1_maddpg", "GnnCriticPolicy")
+        assert _without_cpu(merged) == reference("1v1_maddpg", "GnnCriticPolicy")
     finally:
         subprocess.run([ray, "stop", "--force"], env=env, timeout=120, capture_output=True)
