@@ -1,7 +1,8 @@
 """Plot and tabulate the evaluation curves that ``learning_curve.py --out`` writes (one JSON line per evaluation).
 
 Each ``--group LABEL=FILE[,FILE...]`` is one curve: its runs (one per seed) are put on a common grid and
-drawn as the mean with a 95 % band across seeds (``sb3_marl_gnn.zoo.plots.mean_band``), against
+drawn as the mean with a 95 % Student-t band across seeds (``sb3_marl_gnn.zoo.plots.mean_band``, on
+``sb3_marl_gnn.common.intervals.t_interval``, the package's one interval module), against
 timesteps, games played, and training wall-clock seconds, so curves compare at equal samples and at equal
 time. The table gives, per group, the mean ± standard deviation over seeds of the win rate at evenly
 spaced points up to the longest run (blank where a group's runs had not got there), and each group's final
@@ -61,7 +62,7 @@ def series(rows: list[dict], x: str, y: str = "win_rate") -> tuple[np.ndarray, n
 def plot(groups: dict[str, dict[int, list[dict]]], out: pathlib.Path, title: str = "",
          axes_x: tuple[str, ...] = ("timesteps", "games", "train_s"),
          x_max: dict[str, float] | None = None) -> list[pathlib.Path]:
-    """Win and exit rates against each axis of ``axes_x``, one curve (mean ± 95 % band) per group, each
+    """Win and exit rates against each axis of ``axes_x``, one curve (mean, 95 % t band) per group, each
     axis cut at ``x_max[axis]`` where given; PNG and SVG."""
     import matplotlib
     matplotlib.use("Agg")

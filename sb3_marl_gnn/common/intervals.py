@@ -10,7 +10,7 @@ intervals"):
   (:func:`performance_profile`). Score matrices are ``(n_runs, n_tasks)`` as rliable expects.
 * **A mean over few seeds** (the ``zoo plot`` curves and bars): a Student-t interval,
   mean +- t_{n-1, 0.975} * sd / sqrt(n) (:func:`t_interval`). With n = 3 seeds the t-quantile is 4.30,
-  so the old "1.96 standard errors" bands were ~2.2x too narrow; a percentile bootstrap over 3 seeds is
+  so the old bands on the normal quantile were ~2.2x too narrow; a percentile bootstrap over 3 seeds is
   too narrow as well, which is why these figures use t.
 
 A single run's evaluation (one number from many games) only has its games' sampling error: a normal

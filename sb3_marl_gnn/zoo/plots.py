@@ -1,7 +1,8 @@
 """``plot``: per-team training curves from ``games.csv`` and the study's bar charts from ``evaluations.npz``.
 
 Runs given together form one group (e.g. several seeds): its curve is the mean over runs with a 95 %
-band (1.96 standard errors across runs). Figures are written as PNG and SVG with matplotlib's Agg
+Student-t band across runs (:func:`sb3_marl_gnn.common.intervals.t_interval`: with few seeds the
+t-quantile, 4.30 for 3 seeds, not the normal quantile). Figures are written as PNG and SVG with matplotlib's Agg
 backend (no display needed). See docs/zoo.md, "plot".
 """
 
@@ -13,6 +14,8 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
+from sb3_marl_gnn.common import intervals
 
 CURVE_METRICS = {"win_rate": ("win", "win rate"), "exit_rate": ("exit", "screen exits"),
                  "return": ("return", "episode return")}
@@ -78,19 +81,19 @@ def _teams(games: dict[str, np.ndarray]) -> list[str]:
 
 def mean_band(xs: Sequence[np.ndarray], ys: Sequence[np.ndarray], n_points: int = 200,
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Curves of several runs on a common grid: the mean and the 95 % half-width across runs.
+    """Curves of several runs on a common grid: the mean and the half-width of its 95 % Student-t interval.
 
     Shapes:
         ``xs[i]``, ``ys[i]``: ``(n_i,)`` (``xs[i]`` non-decreasing); returns three ``(n_points,)`` arrays
-        over the x range all runs share (the half-width is 0 for one run).
+        over the x range all runs share (the half-width is 0 for one run). The interval is
+        :func:`sb3_marl_gnn.common.intervals.t_interval` over runs.
     """
     lo = max(float(x[0]) for x in xs)
     hi = min(float(x[-1]) for x in xs)
     grid = np.linspace(lo, hi, n_points) if hi > lo else np.array([lo])
     curves = np.stack([np.interp(grid, x, y) for x, y in zip(xs, ys)])
-    mean = curves.mean(axis=0)
-    half = 1.96 * curves.std(axis=0, ddof=1) / np.sqrt(len(curves)) if len(curves) > 1 else np.zeros_like(mean)
-    return grid, mean, half
+    mean, _, high = intervals.t_interval(curves)
+    return grid, mean, high - mean
 
 
 def _save(fig: Any, out: pathlib.Path) -> list[pathlib.Path]:
@@ -183,8 +186,9 @@ def plot_bars(runs: dict[str, Sequence[str | pathlib.Path]], out: str | pathlib.
               ) -> list[pathlib.Path]:
     """The study's bar charts: win rates, screen exits and collisions per drone, per team and group.
 
-    Each group's bar is the mean of its runs' final evaluations; the error bar is 1.96 standard
-    errors across runs (or, for one run, of its evaluation games).
+    Each group's bar is the mean of its runs' final evaluations; the error bar is the 95 % Student-t
+    interval across runs (:func:`sb3_marl_gnn.common.intervals.t_interval`) or, for one run, the normal
+    interval of its evaluation games' standard error (:func:`~sb3_marl_gnn.common.intervals.normal_halfwidth`).
 
     Args:
         runs: ``{label: run folders}`` (e.g. ``{"1v1": [...], "2v2": [...]}``).
@@ -207,9 +211,11 @@ def plot_bars(runs: dict[str, Sequence[str | pathlib.Path]], out: str | pathlib.
                 values = np.array([e[team][metric] for e in finals[label] if team in e])
                 means.append(values.mean() if len(values) else np.nan)
                 if len(values) > 1:
-                    errs.append(1.96 * values.std(ddof=1) / np.sqrt(len(values)))
+                    mean, _, high = intervals.t_interval(values)
+                    errs.append(float(high - mean))
                 else:
-                    errs.append(1.96 * finals[label][0][team][f"{metric}_se"] if len(values) else 0.0)
+                    se = finals[label][0][team][f"{metric}_se"] if len(values) else 0.0
+                    errs.append(float(intervals.normal_halfwidth(se)))
             pos = np.arange(len(labels)) + (j - (len(teams) - 1) / 2) * width
             ax.bar(pos, means, width, yerr=errs, capsize=3, color=TEAM_COLOURS.get(team), label=team)
         ax.set_xticks(np.arange(len(labels)), labels, rotation=15)

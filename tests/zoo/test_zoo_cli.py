@@ -131,7 +131,8 @@ def test_mean_band_across_runs():
     grid, mean, half = mean_band([x, x], [np.array([0.0, 1.0]), np.array([1.0, 1.0])], n_points=3)
     assert grid.tolist() == [0.0, 5.0, 10.0]
     assert mean.tolist() == [0.5, 0.75, 1.0]
-    assert half[0] == pytest.approx(1.96 * np.std([0.0, 1.0], ddof=1) / np.sqrt(2)) and half[-1] == 0.0
+    # A 95 % Student-t interval over 2 runs: t_{1, 0.975} = 12.706 (the old normal-quantile band was 6.5x too narrow).
+    assert half[0] == pytest.approx(12.7062047 * np.std([0.0, 1.0], ddof=1) / np.sqrt(2)) and half[-1] == 0.0
 
 
 def test_errors_are_value_errors(tmp_path):
