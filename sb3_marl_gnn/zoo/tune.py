@@ -45,6 +45,11 @@ from .exp_manager import ExperimentManager
 
 #: Study names become file names (``best_<study>.yml``, ``<optimization-log-path>/<study>/``).
 _STUDY_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
+#: Constructor arguments that ``--trial-id`` never takes from a storage (tune does not sample them; they
+#: name classes or fix the model's structure).
+TRIAL_ID_EXCLUDED = ("policy", "policy_kwargs", "replay_buffer_class", "replay_buffer_kwargs", "opponent",
+                     "learning_teams", "share_parameters", "n_threads", "tensorboard_log", "device", "seed",
+                     "verbose", "env")
 #: Seconds a PostgreSQL / MySQL server may take to accept the first connection before ``tune`` gives up.
 CONNECT_TIMEOUT_S = 10
 
@@ -541,13 +546,26 @@ def trial_hyperparams(args: argparse.Namespace, algo: str, env_id: str) -> dict[
         raise ValueError(f"--trial-id {number}: study {study_name!r} has trials 0-{len(trials) - 1}"
                          if trials else f"--trial-id {number}: study {study_name!r} has no trials")
     trial = trials[number]
-    values = dict(trial.user_attrs.get("hyperparams") or trial.params)
-    if not values:
+    values = trial.user_attrs.get("hyperparams") or trial.params
+    if not isinstance(values, dict) or not values:
         raise ValueError(f"--trial-id {number}: trial {number} of {study_name!r} ({trial.state.name}) has no "
                          "parameters (not trained: see its user attributes)")
+    # A storage is data that others write (a shared .log file, a database): take only what tune samples,
+    # scalar constructor arguments, so a trial cannot name a callback, wrapper, policy class or env field.
+    from .registry import get_algo_class
+
+    allowed = set(hp.constructor_keys(get_algo_class(algo))) - set(TRIAL_ID_EXCLUDED)
+    for key, value in values.items():
+        if key not in allowed:
+            raise ValueError(f"--trial-id {number}: trial {number} of {study_name!r} sets {key!r}, which is not a "
+                             f"sampled constructor argument of {algo} (allowed: {sorted(allowed)}); refusing it")
+        if isinstance(value, bool) or not isinstance(value, (int, float, str)) or (
+                isinstance(value, float) and not math.isfinite(value)):
+            raise ValueError(f"--trial-id {number}: trial {number} of {study_name!r} sets {key}={value!r}; a trial's "
+                             "values must be finite numbers or strings")
     print(f"hyperparameters of trial {number} of study {study_name!r} ({trial.state.name}, value {trial.value}): "
           f"{values}")
-    return values
+    return dict(values)
 
 
 def apply_trial_id(args: argparse.Namespace) -> dict[str, Any]:

@@ -168,6 +168,19 @@ def test_journal_storage_repeats_and_trial_id(tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="study 'j2' has trials 0-4"):
         main(["train", "--algo", "maddpg", "-f", str(tmp_path), "--storage", str(log), "--study-name", "j2",
               "--trial-id", "5"])
+    # A storage is data others write: a trial's values may only be scalar sampled constructor arguments.
+    for bad, message in (({"callback": "stable_baselines3.common.save_util.json_to_data"}, "'callback', which is not"),
+                         ({"replay_buffer_class": "os.system"}, "'replay_buffer_class', which is not"),
+                         ({"gamma": {"__class__": "x"}}, "must be finite numbers or strings"),
+                         ({"learning_rate": float("inf")}, "must be finite numbers or strings")):
+        planted = study.ask()
+        planted.set_user_attr("hyperparams", bad)
+        study.tell(planted, 1.0)
+        runs = sorted((tmp_path / "maddpg").glob(f"{ENV}_*"))
+        with pytest.raises(ValueError, match=message):
+            main(["train", "--algo", "maddpg", "--env", ENV, "-f", str(tmp_path), "-n", "64", "--storage", str(log),
+                  "--study-name", "j2", "--trial-id", str(planted.number), *FAST_TRAIN])
+        assert sorted((tmp_path / "maddpg").glob(f"{ENV}_*")) == runs  # refused before a run folder
     with pytest.raises(ValueError, match="--trial-id must be a trial number >= 0, got -1"):
         main(["train", "--algo", "maddpg", "-f", str(tmp_path), "--storage", str(log), "--study-name", "j2",
               "--trial-id", "-1"])
