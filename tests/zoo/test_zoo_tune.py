@@ -69,6 +69,15 @@ def test_two_workers_with_the_same_command_propose_different_parameters(name):
     assert again == new
 
 
+def test_trial_seeded_sampler_with_threads():
+    # --n-jobs 2: two threads share one sampler; each trial keeps its own inner sampler, none is left over.
+    sampler = zoo_tune.make_sampler("tpe", 2, "threads", seed=0)
+    study = optuna.create_study(direction="maximize", sampler=sampler)
+    study.optimize(space, n_trials=10, n_jobs=2)
+    params = [tuple(sorted(t.params.items())) for t in study.trials]
+    assert len(set(params)) == 10 and sampler._per_trial == {}
+
+
 def test_trial_seeds_differ_by_trial_and_study():
     seeds = [zoo_tune.trial_seed("s", 0, n) for n in range(1000)]
     assert len(set(seeds)) == 1000 and all(0 <= s < 2**32 for s in seeds)
