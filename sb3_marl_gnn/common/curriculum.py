@@ -14,7 +14,6 @@ ordered easiest first; :func:`goal_lists` reads them in one place for the HER bu
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -23,7 +22,7 @@ import numpy as np
 from sb3_marl_gnn.envs.config import DefenceConfig
 from sb3_marl_gnn.envs.core import OUTCOMES
 
-__all__ = ["EloCurriculum", "HARDER_IS_LARGER", "goal_lists"]
+__all__ = ["MAX_ELO_PARAM", "EloCurriculum", "HARDER_IS_LARGER", "check_elo_params", "goal_lists"]
 
 TEAMS: tuple[str, str] = ("blue", "red")
 HARDER_IS_LARGER: dict[str, bool] = {"blue": True, "red": False}
@@ -33,6 +32,27 @@ to reach) when smaller."""
 _STATE_VERSION = 1
 _WEIGHT_RANGE = 5.0  # weights are min-max rescaled into [-5, 5] (docs/maddpgv2.md)
 _MIN_RATING = 1.0  # floor for the rating ratio, so a rating driven to 0 or below cannot divide by 0
+#: Largest ``elo_start``, ``elo_k`` and ``elo_d`` accepted (the study: 1000, 32, 400). Larger values have no
+#: use and let ratings overflow float64 within a few games (``elo_k=1e308`` did).
+MAX_ELO_PARAM = 1e6
+_MAX_RATING = 1e15  # a saved rating beyond this cannot come from MAX_ELO_PARAM-sized updates of a real run
+_MAX_EXPONENT = 300.0  # 10 ** 300 is still a float64: the Elo expectation cannot raise OverflowError
+
+
+def check_elo_params(elo_start: Any, elo_k: Any, elo_d: Any) -> tuple[float, float, float]:
+    """``(elo_start, elo_k, elo_d)`` as floats, each a finite number in ``(0, MAX_ELO_PARAM]``.
+
+    Raises:
+        ValueError: naming the parameter and the study's values.
+    """
+    out = []
+    for name, value in (("elo_start", elo_start), ("elo_k", elo_k), ("elo_d", elo_d)):
+        number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+        if not number or not 0 < value <= MAX_ELO_PARAM:  # NaN and inf fail the range too
+            raise ValueError(f"{name} must be a positive number, finite and at most {MAX_ELO_PARAM:g} (the study: "
+                             f"elo_start=1000, elo_k=32, elo_d=400), got {value!r}")
+        out.append(float(value))
+    return out[0], out[1], out[2]
 
 
 def goal_lists(config: DefenceConfig) -> dict[str, np.ndarray]:
@@ -61,6 +81,17 @@ def _sorted_goals(team: str, goals: Any) -> np.ndarray:
     if np.any(np.isclose(np.diff(order), 0.0)):
         raise ValueError(f"goals[{team!r}] holds the same goal twice: {arr.tolist()}")
     return order.copy()
+
+
+def _float_array(values: Any, label: str) -> np.ndarray:
+    """A saved list of numbers as a 1-D float64 array; ``ValueError`` for anything else (strings, NaN, nesting)."""
+    if not isinstance(values, (list, tuple)) or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        raise ValueError(f"{label} must be a list of numbers, got {str(values)[:80]}")
+    arr = np.asarray(values, dtype=np.float64).reshape(-1)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{label} must hold finite numbers, got {arr.tolist()}")
+    return arr
 
 
 def _outcome_codes(outcomes: Any) -> np.ndarray:
@@ -127,13 +158,10 @@ class EloCurriculum:
         unknown = sorted(set(teams) - set(TEAMS))
         if unknown:
             raise ValueError(f"unknown team(s) {unknown} in teams; the game's teams are {list(TEAMS)}")
-        for name, value in (("elo_start", elo_start), ("elo_k", elo_k), ("elo_d", elo_d)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                    or value <= 0:
-                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+        elo_start, elo_k, elo_d = check_elo_params(elo_start, elo_k, elo_d)
         self.goals: dict[str, np.ndarray] = {t: _sorted_goals(t, goals[t]) for t in TEAMS}
         self.teams: tuple[str, ...] = tuple(t for t in TEAMS if t in teams)
-        self.elo_start, self.elo_k, self.elo_d = float(elo_start), float(elo_k), float(elo_d)
+        self.elo_start, self.elo_k, self.elo_d = elo_start, elo_k, elo_d
         self.elo: dict[str, float] = {t: self.elo_start for t in TEAMS}
         self.weights: dict[str, np.ndarray] = {t: np.zeros(len(self.goals[t])) for t in TEAMS}
         self.n_games = 0
@@ -194,7 +222,9 @@ class EloCurriculum:
         """Elo expected score of ``team`` against the other: ``1 / (1 + 10^((R_other - R_team) / D))``."""
         self._check_team(team)
         other = "red" if team == "blue" else "blue"
-        return 1.0 / (1.0 + 10.0 ** ((self.elo[other] - self.elo[team]) / self.elo_d))
+        # Clipped: beyond +-300 the expectation is 0 or 1 to float64 precision anyway, and 10.0 ** 400 raises.
+        exponent = min(max((self.elo[other] - self.elo[team]) / self.elo_d, -_MAX_EXPONENT), _MAX_EXPONENT)
+        return 1.0 / (1.0 + 10.0 ** exponent)
 
     def lead(self, team: str) -> float:
         """``team``'s rating minus the other team's (the study pauses a team leading by over 1,000)."""
@@ -299,33 +329,57 @@ class EloCurriculum:
         Args:
             state: the saved state.
 
+        Every value is checked before anything changes (a state from a file may come from anyone): the
+        goal lists must be this curriculum's, the weights finite and inside ``[-5, 5]`` (where every
+        update leaves them), the ratings finite numbers of magnitude at most 1e15, ``elo_start``,
+        ``elo_k``, ``elo_d`` as the constructor takes them (:func:`check_elo_params`), ``n_games`` an
+        int >= 0, ``teams`` game teams, and ``rng`` a PCG64 generator state.
+
+        Args:
+            state: the saved state.
+
         Raises:
             ValueError: if the state is malformed or was saved for other goal lists (another game).
         """
         if not isinstance(state, Mapping) or state.get("version") != _STATE_VERSION:
             raise ValueError(f"not an EloCurriculum state (version {_STATE_VERSION}): {type(state).__name__}")
         try:
-            goals = {t: np.asarray(state["goals"][t], dtype=np.float64) for t in TEAMS}
+            goals = {t: _float_array(state["goals"][t], f"goals[{t!r}]") for t in TEAMS}
             for team in TEAMS:
                 if goals[team].shape != self.goals[team].shape or not np.allclose(goals[team], self.goals[team]):
                     raise ValueError(f"the state was saved for {team} goals {goals[team].tolist()}, this "
                                      f"curriculum has {self.goals[team].tolist()}; build the curriculum for "
                                      "the game the state was saved in")
-            weights = {t: np.asarray(state["weights"][t], dtype=np.float64) for t in TEAMS}
-            elo = {t: float(state["elo"][t]) for t in TEAMS}
-            teams = tuple(str(t) for t in state["teams"])
-            params = (float(state["elo_start"]), float(state["elo_k"]), float(state["elo_d"]))
-            n_games = int(state["n_games"])
+            weights = {t: _float_array(state["weights"][t], f"weights[{t!r}]") for t in TEAMS}
+            elo = {t: state["elo"][t] for t in TEAMS}
+            teams = state["teams"]
+            params = check_elo_params(state["elo_start"], state["elo_k"], state["elo_d"])
+            n_games = state["n_games"]
+            saved_rng = state["rng"]
+            if not isinstance(saved_rng, Mapping) or saved_rng.get("bit_generator") != "PCG64":
+                raise ValueError(f"rng must be a PCG64 generator state, got {str(saved_rng)[:80]}")
             rng = np.random.default_rng()
-            rng.bit_generator.state = state["rng"]
-        except (KeyError, TypeError) as e:
+            rng.bit_generator.state = dict(saved_rng)
+        except (KeyError, TypeError, OverflowError) as e:
             raise ValueError(f"EloCurriculum state is incomplete or malformed ({type(e).__name__}: {e})") from e
+        except ValueError as e:
+            raise ValueError(f"EloCurriculum state is malformed: {e}") from e
         for team in TEAMS:
-            if weights[team].shape != self.goals[team].shape or not np.all(np.isfinite(weights[team])):
-                raise ValueError(f"state weights for {team} must be {len(self.goals[team])} finite numbers")
-        if not set(teams) <= set(TEAMS) or not all(math.isfinite(v) for v in (*elo.values(), *params)):
-            raise ValueError("EloCurriculum state holds unknown teams or non-finite ratings")
-        self.weights, self.elo, self.teams, self.n_games, self.rng = weights, elo, teams, n_games, rng
+            w = weights[team]
+            if w.shape != self.goals[team].shape or not np.all(np.abs(w) <= _WEIGHT_RANGE * (1 + 1e-9)):
+                raise ValueError(f"state weights for {team} must be {len(self.goals[team])} finite numbers in "
+                                 f"[-{_WEIGHT_RANGE:g}, {_WEIGHT_RANGE:g}], got {w.tolist()}")
+        for team, rating in elo.items():
+            number = isinstance(rating, (int, float)) and not isinstance(rating, bool)
+            if not number or not abs(rating) <= _MAX_RATING:
+                raise ValueError(f"state rating of {team} must be a finite number of magnitude <= {_MAX_RATING:g}, "
+                                 f"got {rating!r}")
+        if isinstance(n_games, bool) or not isinstance(n_games, int) or n_games < 0:
+            raise ValueError(f"state n_games must be an int >= 0, got {n_games!r}")
+        if not isinstance(teams, (list, tuple)) or not all(isinstance(t, str) and t in TEAMS for t in teams):
+            raise ValueError(f"state teams must be a list of the game's teams {list(TEAMS)}, got {teams!r}")
+        self.weights, self.elo, self.n_games, self.rng = weights, {t: float(r) for t, r in elo.items()}, n_games, rng
+        self.teams = tuple(t for t in TEAMS if t in teams)
         self.elo_start, self.elo_k, self.elo_d = params
 
     def _check_team(self, team: str) -> None:

@@ -27,8 +27,9 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
 from sb3_marl_gnn.common.curriculum import HARDER_IS_LARGER, goal_lists
+from sb3_marl_gnn.common.init_params import DEFAULT_INIT_PARAM_LIMITS
 from sb3_marl_gnn.common.layout import TeamLayout
-from sb3_marl_gnn.common.team_buffer import TeamReplayBuffer, TeamSamples
+from sb3_marl_gnn.common.team_buffer import TeamReplayBuffer, TeamSamples, _check_values
 from sb3_marl_gnn.envs.config import DefenceConfig
 
 __all__ = ["GOAL_SELECTION_STRATEGIES", "MultiAgentHerReplayBuffer"]
@@ -39,6 +40,14 @@ GOAL_SELECTION_STRATEGIES: tuple[str, ...] = (
 _GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 _HER_FORMAT = "sb3_marl_gnn.MultiAgentHerReplayBuffer"
 _HER_VERSION = 1
+
+
+def _int_vector(values: Any, label: str, size: int) -> np.ndarray:
+    """A saved list of ``size`` ints as an int64 array; ``ValueError`` for floats, strings or another length."""
+    if not isinstance(values, list) or len(values) != size or not all(
+            isinstance(v, int) and not isinstance(v, bool) and abs(v) < 2**62 for v in values):
+        raise ValueError(f"{label} must be a list of {size} ints (one per copy), got {str(values)[:80]}")
+    return np.asarray(values, dtype=np.int64)
 
 
 def _env_attr(env: Any, name: str) -> Any:
@@ -488,6 +497,7 @@ class MultiAgentHerReplayBuffer(TeamReplayBuffer):
         device: th.device | str = "auto",
         team_layout: TeamLayout | None = None,
         env: VecEnv | None = None,
+        check_contents: bool = True,
     ) -> MultiAgentHerReplayBuffer:
         """Read a buffer written by :meth:`save`, episode bookkeeping included (no pickle).
 
@@ -497,19 +507,22 @@ class MultiAgentHerReplayBuffer(TeamReplayBuffer):
             team_layout: if given, the saved layout must equal it.
             env: the goal-mode VecEnv to attach (see :meth:`set_env`); its layout is checked too. Without
                 it, call :meth:`set_env` before sampling.
+            check_contents: as ``TeamReplayBuffer.load``; also refuses non-finite ``goal_free_rewards``.
+                The settings and the episode bookkeeping are always checked (sampling indexes with them).
 
         Returns:
             The buffer, with the settings (``n_sampled_goal``, strategies, ``her_teams``, goal lists) it
             was saved with.
 
         Raises:
-            ValueError: if the file is not a HER buffer file, is corrupt, or comes from another game than
+            ValueError: if the file is not a HER buffer file, is corrupt, holds values or episode
+                bookkeeping no run writes (see :meth:`_restore_her`), or comes from another game than
                 ``env``'s.
         """
         if team_layout is None and env is not None:
             layout = _env_attr(env, "team_layout")
             team_layout = layout if isinstance(layout, TeamLayout) else None
-        buffer = super().load(path, device=device, team_layout=team_layout)
+        buffer = super().load(path, device=device, team_layout=team_layout, check_contents=check_contents)
         if not isinstance(buffer, MultiAgentHerReplayBuffer):  # the base builds cls(...): cannot happen
             raise TypeError(f"expected a MultiAgentHerReplayBuffer, the base load built {type(buffer).__name__}")
         buffer._restore_her(pathlib.Path(path))
@@ -518,32 +531,103 @@ class MultiAgentHerReplayBuffer(TeamReplayBuffer):
         return buffer
 
     def _restore_her(self, path: pathlib.Path) -> None:
-        """Apply the ``her`` section of the saved metadata (the base load already filled the arrays)."""
+        """Apply the ``her`` section of the saved metadata (the base load already filled the arrays).
+
+        Everything is validated first, as the constructor and :meth:`add` would have made it: the
+        settings' types and ranges (``n_sampled_goal`` an int in ``[0, 1000]``), the saved game and its
+        goal lists, the ``goal_free_rewards`` (finite, unless the load skipped content checks) and the
+        episode bookkeeping that sampling indexes with (:meth:`_check_episodes`).
+
+        Raises:
+            ValueError: naming the file and what is wrong.
+        """
         meta = self.__dict__.pop("_loaded_metadata", None) or {}
         her = meta.get("her")
         if not isinstance(her, dict) or her.get("format") != _HER_FORMAT or her.get("version") != _HER_VERSION:
             raise ValueError(f"{path}: not a {_HER_FORMAT} file (version {_HER_VERSION}); a plain TeamReplayBuffer "
                              "file loads with TeamReplayBuffer.load")
         try:
-            her_teams = [str(t) for t in her["her_teams"]]
-            self._apply_her_settings(her_teams, int(her["n_sampled_goal"]), dict(her["goal_selection_strategy"]))
+            her_teams = her["her_teams"]
+            if not isinstance(her_teams, list) or not all(isinstance(t, str) for t in her_teams):
+                raise ValueError(f"her_teams must be a list of team names, got {her_teams!r}")
+            n_sampled_goal = her["n_sampled_goal"]
+            limit = DEFAULT_INIT_PARAM_LIMITS.max_n_sampled_goal
+            if isinstance(n_sampled_goal, bool) or not isinstance(n_sampled_goal, int) \
+                    or not 0 <= n_sampled_goal <= limit:
+                raise ValueError(f"n_sampled_goal must be an int in [0, {limit}], got {n_sampled_goal!r}")
+            strategy = her["goal_selection_strategy"]
+            if not isinstance(strategy, dict):
+                raise ValueError(f"goal_selection_strategy must be a dict {{team: name}}, got {strategy!r}")
+            config_data = her["config"]
+            if config_data is not None and not isinstance(config_data, dict):
+                raise ValueError(f"config must be the game's parameters (an object), got {type(config_data).__name__}")
+            config = None if config_data is None else DefenceConfig.from_kwargs(**config_data)
             lists = her["goal_lists"]
-            self.goal_lists = None if lists is None else {str(t): np.asarray(g, dtype=np.float64)
-                                                          for t, g in lists.items()}
-            self._user_goals = self.goal_lists
-            self.config = None if her["config"] is None else DefenceConfig.from_kwargs(**her["config"])
-            starts = np.asarray(her["current_ep_start"], dtype=np.int64)
-            counts = np.asarray(her["current_ep_steps"], dtype=np.int64)
+            if lists is not None:
+                if not isinstance(lists, dict) or not all(
+                        isinstance(g, list) and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in g)
+                        for g in lists.values()):
+                    raise ValueError("goal_lists must map teams to lists of numbers")
+                lists = (self._check_goal_lists(config, lists) if config is not None else
+                         {str(t): np.asarray(g, dtype=np.float64) for t, g in lists.items()})
+                if any(g.size == 0 or not np.all(np.isfinite(g)) for g in lists.values()):
+                    raise ValueError("goal_lists must hold non-empty lists of finite numbers")
+            starts = _int_vector(her["current_ep_start"], "current_ep_start", self.n_envs)
+            counts = _int_vector(her["current_ep_steps"], "current_ep_steps", self.n_envs)
+            self._apply_her_settings(her_teams, n_sampled_goal, strategy)
         except (KeyError, TypeError, AttributeError) as e:
             raise ValueError(f"{path}: HER metadata is incomplete or malformed ({type(e).__name__}: {e})") from e
-        n = self.buffer_size if self.full else self.pos
-        ok = (starts.shape == counts.shape == (self.n_envs,)
-              and np.all((starts >= 0) & (starts < self.buffer_size)) and np.all(counts >= 0)
-              and np.all(self.ep_length[:n] >= 0) and np.all(self.ep_length <= self.buffer_size))
-        if not ok:
-            raise ValueError(f"{path}: HER episode bookkeeping does not fit a buffer of {self.buffer_size} steps x "
-                             f"{self.n_envs} copies")
+        except ValueError as e:
+            raise ValueError(f"{path}: HER metadata is malformed: {e}") from e
+        if getattr(self, "_checked_contents", True):
+            _check_values(self.goal_free_rewards[: self.buffer_size if self.full else self.pos], None,
+                          f"{path}: goal_free_rewards")
+        self._check_episodes(starts, counts, path)
+        self.goal_lists, self._user_goals, self.config = lists, lists, config
         self._current_ep_start, self._current_ep_steps = starts, counts
+
+    def _check_episodes(self, starts: np.ndarray, counts: np.ndarray, path: pathlib.Path) -> None:
+        """Refuse episode bookkeeping :meth:`add` cannot have written (sampling indexes storage with it).
+
+        For every filled step of every copy: ``0 <= ep_start < S`` and ``0 <= ep_length <= S``; for every
+        step of a complete episode (``ep_length = L > 0``, start ``s``): the step lies in ``[s, s + L)``
+        (modulo ``S``), the episode lies in the filled steps without crossing from the newest step to the
+        oldest, and its first and last steps record the same ``(s, L)``. The running episode of each copy
+        (``starts``, ``counts``) must end at the write position: ``(start + steps) % S == pos``.
+
+        Shapes: ``starts``, ``counts`` ``(C,)``; ``ep_start``, ``ep_length`` ``(S, C)``.
+
+        Raises:
+            ValueError: naming the file and the first offending step.
+        """
+        S = self.buffer_size
+        n = S if self.full else self.pos
+        start, length = self.ep_start[:n], self.ep_length[:n]
+        rule = None
+        if not np.all((start >= 0) & (start < S)):
+            rule = f"ep_start must lie in [0, {S})"
+        elif not np.all((length >= 0) & (length <= S)):
+            rule = f"ep_length must lie in [0, {S}] (the buffer's steps per copy)"
+        else:
+            steps, copies = np.nonzero(length > 0)
+            s, L = start[steps, copies], length[steps, copies]
+            oldest = self.pos if self.full else 0
+            last = (s + L - 1) % S
+            if not np.all((steps - s) % S < L):
+                rule = "every step of a complete episode must lie inside it (ep_start <= step < ep_start + ep_length)"
+            elif not np.all((s - oldest) % S + L <= n):
+                rule = f"a complete episode must lie in the {n} filled steps, oldest to newest"
+            elif not (np.array_equal(self.ep_start[s, copies], s) and np.array_equal(self.ep_length[s, copies], L)
+                      and np.array_equal(self.ep_start[last, copies], s)
+                      and np.array_equal(self.ep_length[last, copies], L)):
+                rule = "the steps of one episode must record the same ep_start and ep_length"
+            elif not (np.all((starts >= 0) & (starts < S)) and np.all(counts >= 0)
+                      and np.all((starts + counts) % S == self.pos % S)):
+                rule = (f"current_ep_start + current_ep_steps must reach the write position {self.pos} "
+                        f"(modulo {S}) in every copy")
+        if rule is not None:
+            raise ValueError(f"{path}: HER episode bookkeeping does not fit a buffer of {S} steps x {self.n_envs} "
+                             f"copies ({n} filled): {rule}; the file is damaged or forged")
 
     def _apply_her_settings(self, her_teams: list[str], n_sampled_goal: int, strategy: dict[str, str]) -> None:
         unknown = [t for t in her_teams if t not in self.teams or t not in HARDER_IS_LARGER]

@@ -12,7 +12,12 @@ makes sure that every entry
 - does not ask for an allocation beyond a documented limit (:class:`InitParamLimits`): replay memory
   size, batch size, rollout length, network widths and depths are allocated before first use, so a
   file saying ``buffer_size=10**11`` or ``net_arch=[100000, 100000]`` must fail with a clear message,
-  not with an allocator error or a real multi-gigabyte allocation.
+  not with an allocator error or a real multi-gigabyte allocation;
+- does not ask for a loop beyond a documented limit: ``n_epochs`` (MAPPO), ``gradient_steps`` and
+  ``updates_per_game_step`` (MADDPG), ``n_sampled_goal`` (MADDPGv2), so a file saying ``n_epochs=10**9``
+  cannot make ``learn(128)`` run for ever;
+- holds no NaN at any depth (JSON as Python writes it can carry ``NaN``; no argument means anything
+  with it). Infinities are left to the constructor, which refuses them where they make no sense.
 
 Every message names the file. See docs/safe_loading.md.
 """
@@ -56,6 +61,11 @@ class InitParamLimits:
         max_heads: ``critic_kwargs`` entries named ``*_heads``, default 64.
         max_mlp_weights: weights between consecutive hidden layers of one ``net_arch``
             (``sum(w[i] * w[i + 1])``), default 16,777,216 (64 MiB of float32).
+        max_n_epochs: ``n_epochs`` (passes over each rollout, MAPPO), default 1,000.
+        max_gradient_steps: ``gradient_steps`` (per training round, MADDPG / MADDPGv2), default 10,000.
+        max_updates_per_game_step: ``updates_per_game_step`` (gradient steps per game copy stepped with
+            ``gradient_steps=-1``), default 1,000.
+        max_n_sampled_goal: ``n_sampled_goal`` (HER's relabelled goals per transition), default 1,000.
     """
 
     max_buffer_size: int = 1_000_000
@@ -65,6 +75,10 @@ class InitParamLimits:
     max_layers: int = 16
     max_heads: int = 64
     max_mlp_weights: int = 16_777_216
+    max_n_epochs: int = 1_000
+    max_gradient_steps: int = 10_000
+    max_updates_per_game_step: int = 1_000
+    max_n_sampled_goal: int = 1_000
 
     def __post_init__(self) -> None:
         for name, value in self.__dict__.items():
@@ -75,8 +89,12 @@ class InitParamLimits:
 #: The bounds :func:`validate_init_params` applies when it is given no ``limits``.
 DEFAULT_INIT_PARAM_LIMITS = InitParamLimits()
 
-# Top-level counts that size an allocation, and the limit field bounding each.
-_COUNT_LIMITS = {"buffer_size": "max_buffer_size", "batch_size": "max_batch_size", "n_steps": "max_n_steps"}
+# Top-level counts that size an allocation or a loop: the limit field bounding each, and the least value.
+_COUNT_LIMITS = {"buffer_size": ("max_buffer_size", 1), "batch_size": ("max_batch_size", 1),
+                 "n_steps": ("max_n_steps", 1), "n_epochs": ("max_n_epochs", 1),
+                 "gradient_steps": ("max_gradient_steps", -1), "n_sampled_goal": ("max_n_sampled_goal", 0)}
+# Top-level numbers (not necessarily ints) that multiply a loop, and the limit field bounding each.
+_NUMBER_LIMITS = {"updates_per_game_step": "max_updates_per_game_step"}
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -188,12 +206,29 @@ def _signature_params(cls: type) -> dict[str, tuple[inspect.Parameter, Any]]:
 # ----------------------------------------------------------------------------------------------------
 
 
-def _raise_over(where: str, label: str, value: int, limit: int, field: str) -> None:
+def _raise_over(where: str, label: str, value: float, limit: int, field: str) -> None:
     raise ValueError(
         f"{where}: {label} = {value:,} is over the limit of {limit:,} for a value read from a model file "
-        f"(it would be allocated before use). If you trust the file, pass it to load() as an override or "
-        f"raise InitParamLimits.{field}"
+        f"(it would be allocated, or looped over, before use). If you trust the file, pass it to load() as an "
+        f"override or raise InitParamLimits.{field}"
     )
+
+
+def _find_nan(value: Any, label: str) -> str | None:
+    """The label of the first NaN inside ``value`` (plain data: numbers, lists, dicts), or ``None``."""
+    if isinstance(value, float):
+        return label if value != value else None
+    if isinstance(value, (list, tuple)):
+        for i, item in enumerate(value):
+            found = _find_nan(item, f"{label}[{i}]")
+            if found:
+                return found
+    elif isinstance(value, dict):
+        for key, item in value.items():
+            found = _find_nan(item, f"{label}[{key!r}]")
+            if found:
+                return found
+    return None
 
 
 def _check_count(value: Any, label: str, where: str, limit: int, field: str, minimum: int = 1) -> None:
@@ -306,9 +341,17 @@ def validate_init_params(
             shown = shown if len(shown) <= 80 else shown[:77] + "..."
             raise ValueError(f"{where}: init_params[{name!r}] must be {_describe(hint)}, got "
                              f"{type(value).__name__} {shown}")
-        if name in _COUNT_LIMITS:
-            field = _COUNT_LIMITS[name]
-            _check_count(value, f"init_params[{name!r}]", where, getattr(limits, field), field)
+        nan = _find_nan(value, f"init_params[{name!r}]")
+        if nan:
+            raise ValueError(f"{where}: {nan} is NaN; no argument of {cls.__name__} takes NaN, the file is damaged "
+                             "or forged")
+        if name in _COUNT_LIMITS and value is not None:  # None: the annotation allowed it (MAPPO's batch_size)
+            field, minimum = _COUNT_LIMITS[name]
+            _check_count(value, f"init_params[{name!r}]", where, getattr(limits, field), field, minimum)
+        if name in _NUMBER_LIMITS and isinstance(value, (int, float)) and not isinstance(value, bool):
+            field = _NUMBER_LIMITS[name]
+            if not value <= getattr(limits, field):  # inf fails too; the constructor checks the low end
+                _raise_over(where, f"init_params[{name!r}]", value, getattr(limits, field), field)
         if name == "policy_kwargs" and isinstance(value, dict):
             _check_policy_kwargs(value, where, limits)
         if isinstance(value, list) and _wants_tuple(hint):

@@ -18,7 +18,7 @@ import warnings
 import zipfile
 from collections import deque
 from operator import attrgetter
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
@@ -54,6 +54,12 @@ class SafeSaveMixin:
     """
 
     _schedule_params: tuple[str, ...] = ()
+    #: The attributes a model file may set back from its ``included`` entry, each with the name of the
+    #: method that validates and sets it, ``method(value, where)`` (``ValueError`` naming ``where``). Only
+    #: what the algorithm itself saves is listed (MADDPGv2: its curriculum's state); ``load`` skips any
+    #: other included name with a warning, so a file can never choose ``tensorboard_log``, ``policy`` or
+    #: a ``batch_size`` (docs/safe_loading.md, "What a model file restores").
+    _restorable_attributes: ClassVar[dict[str, str]] = {}
 
     def save(self, path: PathLike, exclude: list[str] | None = None, include: list[str] | None = None,
              ) -> pathlib.Path:
@@ -66,7 +72,10 @@ class SafeSaveMixin:
         Args:
             path: the file.
             exclude: constructor arguments not to save (``load`` then uses their defaults or its kwargs).
-            include: further attributes to save (plain data only); ``load`` sets them back.
+            include: further attributes to save (plain data only). ``load`` sets back only those the class
+                lists in ``_restorable_attributes`` (validated); any other is saved for the caller to read
+                (``load_zip(path)[0]["included"]``) and skipped by ``load`` with a warning (a warning here
+                says so).
 
         Returns:
             The path written.
@@ -104,6 +113,11 @@ class SafeSaveMixin:
         for name in include or ():
             value = plain_init_params({name: getattr(self, name)}, strict=True)[name]
             extra[name] = value
+        not_restored = sorted(set(extra) - set(self._restorable_attributes))
+        if not_restored:
+            warnings.warn(f"the included attributes {not_restored} are saved, but {type(self).__name__}.load does not "
+                          f"set them back (it restores only {sorted(self._restorable_attributes)}); read them with "
+                          "load_zip(path)[0]['included'] (docs/safe_loading.md)", UserWarning, stacklevel=2)
         if extra:
             data["included"] = extra
         names, _ = self._get_torch_save_params()
@@ -236,8 +250,7 @@ class SafeSaveMixin:
         # Included attributes may depend on the game (a goal curriculum's goal lists): tell their setters
         # whether the caller accepted another game than the file's.
         model._allow_other_game = bool(allow_other_game)
-        for name, value in dict(data.get("included") or {}).items():
-            setattr(model, name, value)
+        model._restore_included(data.get("included"), where)
         model.policy.to(model.device)
         training_state = data.get("training_state")
         arrays: dict[str, np.ndarray] = {}
@@ -256,6 +269,30 @@ class SafeSaveMixin:
         if env is not None and not force_reset and training_state is not None:
             model._set_env_state(training_state, arrays, where, strict)  # ... unless the saved games go on
         return model, training_state, arrays
+
+    def _restore_included(self, included: Any, where: str) -> None:
+        """Set back the file's ``included`` attributes that the class lists in ``_restorable_attributes``,
+        each through its validating method; warn about (and skip) any other name.
+
+        Raises:
+            ValueError: naming ``where``, if ``included`` is not a dict or a restorable value is invalid.
+        """
+        if included is None:
+            return
+        if not isinstance(included, dict):
+            raise ValueError(f"{where}: 'included' must be a JSON object of attribute values, got "
+                             f"{type(included).__name__}")
+        restorable = self._restorable_attributes
+        skipped = sorted(set(included) - set(restorable))
+        if skipped:
+            shown = [name if len(name) <= 40 else name[:37] + "..." for name in skipped[:10]]
+            warnings.warn(f"{where} includes the attributes {shown}{' ...' if len(skipped) > 10 else ''}, which "
+                          f"{type(self).__name__}.load does not set from a file (only {sorted(restorable)} are "
+                          "restored, validated): they are skipped. Read them with load_zip(path)[0]['included'] "
+                          "and set them yourself if you trust the file", UserWarning, stacklevel=4)
+        for name, method in restorable.items():
+            if name in included:
+                getattr(self, method)(included[name], where)
 
     # ------------------------------------------------------------------ exact resume (docs/checkpoints.md)
     def checkpoint(self, path: PathLike, replay_buffer_path: PathLike | None = None,
@@ -399,8 +436,9 @@ class SafeSaveMixin:
     def _set_statistics(self, state: dict[str, Any], where: str) -> None:
         """Restore the episode statistics, team windows, progress and the algorithm's own state."""
         progress = state.get("progress_remaining", 1.0)
-        if isinstance(progress, bool) or not isinstance(progress, (int, float)):
-            raise ValueError(f"{where}: progress_remaining must be a number, got {progress!r}")
+        # Finite: a NaN progress would make every schedule (the learning rate) NaN at the next update.
+        if isinstance(progress, bool) or not isinstance(progress, (int, float)) or not -1.0 <= progress <= 1.0:
+            raise ValueError(f"{where}: progress_remaining must be a number in [-1, 1], got {progress!r}")
         window = getattr(self, "_stats_window_size", 100)
         infos = state.get("ep_info_buffer")
         successes = state.get("ep_success_buffer")

@@ -567,6 +567,7 @@ class TeamReplayBuffer(BaseBuffer):
         device: th.device | str = "auto",
         team_layout: TeamLayout | None = None,
         max_bytes: int = DEFAULT_MAX_LOAD_BYTES,
+        check_contents: bool = True,
     ) -> TeamReplayBuffer:
         """Read a buffer written by :meth:`save`, bounded and without pickle.
 
@@ -584,6 +585,10 @@ class TeamReplayBuffer(BaseBuffer):
             max_bytes: most bytes of storage the file may ask for (the buffer's full capacity, filled
                 or not); default :data:`DEFAULT_MAX_LOAD_BYTES` (4 GiB). Raise it for a larger buffer
                 you trust.
+            check_contents: refuse stored values no run writes (:meth:`_check_contents`: NaN or infinite
+                observations and rewards, actions outside the action space, dones other than 0/1). Pass
+                ``False`` only for a file you trust that holds such values on purpose (``add`` does not
+                check, as SB3's buffers do not).
 
         Returns:
             The buffer, with the saved position and contents.
@@ -591,8 +596,9 @@ class TeamReplayBuffer(BaseBuffer):
         Raises:
             FileNotFoundError: if ``path`` does not exist.
             ValueError: naming the file, if it is not a TeamReplayBuffer file, is truncated or
-                corrupt, its arrays do not match its metadata (or ``team_layout``), or the storage it
-                describes exceeds ``max_bytes`` (naming the limit).
+                corrupt, its arrays do not match its metadata (or ``team_layout``), the storage it
+                describes exceeds ``max_bytes`` (naming the limit), or (``check_contents``) it holds values
+                no run writes.
         """
         if isinstance(max_bytes, bool) or not isinstance(max_bytes, (int, np.integer)) or max_bytes < 1:
             raise ValueError(f"max_bytes must be a positive int (bytes), got {max_bytes!r}")
@@ -609,7 +615,7 @@ class TeamReplayBuffer(BaseBuffer):
             raise ValueError(f"{path}: not a TeamReplayBuffer .npz file, or truncated ({e})") from e
         try:
             with archive:
-                return cls._from_archive(archive, path, device, team_layout, int(max_bytes))
+                return cls._from_archive(archive, path, device, team_layout, int(max_bytes), bool(check_contents))
         except (OSError, EOFError, zipfile.BadZipFile, zlib.error, NotImplementedError) as e:
             raise ValueError(f"{path}: TeamReplayBuffer file is corrupt or truncated ({e})") from e
 
@@ -629,6 +635,7 @@ class TeamReplayBuffer(BaseBuffer):
         device: th.device | str,
         team_layout: TeamLayout | None,
         max_bytes: int,
+        check_contents: bool = True,
     ) -> TeamReplayBuffer:
         infos = archive.infolist()
         names = [info.filename for info in infos]
@@ -653,8 +660,8 @@ class TeamReplayBuffer(BaseBuffer):
             obs_space = space_from_data(meta["observation_space"], "observation_space")
             act_space = space_from_data(meta["action_space"], "action_space")
             steps = _meta_int(meta["buffer_size"], "buffer_size")
-            pos, full = _meta_int(meta["pos"], "pos", minimum=0), bool(meta["full"])
-            handle_timeouts = bool(meta["handle_timeout_termination"])
+            pos, full = _meta_int(meta["pos"], "pos", minimum=0), _meta_bool(meta["full"], "full")
+            handle_timeouts = _meta_bool(meta["handle_timeout_termination"], "handle_timeout_termination")
             cls._check_obs_space(obs_space)
             if not isinstance(act_space, _SUPPORTED_OBS):
                 raise ValueError(f"unsupported action space {act_space}")
@@ -699,8 +706,87 @@ class TeamReplayBuffer(BaseBuffer):
         for name, target in arrays.items():
             _read_array_into(archive, members[name], path, name, offsets[name], target[:n])
         buffer.pos, buffer.full = pos, full
+        if check_contents:
+            buffer._check_contents(path)
+        buffer._checked_contents = check_contents  # a subclass checks its own arrays only if asked
         buffer._loaded_metadata = meta  # for subclasses that keep more state in the metadata
         return buffer
+
+    def _check_contents(self, path: pathlib.Path) -> None:
+        """Refuse stored values that no run can have written (called by :meth:`load` on the filled steps).
+
+        A file may come from anyone: a NaN observation or reward, or an action of 1e30, would load and
+        poison the weights at the first gradient step. Float observations must be finite (their space's
+        bounds are not enforced: envs often return observations slightly outside a declared box, and the
+        algorithms store what the env returned), actions must lie in the action space (the algorithms
+        store the clipped actions they sent), rewards be finite, dones and timeouts be 0 or 1. A
+        subclass checks its own arrays too.
+
+        Raises:
+            ValueError: naming the file and the first offending array.
+        """
+        n = self.buffer_size if self.full else self.pos
+        for name in ("observations", "next_observations"):
+            stored = getattr(self, name)
+            if self._obs_keys is None:
+                _check_values(stored[:n], None, f"{path}: {name}")
+            else:
+                for key in self._obs_keys:
+                    _check_values(stored[key][:n], None, f"{path}: {name}[{key!r}]")
+        _check_values(self.actions[:n], self.action_space, f"{path}: actions")
+        _check_values(self.rewards[:n], None, f"{path}: rewards")
+        for name in ("dones", "timeouts"):
+            flags = getattr(self, name)[:n]
+            if not np.all((flags == 0) | (flags == 1)):
+                shown = _first_bad(flags, (flags != 0) & (flags != 1))
+                raise ValueError(f"{path}: {name} must be 0 or 1, the file holds {shown}")
+
+
+def _meta_bool(value: Any, label: str) -> bool:
+    if not isinstance(value, bool):
+        raise ValueError(f"{label} must be true or false, got {value!r}")
+    return value
+
+
+def _first_bad(values: np.ndarray, bad: np.ndarray) -> str:
+    """``'<value> at index (..)'`` for the first True of ``bad`` (for messages)."""
+    index = tuple(int(i) for i in np.argwhere(bad)[0])
+    return f"{values[index]!r} at index {index}"
+
+
+def _check_values(values: np.ndarray, space: spaces.Space | None, label: str) -> None:
+    """``ValueError`` unless every entry of ``values`` ``(steps, ..., *space.shape)`` fits ``space``.
+
+    ``space=None``: only finite. A ``Box`` needs finite values (for float dtypes) within its bounds;
+    integer spaces their ranges. Checked a block of steps at a time, so the temporary masks stay small
+    next to a multi-gigabyte buffer.
+    """
+    if len(values) == 0:
+        return
+    per_step = max(int(np.prod(values.shape[1:], dtype=np.int64)), 1)
+    block = max(2**22 // per_step, 1)
+    low = high = None
+    if isinstance(space, spaces.Box):
+        low, high = space.low.astype(np.float64), space.high.astype(np.float64)
+    elif isinstance(space, spaces.Discrete):
+        low, high = np.float64(space.start), np.float64(space.start + space.n - 1)
+    elif isinstance(space, spaces.MultiDiscrete):
+        low, high = np.zeros(space.nvec.shape), space.nvec.astype(np.float64) - 1
+    elif isinstance(space, spaces.MultiBinary):
+        low, high = np.float64(0), np.float64(1)
+    for start in range(0, len(values), block):
+        chunk = values[start : start + block]
+        bad = ~np.isfinite(chunk) if chunk.dtype.kind == "f" else np.zeros(chunk.shape, dtype=bool)
+        if low is not None:
+            # Broadcast over the leading (steps, copies, drones) axes; NaN fails both comparisons.
+            with np.errstate(invalid="ignore"):
+                bad |= ~((chunk >= low) & (chunk <= high))
+        if bad.any():
+            where = _first_bad(chunk, bad)
+            rule = "finite numbers" if low is None else f"values of {space}"
+            raise ValueError(f"{label} must hold {rule}, the file holds {where.split(' at ')[0]} at step "
+                             f"{start + int(np.argwhere(bad)[0][0])}: the file is damaged or forged, it was "
+                             "not written by a run")
 
 
 def _meta_int(value: Any, label: str, minimum: int = 1) -> int:

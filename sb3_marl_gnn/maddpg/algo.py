@@ -146,9 +146,13 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         if not 0 < tau <= 1 or not 0 <= gamma <= 1:
             raise ValueError(f"need 0 < tau <= 1 and 0 <= gamma <= 1, got tau={tau}, gamma={gamma}")
-        if max_grad_norm <= 0 or exploration_decay < 0:
-            raise ValueError("max_grad_norm must be > 0 and exploration_decay >= 0, got "
-                             f"max_grad_norm={max_grad_norm}, exploration_decay={exploration_decay}")
+        # ``not x > 0`` rather than ``x <= 0``: NaN fails every comparison, so it is refused here and does not
+        # wait for the first gradient step to poison the weights. max_grad_norm=inf (no clipping) is allowed.
+        if not _is_number(max_grad_norm) or not max_grad_norm > 0:
+            raise ValueError(f"max_grad_norm must be a number > 0 (1.0 in the study), got {max_grad_norm!r}")
+        if not _is_number(exploration_decay) or not 0 <= exploration_decay < math.inf:
+            raise ValueError(f"exploration_decay must be a finite number >= 0 (2e-4 in the study), got "
+                             f"{exploration_decay!r}")
         exploration_std = _check_exploration_std(exploration_std)
         _check_training_options(gradient_steps, updates_per_game_step, actor_reg, target_policy_noise,
                                 target_noise_clip, actor_gradient, critic_dtype)
@@ -506,19 +510,30 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             truncate_last_traj: for a buffer with episodes (``truncate_last_trajectory``, as HER's),
                 drop the unfinished last episode of each copy, as SB3 does; plain team buffers have none.
 
+        The file is read into a new buffer and checked (layout, spaces, contents; a HER buffer's game
+        against the env's) before it replaces the model's: a refused file leaves the model untouched. A
+        model without an env (loaded without one) takes the buffer too; a buffer that needs the env (HER)
+        is attached to it by ``set_env``.
+
         Raises:
             FileNotFoundError: if neither ``path`` nor ``path.npz`` exists.
-            ValueError: if the file is not a buffer of the model's layout.
+            ValueError: if the file is not a buffer of the model's layout and spaces, holds values no run
+                writes, or (HER) was filled in another game than the env's.
         """
         path = pathlib.Path(path)
         if not path.exists() and path.with_name(path.name + ".npz").exists():
             path = path.with_name(path.name + ".npz")
         buffer_class = self.replay_buffer_class or TeamReplayBuffer
-        self.replay_buffer = buffer_class.load(path, device=self.device, team_layout=getattr(self, "_layout", None))
+        buffer = buffer_class.load(path, device=self.device, team_layout=getattr(self, "_layout", None))
+        if buffer.observation_space != self.observation_space or buffer.action_space != self.action_space:
+            raise ValueError(f"{path}: the buffer holds observations {buffer.observation_space} and actions "
+                             f"{buffer.action_space}, the model's are {self.observation_space} and "
+                             f"{self.action_space}; it was filled in another game")
         if self.n_steps > 1:  # a sampling setting of the model, not of the file
-            self.replay_buffer.set_n_steps(self.n_steps, self.gamma)
-        if hasattr(self.replay_buffer, "set_env") and getattr(buffer_class, "needs_env", False) is True:
-            self.replay_buffer.set_env(self.env)
+            buffer.set_n_steps(self.n_steps, self.gamma)
+        if hasattr(buffer, "set_env") and getattr(buffer_class, "needs_env", False) is True and self.env is not None:
+            buffer.set_env(self.env)
+        self.replay_buffer = buffer  # only now: every check above passed
         if hasattr(self.replay_buffer, "truncate_last_trajectory"):
             if truncate_last_traj:
                 self.replay_buffer.truncate_last_trajectory()
@@ -527,18 +542,23 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
                               "reset_num_timesteps=False and the env's state to continue it", stacklevel=2)
 
 
+def _is_number(x: Any) -> bool:
+    """A real number (numpy's too), not a bool."""
+    return isinstance(x, (int, float, np.floating, np.integer)) and not isinstance(x, bool)
+
+
 def _check_exploration_std(value: Any) -> float | tuple[float, float]:
     """``exploration_std`` as a float or a ``(force, comm)`` tuple; ``ValueError`` saying how to fix it."""
-    def number(x: Any) -> bool:
-        return isinstance(x, (int, float, np.floating, np.integer)) and not isinstance(x, bool)
+    def ok(x: Any) -> bool:  # finite and >= 0: NaN or inf noise would make every action +-1 or NaN
+        return 0 <= x < math.inf
 
-    if number(value):
-        if value < 0:
-            raise ValueError(f"exploration_std must be >= 0, got {value}")
+    if _is_number(value):
+        if not ok(value):
+            raise ValueError(f"exploration_std must be a finite number >= 0, got {value}")
         return float(value)
-    if isinstance(value, (tuple, list)) and len(value) == 2 and all(number(v) for v in value):
-        if min(value) < 0:
-            raise ValueError(f"exploration_std (force, comm) must both be >= 0, got {tuple(value)}")
+    if isinstance(value, (tuple, list)) and len(value) == 2 and all(_is_number(v) for v in value):
+        if not all(ok(v) for v in value):
+            raise ValueError(f"exploration_std (force, comm) must both be finite numbers >= 0, got {tuple(value)}")
         return float(value[0]), float(value[1])
     raise ValueError(f"exploration_std must be a float or a (force, comm) pair of floats, e.g. (1.0, 0.5), "
                      f"got {value!r}")

@@ -20,7 +20,7 @@ import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
-from ..common.curriculum import HARDER_IS_LARGER, EloCurriculum, goal_lists
+from ..common.curriculum import HARDER_IS_LARGER, EloCurriculum, check_elo_params, goal_lists
 from ..common.her_buffer import GOAL_SELECTION_STRATEGIES, MultiAgentHerReplayBuffer
 from ..common.multi_team import env_config
 from ..common.persistence import plain_init_params
@@ -60,6 +60,8 @@ class MADDPGv2(MADDPG):
         "MlpCriticPolicy": GoalMlpCriticPolicy,
     }
     replay_buffer: MultiAgentHerReplayBuffer
+    # What a model file may set back from its "included" entry (docs/safe_loading.md): only what save() adds.
+    _restorable_attributes: ClassVar[dict[str, str]] = {_CURRICULUM_ATTR: "_restore_curriculum_state"}
 
     def __init__(
         self,
@@ -110,14 +112,13 @@ class MADDPGv2(MADDPG):
                                  "make_defence_vec_env(..., goal_conditioned=True)")
         her_teams = self._check_her_args(env, n_sampled_goal, goal_selection_strategy, her_teams, curriculum,
                                          replay_buffer_kwargs)
-        for name, value in (("elo_start", elo_start), ("elo_k", elo_k), ("elo_d", elo_d)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{name} must be a positive number (the study: 1000, 32, 400), got {value!r}")
-        self.n_sampled_goal = n_sampled_goal
+        # Finite and at most MAX_ELO_PARAM: elo_k=1e308 made the ratings overflow in the first games.
+        elo_start, elo_k, elo_d = check_elo_params(elo_start, elo_k, elo_d)
+        self.n_sampled_goal = int(n_sampled_goal)
         self.goal_selection_strategy = goal_selection_strategy
         self.her_teams = her_teams
         self.curriculum_kind = curriculum
-        self.elo_start, self.elo_k, self.elo_d = float(elo_start), float(elo_k), float(elo_d)
+        self.elo_start, self.elo_k, self.elo_d = elo_start, elo_k, elo_d
         self.curriculum: EloCurriculum | None = None
         learning = (learning_teams,) if isinstance(learning_teams, str) else tuple(learning_teams)
         # Relabelling only matters for teams that train; the strategy dict may name all her_teams.
@@ -195,6 +196,22 @@ class MADDPGv2(MADDPG):
             self.curriculum = EloCurriculum(self._goal_lists(), teams=self.learning_teams, elo_start=self.elo_start,
                                             elo_k=self.elo_k, elo_d=self.elo_d, seed=self.seed)
 
+    def _on_env_layout(self, layout: Any) -> None:
+        """MADDPG's buffer set-up; a kept buffer that is not attached to this env (one loaded while the model
+        had no env) is attached now, so that it can relabel. One filled in another game than this env's
+        (reachable only with ``set_env(..., allow_other_game=True)``) is dropped with a warning: its
+        relabelled rewards would follow the other game's rules."""
+        super()._on_env_layout(layout)
+        buffer = self.replay_buffer
+        if buffer.env is self.env:
+            return
+        try:
+            buffer.set_env(self.env)
+        except ValueError as err:
+            warnings.warn(f"the replay buffer cannot be used in this env ({err}); a new, empty one is built",
+                          stacklevel=3)
+            self.replay_buffer = self._make_replay_buffer(layout)
+
     def _goal_lists(self) -> dict[str, np.ndarray]:
         """The goal lists the buffer relabels with (the game's, or ``replay_buffer_kwargs["goals"]``)."""
         buffer = getattr(self, "replay_buffer", None)
@@ -227,6 +244,19 @@ class MADDPGv2(MADDPG):
                               "the curriculum starts afresh", stacklevel=2)
                 return
         self.curriculum.load_state_dict(state)
+
+    def _restore_curriculum_state(self, state: Any, where: str) -> None:
+        """``load``'s restorer of the saved curriculum state: validated completely before it is applied.
+
+        Raises:
+            ValueError: naming ``where``, if the state is not a curriculum state of this game's goals.
+        """
+        if state is not None and not isinstance(state, dict):
+            raise ValueError(f"{where}: included {_CURRICULUM_ATTR} must be a JSON object, got {type(state).__name__}")
+        try:
+            self.curriculum_state = state
+        except ValueError as err:
+            raise ValueError(f"{where}: included {_CURRICULUM_ATTR}: {err}") from err
 
     def _set_sampler(self, on: bool) -> None:
         """Install (or remove) the curriculum as the env's per-copy goal sampler."""

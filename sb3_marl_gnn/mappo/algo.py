@@ -155,13 +155,25 @@ class MAPPO(MultiTeamMixin, PPO):
                     f"{pairs}, raise n_steps, use more env copies, or pass batch_size=None")
         if value_loss not in ("huber", "mse"):
             raise ValueError(f"value_loss must be 'huber' or 'mse', got {value_loss!r}")
-        if huber_delta <= 0 or max_grad_norm <= 0 or ent_coef < 0 or vf_coef < 0:
-            raise ValueError("need huber_delta > 0, max_grad_norm > 0, ent_coef >= 0 and vf_coef >= 0")
-        if not 0 <= gamma <= 1 or not 0 <= gae_lambda <= 1:
-            raise ValueError(f"need 0 <= gamma <= 1 and 0 <= gae_lambda <= 1, got {gamma}, {gae_lambda}")
+        # Written as ``not <valid range>``: NaN fails every comparison, so it is refused here instead of
+        # reaching the first update. max_grad_norm=inf (no clipping) and target_kl=inf (never stop) are allowed.
+        for name, value, ok, rule in (
+                ("huber_delta", huber_delta, lambda x: 0 < x < np.inf, "a finite number > 0"),
+                ("max_grad_norm", max_grad_norm, lambda x: x > 0, "a number > 0"),
+                ("ent_coef", ent_coef, lambda x: 0 <= x < np.inf, "a finite number >= 0"),
+                ("vf_coef", vf_coef, lambda x: 0 <= x < np.inf, "a finite number >= 0"),
+                ("gamma", gamma, lambda x: 0 <= x <= 1, "a number in [0, 1]"),
+                ("gae_lambda", gae_lambda, lambda x: 0 <= x <= 1, "a number in [0, 1]"),
+                ("target_kl", target_kl, lambda x: x > 0, "None or a number > 0")):
+            if value is None and name == "target_kl":
+                continue
+            number = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+            if not number or not ok(value):
+                raise ValueError(f"{name} must be {rule}, got {value!r}")
         for name, value in (("clip_range", clip_range), ("clip_range_vf", clip_range_vf)):
-            if isinstance(value, (int, float)) and value <= 0:
-                raise ValueError(f"{name} must be > 0 (pass clip_range_vf=None for no value clipping), got {value}")
+            if isinstance(value, (int, float)) and not 0 < value < np.inf:
+                raise ValueError(f"{name} must be a finite number > 0 or a schedule (pass clip_range_vf=None for no "
+                                 f"value clipping), got {value}")
         self.share_parameters = share_parameters
         self.normalize_value = normalize_value
         self.value_loss = value_loss

@@ -22,7 +22,9 @@ ACT_DIM = 3
 LIVE, RESET, TERMINAL = 0.0, -1.0, 7.0  # marker values in the last observation entry
 
 OBS_SPACE = spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
-ACT_SPACE = spaces.Box(-1.0, 1.0, (ACT_DIM,), np.float32)
+# Wide bounds: the encoded actions (step, row, -row) must lie in the action space, which a loaded file's
+# actions are checked against.
+ACT_SPACE = spaces.Box(-1e4, 1e4, (ACT_DIM,), np.float32)
 
 
 def layout_for(n_copies: int, n_blue: int, n_red: int) -> TeamLayout:
