@@ -1,9 +1,11 @@
-"""``enjoy`` (watch a trained run, or print its outcome table) and ``record-video`` (MP4 or GIF per game).
+"""``enjoy`` (watch a trained run, or print its outcome table) and ``record-video`` (one MP4 or GIF of
+several games).
 
 See docs/zoo.md, "enjoy" and "record-video". Frames are the env's ``rgb_array`` render of copy 0
-(team colours, zones drawn by :mod:`sb3_marl_gnn.envs.render`). A run trained with ``normalize`` plays
-in a ``VecNormalize`` holding the statistics saved beside the selected model file, frozen
-(``training=False``, ``norm_reward=False``); its scripted teams read the raw game.
+(team colours, zones drawn by :mod:`sb3_marl_gnn.envs.render`); the video adds each game's number, step
+and running score on top, and holds each game's last frame with its outcome (:func:`annotate`). A run
+trained with ``normalize`` plays in a ``VecNormalize`` holding the statistics saved beside the selected
+model file, frozen (``training=False``, ``norm_reward=False``); its scripted teams read the raw game.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 import argparse
 import os
 import pathlib
+import re
 from typing import Any
 
 import numpy as np
@@ -21,18 +24,52 @@ from .evaluation import play_as_trained
 from .exp_manager import read_run_config, run_folder, vecnormalize_path
 from .registry import get_algo_class, make_env
 
+#: A checkpoint's model file; ``group(1)``: its timesteps.
+_CHECKPOINT_MODEL = re.compile(r"^rl_model_(\d+)_steps\.zip$")
+
+
+def checkpoints(folder: pathlib.Path) -> dict[int, pathlib.Path]:
+    """The run's checkpoint model files ``rl_model_<steps>_steps.zip`` by their timesteps."""
+    found = {}
+    for path in folder.glob("rl_model_*_steps.zip"):
+        match = _CHECKPOINT_MODEL.match(path.name)
+        if match and path.is_file():
+            found[int(match.group(1))] = path
+    return dict(sorted(found.items()))
+
 
 def model_path(args: argparse.Namespace) -> tuple[pathlib.Path, pathlib.Path]:
-    """The run folder and the model file that ``--exp-id`` / ``--load-best`` / ``--load-checkpoint`` select.
+    """The run folder and the model file that ``--exp-id`` / ``--load-best`` / ``--load-checkpoint N`` /
+    ``--load-last-checkpoint`` select.
+
+    ``--load-checkpoint N`` takes the checkpoint at ``N`` timesteps or, when there is none, the nearest
+    below ``N`` (checkpoints fall on whole VecEnv steps: ``--save-freq 2000`` with 32 rows writes
+    ``rl_model_1984_steps.zip``), and says which. ``--exp-id 0`` is the latest run that did not fail.
 
     Raises:
-        ValueError: if the file does not exist.
+        ValueError: if the file does not exist (no checkpoint at or below ``N``, none at all).
     """
-    folder = run_folder(args.log_folder, args.algo.lower(), args.env, args.exp_id)
+    folder = run_folder(args.log_folder, args.algo.lower(), args.env, args.exp_id, skip_failed=True)
+    have = sorted(p.name for p in folder.glob("*.zip"))
     if args.load_best:
         path = folder / "best_model.zip"
+    elif getattr(args, "load_last_checkpoint", False):
+        found = checkpoints(folder)
+        if not found:
+            raise ValueError(f"--load-last-checkpoint: {folder} has no checkpoint rl_model_<steps>_steps.zip (train "
+                             f"with --save-freq); this run has {have}")
+        path = list(found.values())[-1]
+        print(f"--load-last-checkpoint: {path.name}", flush=True)
     elif args.load_checkpoint is not None:
-        path = folder / f"rl_model_{args.load_checkpoint}_steps.zip"
+        wanted = int(args.load_checkpoint)
+        below = {steps: p for steps, p in checkpoints(folder).items() if steps <= wanted}
+        if not below:
+            raise ValueError(f"--load-checkpoint {wanted}: no checkpoint at or below {wanted} timesteps "
+                             f"(rl_model_{wanted}_steps.zip not found); this run has {have}")
+        steps, path = max(below.items())
+        if steps != wanted:
+            print(f"--load-checkpoint {wanted}: no checkpoint at {wanted} timesteps; loading the nearest below, "
+                  f"{path.name}", flush=True)
     else:
         path = folder / f"{args.env}.zip"
     if not path.is_file():
@@ -68,7 +105,8 @@ def load_run(args: argparse.Namespace, n_envs: int, render_mode: str | None = No
                              f"{path.name}, is missing: without it the model would see raw observations. Restore "
                              "it, or pick a model file that has one (--load-best, --load-checkpoint N)")
         env = load_vec_normalize(stats, env, training=False, norm_reward=False)
-    model = get_algo_class(args.algo).load(path, env=env, device=args.device)
+    model = get_algo_class(args.algo).load(path, env=env, device=args.device,
+                                           allow_other_game=bool(getattr(args, "allow_other_game", False)))
     return model, env
 
 
@@ -99,8 +137,10 @@ def enjoy(args: argparse.Namespace) -> dict[str, dict[str, float]]:
 
 
 def _play(model: Any, env: Any, n_episodes: int, deterministic: bool, render: bool = False,
-          frames: list[list[np.ndarray]] | None = None) -> dict[str, dict[str, float]]:
-    """Play copy 0 game by game (rendering, or collecting frames per game); returns per-team rates."""
+          frames: list[list[np.ndarray]] | None = None,
+          outcomes: list[str] | None = None) -> dict[str, dict[str, float]]:
+    """Play copy 0 game by game (rendering, or collecting frames per game, ``(H, W, 3)`` uint8, and each
+    game's outcome name, see :data:`~sb3_marl_gnn.envs.OUTCOMES`); returns per-team rates."""
     first = {t: int(rows[0, 0]) for t, rows in env.team_layout.rows.items()}
     stats: list[dict[str, Any]] = []
     obs = env.reset()
@@ -114,6 +154,8 @@ def _play(model: Any, env: Any, n_episodes: int, deterministic: bool, render: bo
         obs, _, dones, infos = env.step(actions)
         if dones[0]:
             stats.append({t: infos[row]["episode_team"] for t, row in first.items()})
+            if outcomes is not None:
+                outcomes.append(str(next(iter(stats[-1].values())).get("outcome", "none")))
             if frames is not None:
                 frames.append(current)
                 current = []
@@ -134,6 +176,77 @@ def _se(values: np.ndarray) -> float:
     return float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else 0.0
 
 
+#: What the video says of each outcome, and the colour it says it in.
+OUTCOME_TEXT = {"blue_win": ("blue wins", (40, 90, 220)), "red_win": ("red wins", (215, 50, 45)),
+                "blue_exit": ("blue left the screen", (120, 120, 120)),
+                "red_exit": ("red left the screen", (120, 120, 120)),
+                "none": ("no winner (time limit)", (120, 120, 120))}
+
+
+def _font(size: int) -> Any:
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=size)  # Pillow >= 10.1: a scalable font
+    except TypeError:  # older Pillow: the fixed bitmap font
+        return ImageFont.load_default()
+
+
+def annotate(frame: np.ndarray, top: str, banner: str | None = None,
+             banner_color: tuple[int, int, int] = (40, 40, 40)) -> np.ndarray:
+    """``frame`` ``(H, W, 3)`` uint8 with ``top`` written in its top-left corner and, when given, ``banner``
+    in a box at its bottom (the game's outcome). Returns a new array; ``frame`` is unchanged."""
+    from PIL import Image, ImageDraw
+
+    image = Image.fromarray(frame)
+    draw = ImageDraw.Draw(image)
+    height = frame.shape[0]
+    small = _font(max(height // 26, 10))
+    draw.rectangle((0, 0, frame.shape[1], height // 16 + 6), fill=(255, 255, 255))
+    draw.text((6, 3), top, fill=(20, 20, 20), font=small)
+    if banner:
+        large = _font(max(height // 13, 12))
+        box = draw.textbbox((0, 0), banner, font=large)
+        w, h = box[2] - box[0], box[3] - box[1]
+        # Across the bottom, where the arena's edge is: the drones and the zone stay visible.
+        x, y = (frame.shape[1] - w) // 2, height - h - 16
+        draw.rectangle((x - 12, y - 8, x + w + 12, y + h + 10), fill=(255, 255, 255), outline=banner_color, width=3)
+        draw.text((x - box[0], y - box[1]), banner, fill=banner_color, font=large)
+    return np.asarray(image)
+
+
+def video_frames(games: list[list[np.ndarray]], outcomes: list[str], fps: int, pause: float,
+                 teams: tuple[str, ...] = ("blue", "red")) -> list[np.ndarray]:
+    """The frames of one video of several games: each step's frame with ``game k/n  step s`` and the running
+    score on top, then the game's last frame held ``pause`` seconds with its outcome across it.
+
+    Args:
+        games: per game, its frames ``(H, W, 3)`` uint8, one per step.
+        outcomes: per game, its outcome name (:data:`~sb3_marl_gnn.envs.OUTCOMES`).
+        fps: frames per second of the video (one game step per frame).
+        pause: seconds each game's last frame is held.
+        teams: the teams whose wins are counted.
+
+    Returns:
+        The frames, in order.
+    """
+    out: list[np.ndarray] = []
+    wins = {t: 0 for t in teams}
+    n = len(games)
+    hold = max(int(round(pause * fps)), 1)
+    for k, (frames, outcome) in enumerate(zip(games, outcomes), start=1):
+        score = " - ".join(f"{t} {wins[t]}" for t in teams)
+        for step, frame in enumerate(frames, start=1):
+            out.append(annotate(frame, f"game {k}/{n}   step {step}   {score}"))
+        for team in teams:
+            wins[team] += outcome == f"{team}_win"
+        text, color = OUTCOME_TEXT.get(outcome, (outcome, (40, 40, 40)))
+        score = " - ".join(f"{t} {wins[t]}" for t in teams)
+        last = annotate(frames[-1], f"game {k}/{n}   {score}", banner=f"game {k}: {text}", banner_color=color)
+        out.extend([last] * hold)
+    return out
+
+
 def write_video(frames: list[np.ndarray], path: pathlib.Path, fps: int) -> pathlib.Path:
     """Write frames as MP4 (imageio + imageio-ffmpeg) or, for a ``.gif`` path or without ffmpeg, GIF."""
     import imageio.v2 as imageio
@@ -148,19 +261,35 @@ def write_video(frames: list[np.ndarray], path: pathlib.Path, fps: int) -> pathl
             return path
         except ImportError:
             path = path.with_suffix(".gif")  # no ffmpeg: fall back to GIF
-    imageio.mimsave(path, frames, duration=1.0 / fps, loop=0)
+    imageio.mimsave(path, frames, duration=1000.0 / fps, loop=0)  # duration in ms (imageio's pillow plugin)
     return path
 
 
 def record_video(args: argparse.Namespace) -> list[pathlib.Path]:
-    """Record ``-n`` games of the selected model, one file per game in ``-o`` (``<EnvId>-game<k>.<ext>``)."""
+    """Record ``-n`` games of the selected model into ONE file in ``-o`` (rl-zoo records a number of steps
+    into one file): ``<EnvId>-<final|best_model|rl_model_<steps>_steps>-<n>games.<ext>``.
+
+    One game step per frame at ``--fps`` frames per second; each game's number, step and the running score
+    are written on its frames, and its last frame is held ``--pause`` seconds with the outcome. The frame
+    after a game's last step is not in the video (the copy resets in that step).
+
+    Returns:
+        ``[path]``, the written file.
+    """
+    if args.pause < 0:
+        raise ValueError(f"--pause must be a number of seconds >= 0, got {args.pause}")
     model, env = load_run(args, n_envs=1, render_mode="rgb_array")
     games: list[list[np.ndarray]] = []
-    results = _play(play_as_trained(model, env), env, args.n_episodes, args.deterministic, frames=games)
-    out = pathlib.Path(args.output_folder) if args.output_folder else model_path(args)[0] / "videos"
+    outcomes: list[str] = []
+    results = _play(play_as_trained(model, env), env, args.n_episodes, args.deterministic, frames=games,
+                    outcomes=outcomes)
+    folder, path = model_path(args)
+    out = pathlib.Path(args.output_folder) if args.output_folder else folder / "videos"
     out.mkdir(parents=True, exist_ok=True)
-    written = [write_video(frames, out / f"{args.env}-game{k}.{args.format}", args.fps)
-               for k, frames in enumerate(games)]
+    frames = video_frames(games, outcomes, args.fps, args.pause, teams=tuple(env.team_layout.teams))
+    which = "final" if path.stem == args.env else path.stem  # final, best_model, rl_model_<steps>_steps
+    written = write_video(frames, out / f"{args.env}-{which}-{args.n_episodes}games.{args.format}", args.fps)
+    env.close()
     print(format_table(results))
-    print("wrote " + ", ".join(str(p) for p in written))
-    return written
+    print(f"wrote {written} ({len(games)} games, {len(frames)} frames, {len(frames) / args.fps:.1f} s)")
+    return [written]

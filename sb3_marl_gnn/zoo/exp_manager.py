@@ -23,8 +23,10 @@ import os
 import pathlib
 import re
 import shlex
+import shutil
 import sys
 import time
+import uuid
 import warnings
 from collections.abc import Iterator
 from typing import Any
@@ -46,6 +48,7 @@ from .callbacks import (
     ZOO_STATE_FORMAT,
     ZOO_STATE_VERSION,
     GameCSVCallback,
+    ProgressLineCallback,
     TeamEvalCallback,
     ZooCheckpointCallback,
     zoo_state_path,
@@ -58,7 +61,9 @@ STRUCTURAL_KEYS = ("policy", "policy_kwargs", "learning_teams", "share_parameter
 #: ``train`` arguments a ``--resume`` takes from the command line; every other one is the run's own
 #: (its ``args.yml``), so the resumed run is the run that was started.
 RESUME_OWN_ARGS = frozenset({"verbose", "progress", "no_plot", "log_folder", "resume", "exp_id", "argv", "func",
-                             "tensorboard_log", "command"})
+                             "tensorboard_log", "command", "log_interval"})
+#: ``--save-freq 0``: this many checkpoints per run (every ``n_timesteps / AUTO_CHECKPOINTS`` timesteps).
+AUTO_CHECKPOINTS = 4
 #: The run folder's marker: ``{"status": "running" | "finished", ...}``, written atomically.
 STATUS_FILE = "status.json"
 #: Most bytes of a zoo checkpoint's state file (its evaluation history is a few KiB per evaluation).
@@ -70,11 +75,16 @@ _CHECKPOINT_FILE = re.compile(r"^rl_model_(?:(?:replay_buffer|vecnormalize|zoo_s
                               r"(?:zip|npz|json|pkl\.npz)$")
 
 
+#: A run folder's name after ``<EnvId>_``: its number, and with ``-uuid`` a UUID (rl-zoo's ``_<uuid4>``).
+_UUID = r"(?:_[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12})?"
+_RUN_SUFFIX = r"_(\d+)" + _UUID
+
+
 def latest_run_id(folder: pathlib.Path, env_id: str) -> int:
-    """The largest ``N`` of the ``<env_id>_<N>`` folders in ``folder`` (0 when there is none)."""
+    """The largest ``N`` of the ``<env_id>_<N>`` (and ``<env_id>_<N>_<uuid>``) folders in ``folder`` (0: none)."""
     best = 0
     if folder.is_dir():
-        pattern = re.compile(rf"^{re.escape(env_id)}_(\d+)$")
+        pattern = re.compile(rf"^{re.escape(env_id)}{_RUN_SUFFIX}$")
         for path in folder.iterdir():
             match = pattern.match(path.name)
             if match and path.is_dir():
@@ -82,19 +92,53 @@ def latest_run_id(folder: pathlib.Path, env_id: str) -> int:
     return best
 
 
-def run_folder(log_folder: str | pathlib.Path, algo: str, env_id: str, exp_id: int = 0) -> pathlib.Path:
+def find_run(base: pathlib.Path, env_id: str, exp_id: int) -> pathlib.Path | None:
+    """The folder of run ``exp_id`` in ``base`` (``<env_id>_<N>``, or ``<env_id>_<N>_<uuid>``), or None."""
+    path = base / f"{env_id}_{exp_id}"
+    if path.is_dir():
+        return path
+    pattern = re.compile(rf"^{re.escape(env_id)}_{exp_id}{_UUID}$")
+    found = sorted(p for p in base.glob(f"{glob_escape(env_id)}_{exp_id}_*") if pattern.match(p.name) and p.is_dir())
+    return found[0] if found else None
+
+
+def glob_escape(text: str) -> str:
+    """``text`` with glob's special characters escaped."""
+    return re.sub(r"([*?\[])", r"[\1]", text)
+
+
+def run_folder(log_folder: str | pathlib.Path, algo: str, env_id: str, exp_id: int = 0,
+               skip_failed: bool = False) -> pathlib.Path:
     """An existing run's folder; ``exp_id`` 0 means the latest.
+
+    Args:
+        log_folder, algo, env_id: where the runs are (``<log_folder>/<algo>/<env_id>_<N>``).
+        exp_id: the run number; 0: the latest.
+        skip_failed: with ``exp_id`` 0, skip runs whose ``status.json`` says ``failed`` (a ``train`` that
+            raised after writing something: see :meth:`ExperimentManager.train`).
 
     Raises:
         ValueError: if there is no such run.
     """
     base = pathlib.Path(log_folder) / algo
+    hint = f"train one first (python -m sb3_marl_gnn.zoo train --algo {algo} --env {env_id} -f {log_folder})"
     if exp_id == 0:
-        exp_id = latest_run_id(base, env_id)
-    path = base / f"{env_id}_{exp_id}"
-    if exp_id == 0 or not path.is_dir():
-        raise ValueError(f"no run {env_id}_{exp_id or '<N>'} of {algo} in {base}; train one first "
-                         f"(python -m sb3_marl_gnn.zoo train --algo {algo} --env {env_id} -f {log_folder})")
+        skipped = []
+        for candidate in range(latest_run_id(base, env_id), 0, -1):
+            path = find_run(base, env_id, candidate)
+            if path is None:
+                continue
+            if skip_failed and run_status(path)["status"] == "failed":
+                skipped.append(path.name)
+                continue
+            if skipped:
+                print(f"latest run: {path.name} (skipping the failed {', '.join(skipped)})", flush=True)
+            return path
+        failed = f" (failed runs skipped: {', '.join(skipped)})" if skipped else ""
+        raise ValueError(f"no run {env_id}_<N> of {algo} in {base}{failed}; {hint}")
+    path = find_run(base, env_id, exp_id)
+    if path is None:
+        raise ValueError(f"no run {env_id}_{exp_id} of {algo} in {base}; {hint}")
     return path
 
 
@@ -137,8 +181,10 @@ def run_status(path: str | pathlib.Path) -> dict[str, Any]:
     """Where a run folder stands: ``{"status": ..., "checkpoint": steps or None, ...}``.
 
     ``status`` is ``"finished"`` (training ended and every file of the run was written: ``status.json``
-    says so), ``"running"`` (a process holds the run's lock now), ``"interrupted"`` (started, not
-    finished, no process on it: ``train --resume`` continues it) or ``"missing"`` (no such folder).
+    says so), ``"running"`` (a process holds the run's lock now), ``"failed"`` (``train`` raised an
+    error, in ``"error"``, after the run had written a model or games; ``train --resume`` can still
+    continue it from a checkpoint), ``"interrupted"`` (started, not finished, no process on it:
+    ``train --resume`` continues it) or ``"missing"`` (no such folder).
     ``checkpoint`` is the ``num_timesteps`` of the latest complete checkpoint a resume would start from.
 
     Args:
@@ -159,7 +205,10 @@ def run_status(path: str | pathlib.Path) -> dict[str, Any]:
     except (OSError, ValueError):
         pass
     if info.get("status") != "finished":
-        info["status"] = "running" if _lock_is_held(path) else "interrupted"
+        if _lock_is_held(path):
+            info["status"] = "running"
+        elif info.get("status") != "failed":  # a failed run stays failed (its error in "error")
+            info["status"] = "interrupted"
     found = [steps for steps, model, _ in complete_checkpoints(path, needs_replay_buffer=False)
              if zoo_state_path(model).is_file()]
     info["checkpoint"] = found[0] if found else None
@@ -335,6 +384,9 @@ class ExperimentManager:
         env_kwargs = dict(self.hyperparams.get("env_kwargs") or {})
         env_kwargs.update(hp.parse_key_values(args.env_kwargs, "--env-kwargs"))
         self.env_kwargs = env_kwargs
+        # rl-zoo's --eval-env-kwargs: the evaluation env's game, over the training env's.
+        self.eval_env_kwargs = {**env_kwargs, **hp.parse_key_values(getattr(args, "eval_env_kwargs", None),
+                                                                    "--eval-env-kwargs")}
         self.n_envs = int(self.hyperparams.get("n_envs", 8))
         self.n_timesteps = int(n_timesteps) if n_timesteps is not None and n_timesteps > 0 \
             else int(self.hyperparams.get("n_timesteps", 100_000))
@@ -445,7 +497,7 @@ class ExperimentManager:
             ValueError: if ``vec_env_wrapper`` holds a ``VecNormalize`` (use ``normalize``), or the ``-i``
                 run's statistics do not fit this env or this ``normalize``.
         """
-        env = make_env(self.env_id, n_envs, seed=seed, **self.env_kwargs)
+        env = make_env(self.env_id, n_envs, seed=seed, **(self.eval_env_kwargs if eval_env else self.env_kwargs))
         if not eval_env:
             env = hp.wrap_vec_env(env, self.hyperparams.get("vec_env_wrapper"), self.args.allow_import)
             if unwrap_vec_normalize(env) is not None:
@@ -487,7 +539,7 @@ class ExperimentManager:
         """
         kwargs = {**self.algo_kwargs(), **(extra or {})}
         threads = getattr(self.args, "num_threads", 1)
-        common = dict(seed=self.seed, device=self.args.device, verbose=self.args.verbose,
+        common = dict(seed=self.seed, device=self.args.device, verbose=self.sb3_verbose(),
                       tensorboard_log=self.args.tensorboard_log, n_threads=threads if threads > 0 else None)
         if self.args.trained_agent:
             path = pathlib.Path(self.args.trained_agent)
@@ -495,7 +547,8 @@ class ExperimentManager:
                 raise ValueError(f"-i/--trained-agent {str(path)!r} is not a file; give the .zip of a run")
             for key in STRUCTURAL_KEYS:
                 kwargs.pop(key, None)
-            model = self.algo_class.load(path, env=env, **common, **kwargs)
+            model = self.algo_class.load(path, env=env, allow_other_game=bool(getattr(self.args, "allow_other_game",
+                                                                                      False)), **common, **kwargs)
             if hasattr(model, "load_replay_buffer") and getattr(model, "replay_buffer", None) is not None:
                 buffer = replay_buffer_beside(path, self.env_id)
                 if buffer is not None:
@@ -514,6 +567,19 @@ class ExperimentManager:
             return model
         policy = kwargs.pop("policy", "GnnCriticPolicy")
         return self.algo_class(policy, env, **common, **kwargs)
+
+    def sb3_verbose(self) -> int:
+        """The model's SB3 verbosity: ``--verbose`` 2 gives SB3's 1 (its logger tables), 3 its 2; 0 and 1
+        give 0 (the zoo's progress line instead of a table every few games)."""
+        return max(int(self.args.verbose) - 1, 0)
+
+    def save_freq(self) -> int:
+        """Timesteps between checkpoints: ``--save-freq``, with 0 meaning :data:`AUTO_CHECKPOINTS` per run
+        (-1 or another negative number: none)."""
+        freq = int(getattr(self.args, "save_freq", -1))
+        if freq == 0:
+            return max(self.n_timesteps // AUTO_CHECKPOINTS, 1)
+        return freq
 
     def evaluator(self, n_episodes: int, n_eval_envs: int, seed: int) -> Any:
         """``model -> {team: that team's metrics}``: each learning team against the scripted opponent, on
@@ -544,10 +610,12 @@ class ExperimentManager:
         return evaluate
 
     def make_run_folder(self) -> pathlib.Path:
-        """Create ``<log-folder>/<algo>/<EnvId>_<N+1>/<EnvId>/`` and return the run folder."""
+        """Create ``<log-folder>/<algo>/<EnvId>_<N+1>/<EnvId>/`` (``-uuid``: ``<EnvId>_<N+1>_<uuid4>``) and
+        return the run folder."""
         base = pathlib.Path(self.args.log_folder) / self.algo
         exp_id = latest_run_id(base, self.env_id) + 1
-        path = base / f"{self.env_id}_{exp_id}"
+        suffix = f"_{uuid.uuid4()}" if getattr(self.args, "uuid", False) else ""  # rl-zoo's -uuid
+        path = base / f"{self.env_id}_{exp_id}{suffix}"
         (path / self.env_id).mkdir(parents=True, exist_ok=False)
         self.save_path = path
         return path
@@ -637,13 +705,43 @@ class ExperimentManager:
         else:
             path = self.make_run_folder()
             self.save_config(path)
-        with run_lock(path):
+        with run_lock(path):  # (another process training this run is not a failure of the run)
             if self.resuming and run_status(path)["status"] == "finished":
                 print(f"--resume: {path} has finished; nothing to do", flush=True)
                 model = self.algo_class.load(path / f"{self.env_id}.zip", device=self.args.device)
                 return {"path": path, "algo": self.algo, "env_id": self.env_id, "status": "finished", "skipped": True,
                         "model": model}
-            return self._train(path)
+            try:
+                return self._train(path)
+            except Exception as err:
+                self._failed(path, err)
+                raise
+
+    def _failed(self, path: pathlib.Path, err: Exception) -> None:
+        """A ``train`` that raised: remove its run folder if it holds nothing but what :meth:`save_config`
+        and the start of training wrote, else mark it failed (``status.json``) so that ``enjoy``'s latest
+        run skips it; a resumed run's folder is only marked.
+
+        A folder with only its config would otherwise be the "latest run" that ``enjoy`` and
+        ``record-video`` pick, and fail on.
+        """
+        own = {STATUS_FILE, ".train.lock", "games.csv", self.env_id}
+        games = path / "games.csv"
+        try:
+            few_games = True
+            if games.is_file():
+                with open(games, "rb") as f:  # the JSON header and the column names: no game yet
+                    few_games = sum(1 for _ in f) <= 2
+            names = {p.name for p in path.iterdir()}
+        except OSError:
+            return
+        if not self.resuming and names <= own and few_games \
+                and {p.name for p in (path / self.env_id).iterdir()} <= {"config.yml", "args.yml", "command.txt"}:
+            shutil.rmtree(path, ignore_errors=True)
+            print(f"train failed before writing a model or a game; removed its run folder {path}", flush=True)
+            return
+        with contextlib.suppress(OSError):
+            _write_status(path, "failed", error=f"{type(err).__name__}: {err}")
 
     def _train(self, path: pathlib.Path) -> dict[str, Any]:
         args = self.args
@@ -660,6 +758,7 @@ class ExperimentManager:
             evaluate = self.evaluator(args.eval_episodes, args.n_eval_envs, seed=self.seed + 10_000)
             table_eval = self.evaluator(args.table_episodes, max(args.n_eval_envs, 50), seed=self.seed + 20_000)
             model = self.algo_class.resume(checkpoint[0], env, device=args.device)
+            model.verbose = self.sb3_verbose()  # --verbose is the command line's, not the run's
         summary: dict[str, Any] = {"path": path, "algo": self.algo, "env_id": self.env_id,
                                    "resumed_from": checkpoint[0] if checkpoint else None}
         if args.table_episodes > 0 and checkpoint is None:
@@ -671,7 +770,7 @@ class ExperimentManager:
         eval_cb = None
         if args.eval_freq > 0:
             eval_cb = TeamEvalCallback(evaluate, args.eval_freq, log_path=path, best_model_save_path=path,
-                                       verbose=args.verbose)
+                                       verbose=int(args.verbose >= 2))
             callbacks.append(eval_cb)
             stateful["evaluations"] = eval_cb
         extra = hp.make_callbacks(self.hyperparams.get("callback"), args.allow_import)
@@ -682,11 +781,14 @@ class ExperimentManager:
             else:
                 stateless.append(type(cb).__name__)
         checkpoint_cb = None
-        if args.save_freq > 0:
-            checkpoint_cb = ZooCheckpointCallback(max(args.save_freq // env.num_envs, 1), path, stateful,
+        save_freq = self.save_freq()
+        if save_freq > 0:
+            checkpoint_cb = ZooCheckpointCallback(max(save_freq // env.num_envs, 1), path, stateful,
                                                   run_state=lambda: {"total_timesteps": int(model._total_timesteps)})
             callbacks.append(checkpoint_cb)
         callbacks += extra
+        if args.verbose == 1 and not args.progress:  # after the evaluation: it shows the new evaluation
+            callbacks.append(ProgressLineCallback(eval_cb))
         if checkpoint is not None and stateless:
             warnings.warn(f"--resume: the config's callbacks {stateless} have no get_resume_state / set_resume_state, "
                           "so they start afresh; the run is exact only if they keep no state (docs/checkpoints.md)",
@@ -710,7 +812,10 @@ class ExperimentManager:
         else:
             n_timesteps, reset = self.n_timesteps, not args.trained_agent
         start = time.perf_counter()
-        model.learn(n_timesteps, callback=callbacks, progress_bar=args.progress, reset_num_timesteps=reset)
+        log_interval = getattr(args, "log_interval", -1)
+        extra_learn = {"log_interval": log_interval} if log_interval is not None and log_interval > 0 else {}
+        model.learn(n_timesteps, callback=callbacks, progress_bar=args.progress, reset_num_timesteps=reset,
+                    **extra_learn)
         summary["train_seconds"] = time.perf_counter() - start
         if eval_cb is not None and (not eval_cb.history or eval_cb.history[-1][0] != model.num_timesteps):
             eval_cb.run_evaluation()  # the final model is evaluated too, and may be the best one
