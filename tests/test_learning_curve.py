@@ -1,15 +1,14 @@
-"""benchmarks/learning_curve.py's curve(): JSON lines per evaluation and an exact resume from its checkpoint."""
+"""benchmarks/learning_curve.py: a thin caller of ``zoo study`` (a one-set-up study, its results.csv)."""
 
 from __future__ import annotations
 
 import importlib.util
-import json
 import pathlib
 
 import pytest
+import yaml
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-TINY = {"learning_starts": 64, "batch_size": 32, "gradient_steps": -1}
 
 
 def _module():
@@ -19,57 +18,33 @@ def _module():
     return module
 
 
-def test_curve_writes_rows_and_resumes_from_its_checkpoint(tmp_path):
-    curve = _module().curve
-    common = dict(team="blue", opponent="heuristic", seed=3, chunk=320, policy="MlpCriticPolicy", n_eval=20,
-                  n_envs=4, env_kwargs={"blue_pursuit_shaping": 1.0})
-    straight = curve(chunks=2, out=tmp_path / "straight.jsonl", **common, **TINY)
-    first = curve(chunks=1, out=tmp_path / "split.jsonl", checkpoint_dir=tmp_path / "ckpt", **common, **TINY)
-    resumed = curve(chunks=2, out=tmp_path / "split.jsonl", checkpoint_dir=tmp_path / "ckpt", **common, **TINY)
-    assert len(straight) == 3 and resumed[:2] == first and resumed == straight
-    rows = [json.loads(line) for line in (tmp_path / "split.jsonl").read_text().splitlines()]
-    assert [r["timesteps"] for r in rows] == [0, 320, 640]
-    assert rows[-1]["games"] > 0 and rows[-1]["train_cpu_s"] > 0 and rows[-1]["q_mean"] is not None
-    assert rows[-1]["env_kwargs"] == {"blue_pursuit_shaping": 1.0}
+def test_curve_is_a_one_setup_study_of_the_zoo(tmp_path):
+    import argparse
+
+    module = _module()
+    args = argparse.Namespace(algo="maddpgv2", team="both", n_blue=2, n_red=2, n_envs=16, opponent="heuristic",
+                              policy="MlpCriticPolicy", seeds=[0, 1, 2], games=3000, points=20, n_eval=200,
+                              final_games=1000, conf=None, name=None)
+    data = module.study_data(args, {"n_steps": 3}, {"exit_penalty": 10.0})
+    assert data["factors"] == {"critic": ["MlpCriticPolicy"]} and data["seeds"] == [0, 1, 2]
+    setup = data["setups"]["curve"]
+    assert setup["env"] == "Defence-2v2-v0" and setup["learning_teams"] == ["blue", "red"]
+    assert setup["params"] == {"n_envs": 16, "n_steps": 3} and setup["env_kwargs"] == {"exit_penalty": 10.0}
+    from sb3_marl_gnn.zoo.study import expand, parse_study
+
+    runs = expand(parse_study(data, tmp_path / "s.yml"), tmp_path)
+    assert [r.run_id for r in runs] == [f"curve/MlpCriticPolicy/default/seed_{s}" for s in (0, 1, 2)]
 
 
-def test_mappo_curve_counts_games_and_resumes_exactly(tmp_path):
-    curve = _module().curve
-    common = dict(team="blue", opponent="heuristic", seed=1, chunk=256, policy="MlpCriticPolicy", n_eval=20,
-                  n_envs=4, algo="mappo", n_steps=32, batch_size=32)
-    straight = curve(chunks=2, out=tmp_path / "straight.jsonl", **common)
-    curve(chunks=1, checkpoint_dir=tmp_path / "ckpt", out=tmp_path / "split.jsonl", **common)
-    resumed = curve(chunks=2, checkpoint_dir=tmp_path / "ckpt", out=tmp_path / "split.jsonl", **common)
-    assert resumed == straight
-    rows = [json.loads(line) for line in (tmp_path / "straight.jsonl").read_text().splitlines()]
-    # 4 copies x 2 drones x 32 steps per rollout: chunks of 256 timesteps are one rollout each.
-    assert [r["timesteps"] for r in rows] == [0, 256, 512]
-    # MAPPO counts finished games as MADDPG does: 1v1 games last at most 30 steps, so 128 copy-steps
-    # per chunk hold at least 4 games and at most 128.
-    assert 4 <= rows[1]["games"] <= 128 and rows[2]["games"] > rows[1]["games"]
-    split = [json.loads(line) for line in (tmp_path / "split.jsonl").read_text().splitlines()]
-    assert [r["games"] for r in split] == [r["games"] for r in rows]
-
-
-def test_both_teams_curve_evaluates_each_team_against_the_scripted_other_and_resumes(tmp_path):
-    curve = _module().curve
-    common = dict(team="both", opponent="heuristic", seed=2, chunk=320, policy="MlpCriticPolicy", n_eval=20,
-                  n_envs=4, n_blue=2, n_red=2)
-    straight = curve(chunks=2, out=tmp_path / "straight.jsonl", **common, **TINY)
-    curve(chunks=1, out=tmp_path / "split.jsonl", checkpoint_dir=tmp_path / "ckpt", **common, **TINY)
-    resumed = curve(chunks=2, out=tmp_path / "split.jsonl", checkpoint_dir=tmp_path / "ckpt", **common, **TINY)
-    assert resumed == straight
-    rows = [json.loads(line) for line in (tmp_path / "split.jsonl").read_text().splitlines()]
-    # One row per team per evaluation, both teams at the same timesteps.
-    assert [(r["team"], r["timesteps"]) for r in rows] == [(t, n) for n in (0, 320, 640) for t in ("blue", "red")]
-    for blue, red in zip(rows[::2], rows[1::2]):
-        assert blue["learning_teams"] == red["learning_teams"] == "both"
-        # The curve's value is the mean of the two rates against the scripted opponents (the tuner's objective).
-        assert resumed[rows.index(blue) // 2] == pytest.approx((blue["win_rate"] + red["win_rate"]) / 2)
-        # Head-to-head, a team's wins and the other's cannot exceed all the games.
-        assert 0.0 <= blue["h2h_win_rate"] + red["h2h_win_rate"] <= 1.0
-    # After training both teams have their own saturation and critic values logged.
-    assert rows[-1]["q_mean"] is not None and rows[-2]["q_mean"] is not None
+def test_quick_curve_prints_the_interim_win_rates_from_the_study(tmp_path, capsys):
+    assert _module().main(["--quick", "--team", "blue", "-f", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "| timesteps | eval 0 | eval 1 |" in out and "| seed 0 blue |" in out
+    study = tmp_path / "studies" / "curve_quick"
+    assert yaml.safe_load((study / "study.yml").read_text())["setups"]["curve"]["learning_teams"] == ["blue"]
+    assert (study / "results.csv").is_file()
+    # The run is an ordinary zoo train run.
+    assert list(study.glob("runs/curve/*/default/seed_0/maddpg/Defence-1v1-v0_1/Defence-1v1-v0/command.txt"))
 
 
 def test_plot_curves_table_cuts_the_grid_at_x_max_and_blanks_unreached_points():

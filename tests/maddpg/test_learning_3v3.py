@@ -1,9 +1,11 @@
 """Slow check in 3v3 (``pytest -m slow``): the guards of docs/learning.md keep MADDPG's critic and actors
 healthy where the study's settings do not.
 
-Both runs use ``benchmarks/learning_curve.py``'s own ``curve`` (so the figures are the ones in
-docs/learning.md): blue against the scripted red, 3v3, 16 copies, MLP critic, seed 0, one chunk of 60,000
-timesteps (~1,200 games, ~13,000 gradient steps at the study's ratio), 200 evaluation games.
+Both runs are ``zoo train`` runs (docs/design.md, "One experiment path"; the figures of docs/learning.md
+were made with the earlier ``benchmarks/learning_curve.py`` loop, the same set-up): blue against the
+scripted red, 3v3, 16 copies, MLP critic, the constructor's defaults plus the arguments below, seed 0,
+60,000 timesteps (~1,200 games, ~13,000 gradient steps at the study's ratio), the zoo's before/after
+tables on 200 games.
 - the study's settings (ratio 1, exploration (1.0, 0.5), ``actor_reg=1e-3``): measured action saturation
   0.41 (0.44 in a second run with other evaluation chunks); the critic goes on to diverge (Q ~5e6 by
   6,600 games);
@@ -21,8 +23,6 @@ actors there (seed 0: 0.09 -> 0.495) and passed 0.65 wins within 10,000 games in
 
 from __future__ import annotations
 
-import importlib.util
-import json
 import pathlib
 
 import pytest
@@ -38,15 +38,30 @@ GUARDED = {"gradient_steps": -1, "exploration_std": 0.3, "actor_reg": 1e-2, "tar
 
 
 
-def _rows(tmp_path: pathlib.Path, name: str, env_kwargs: dict, kwargs: dict, chunk: int = 60_000) -> list[dict]:
-    spec = importlib.util.spec_from_file_location("learning_curve", ROOT / "benchmarks" / "learning_curve.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+def _rows(tmp_path: pathlib.Path, name: str, env_kwargs: dict, kwargs: dict, chunk: int = 60_000,
+          conf: pathlib.Path | None = None) -> list[dict]:
+    """``zoo train`` of blue against the scripted red in 3v3; ``[before, after]`` rows (win rate, games,
+    and after training the action saturation and mean Q of blue's latest training round)."""
+    from sb3_marl_gnn.zoo.cli import main
+    from sb3_marl_gnn.zoo.study_eval import games_of
+
     torch.set_num_threads(1)
-    out = tmp_path / f"{name}.jsonl"
-    module.curve("blue", "heuristic", seed=0, chunk=chunk, chunks=1, policy="MlpCriticPolicy", n_eval=200,
-                 algo="maddpg", n_blue=3, n_red=3, env_kwargs=env_kwargs, out=out, **kwargs)
-    return [json.loads(line) for line in out.read_text().splitlines()]
+    if conf is None:  # the constructor's defaults, as the earlier curve loop used
+        conf = tmp_path / f"{name}.yml"
+        conf.write_text("default:\n  n_envs: 16\n", encoding="utf-8")
+    params = ["policy:MlpCriticPolicy", "learning_teams:['blue']", "opponent:heuristic",
+              *[f"{k}:{v!r}" for k, v in kwargs.items()]]
+    argv = ["train", "--algo", "maddpg", "--env", "Defence-3v3-v0", "-f", str(tmp_path / name), "--seed", "0",
+            "-n", str(chunk), "-conf", str(conf), "--eval-freq", "-1", "--table-episodes", "200",
+            "--n-eval-envs", "50", "--no-plot", "--verbose", "0", "-params", *params]
+    if env_kwargs:
+        argv += ["--env-kwargs", *[f"{k}:{v!r}" for k, v in env_kwargs.items()]]
+    summary = main(argv)
+    model = summary["model"]
+    before, after = summary["before"]["blue"]["blue"], summary["after"]["blue"]["blue"]
+    return [{"win_rate": before["win_rate"], "games": 0},
+            {"win_rate": after["win_rate"], "games": games_of(model),
+             "saturation": model._last_saturation.get("blue"), "q_mean": model._last_q_mean.get("blue")}]
 
 
 def _last_row(tmp_path: pathlib.Path, name: str, env_kwargs: dict, kwargs: dict) -> dict:
@@ -72,6 +87,7 @@ def test_shipped_3v3_config_makes_blue_beat_its_untrained_self_by_030(tmp_path):
     assert (kwargs.pop("policy"), kwargs.pop("learning_teams"), kwargs.pop("opponent")) == (
         "MlpCriticPolicy", ["blue"], "heuristic")
     assert block["n_envs"] == 16  # the curve's copies
-    before, after = _rows(tmp_path, "shipped", block["env_kwargs"], kwargs, chunk=480_000)
+    before, after = _rows(tmp_path, "shipped", {}, {}, chunk=480_000,
+                          conf=ROOT / "zoo_configs" / "maddpg_3v3_blue.yml")
     assert after["games"] > 8_000, after
     assert after["win_rate"] >= before["win_rate"] + 0.30, (before, after)
