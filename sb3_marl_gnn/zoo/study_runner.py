@@ -244,7 +244,8 @@ class LocalExecutor:
     def wait(self, handles: list[Any], timeout: float) -> tuple[list[Any], int]:
         """``(finished handles, how many of the others are running)``."""
         done, rest = cf.wait(handles, timeout=timeout, return_when=cf.FIRST_COMPLETED)
-        return list(done), sum(1 for h in rest if h.running())
+        # A pool marks a call running once it is queued to a worker (one more than the workers may be).
+        return list(done), min(sum(1 for h in rest if h.running()), self.jobs)
 
     def result(self, handle: Any) -> list[list[Any]]:
         return handle.result()
