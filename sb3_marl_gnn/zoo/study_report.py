@@ -43,6 +43,8 @@ COLUMNS = ("study", "setup", "env_id", "algo", "critic", "variant", "seed", "run
            "eval_index", "games", "timesteps", "cpu_seconds", "metric", "value", "n_episodes")
 METRICS = {"win_rate": "win rate", "exit_rate": "screen exits",
            "collisions_opponents": "collisions with opponents per drone"}
+#: The figures' axis labels (short: they share a row).
+SHORT_NAMES = {"win_rate": "win rate", "exit_rate": "screen exits", "collisions_opponents": "collisions per drone"}
 KINDS = ("interim", "final", "absolute")
 OPPONENTS = ("heuristic", "head_to_head")
 TEAMS = ("blue", "red")
@@ -279,8 +281,14 @@ def aggregate(rows: Sequence[Row], reps: int = intervals.DEFAULT_REPS, seed: int
 # report.md
 
 
-def _fmt(d: dict[str, float], digits: int = 3) -> str:
+def _fmt(d: dict[str, float], digits: int = 3, n_runs: int = 2) -> str:
+    if n_runs < 2:  # one run: no spread over seeds to make an interval of
+        return f"{d['point']:.{digits}f}"
     return intervals.format_estimate(intervals.Estimate(d["point"], d["low"], d["high"]), digits)
+
+
+def _seeds(n: int) -> str:
+    return f"{n} seed" if n == 1 else f"{n} seeds"
 
 
 def render_markdown(summary: dict[str, Any], figures: Sequence[pathlib.Path] = (), root: pathlib.Path | None = None,
@@ -292,7 +300,8 @@ def render_markdown(summary: dict[str, Any], figures: Sequence[pathlib.Path] = (
              f"IQM (interquartile mean) and mean over seeds, each with its {pct} stratified-bootstrap interval "
              f"[low, high] (rliable, {s['reps']:,} resamples, seed {s['seed']}). `final`: the final policy's "
              "evaluation; `absolute`: the best interim policy re-evaluated on 10x the interim games. Collisions "
-             "are with opponents, per drone per game. Written by `python -m sb3_marl_gnn.zoo.study_report`.", ""]
+             "are with opponents, per drone per game. A set-up with one run has no interval. Written by "
+             "`python -m sb3_marl_gnn.zoo.study_report`.", ""]
     groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
     for a in summary["aggregates"]:
         groups[(a["kind"], a["opponent"])].append(a)
@@ -311,7 +320,7 @@ def render_markdown(summary: dict[str, Any], figures: Sequence[pathlib.Path] = (
                 cell[(a["setup"], a["variant"], a["critic"], a["team"])][a["metric"]] = a
             for (setup, variant, critic, team), by_metric in cell.items():
                 n = next(iter(by_metric.values()))["n_runs"]
-                values = " | ".join(f"{_fmt(by_metric[m]['iqm'])} | {_fmt(by_metric[m]['mean'])}"
+                values = " | ".join(f"{_fmt(by_metric[m]['iqm'], n_runs=n)} | {_fmt(by_metric[m]['mean'], n_runs=n)}"
                                     if m in by_metric else " | " for m in METRICS)
                 lines.append(f"| {_condition_label(setup, variant)} | {CRITIC_NAMES.get(critic, critic)} | {n} "
                              f"| {team} | {values} |")
@@ -408,7 +417,7 @@ def plot_bars(summary: dict[str, Any], out: pathlib.Path, kind: str, opponent: s
                     key=lambda ct: (ct[0] != GRAPH_CRITIC, ct[0], TEAMS.index(ct[1])))
     fig, axes = plt.subplots(1, len(METRICS), figsize=(4.6 * len(METRICS), 3.6), squeeze=False)
     width = 0.8 / max(len(series), 1)
-    for ax, (metric, name) in zip(axes[0], METRICS.items()):
+    for ax, (metric, name) in zip(axes[0], SHORT_NAMES.items()):
         for j, (critic, team) in enumerate(series):
             pts, lows, highs = [], [], []
             for setup, variant in conditions:
@@ -451,9 +460,9 @@ def plot_curves(rows: Sequence[Row], setup: str, variant: str, opponent: str, ou
             for row, x in enumerate((games, cpu)):
                 ax = axes[row][col]
                 line, = ax.plot(x, point[c], color=TEAM_COLOURS.get(team), **_style(arm[2]),
-                                label=f"{team}, {CRITIC_NAMES.get(arm[2], arm[2])} ({len(seeds)} seeds)")
+                                label=f"{team}, {CRITIC_NAMES.get(arm[2], arm[2])} ({_seeds(len(seeds))})")
                 ax.fill_between(x, low[c], high[c], color=line.get_color(), alpha=0.15)
-    for col, name in enumerate(METRICS.values()):
+    for col, name in enumerate(SHORT_NAMES.values()):
         for row, xlabel in enumerate(("training games", "training CPU seconds")):
             axes[row][col].set_xlabel(xlabel)
             axes[row][col].set_ylabel(f"{name} (IQM)")
@@ -514,7 +523,7 @@ def plot_profiles(rows: Sequence[Row], out: pathlib.Path, reps: int, seed: int, 
     fig, axes = plt.subplots(1, len(panels), figsize=(3.8 * len(panels), 3.4), squeeze=False)
     for ax, ((setup, variant), curves) in zip(axes[0], panels):
         for critic, ((profile, low, high), n) in curves.items():
-            line, = ax.plot(taus, profile, **_style(critic), label=f"{CRITIC_NAMES.get(critic, critic)} ({n} seeds)")
+            line, = ax.plot(taus, profile, **_style(critic), label=f"{CRITIC_NAMES.get(critic, critic)} ({_seeds(n)})")
             ax.fill_between(taus, low, high, color=line.get_color(), alpha=0.15)
         ax.set_title(_condition_label(setup, variant), fontsize=9)
         ax.set_xlabel(f"win rate threshold ({kind})")
