@@ -10,7 +10,7 @@ with many copies, so both give identical trajectories for the same seed.
 | Parallel API       | Yes (``parallel_env()``; ``env()`` / ``raw_env()`` the AEC versions)  |
 | Agents             | ``blue_0 … blue_{x-1}, red_0 … red_{y-1}`` (x = n_blue, y = n_red, >= 1)     |
 | Action shape       | ``(3,)``: force_x, force_y, comm                                             |
-| Action values      | ``Box(-1, 1)``; out-of-range values are clipped, NaN is an error             |
+| Action values      | ``Box(-1, 1)``; out-of-range values are clipped; NaN/inf ValueError, complex TypeError |
 | Observation shape  | ``(1 + 2 L + 12 M,)``, ``M = max(x, y)``, ``L = n_landmarks``                |
 | Observation values | ``(-inf, inf)`` float32                                                      |
 | State shape        | ``(1 + 2 L + 7 (x + y),)`` (exact, for centralised critics / debugging)      |
@@ -59,6 +59,11 @@ Goal mode (``goal_conditioned=True``): each observation is a ``Dict`` with ``obs
 distance to the origin). The episode ends when a team meets its goal; the true goals (``max_cycles``,
 ``restricted_radius``) pay ``big_reward``, other goals ``hindsight_reward``.
 ``compute_reward(achieved_goal, desired_goal, info)`` recomputes the reward for relabelled goals.
+
+AEC API (``env()``, ``raw_env()``): a terminated agent's last turn takes only ``None``; another action is
+PettingZoo's ``ValueError`` and changes nothing (:class:`DefenceAECEnv`). The game may end before
+``max_cycles`` on any outcome, so PettingZoo's ``max_cycles_test`` with random actions does not always
+pass (docs/game.md §9).
 """
 
 from __future__ import annotations
