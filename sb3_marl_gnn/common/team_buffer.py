@@ -653,7 +653,7 @@ class TeamReplayBuffer(BaseBuffer):
             )
         try:
             lay = meta["team_layout"]
-            rows = {str(t): np.asarray(r, dtype=np.int64) for t, r in lay["rows"].items()}
+            rows = {str(t): _meta_rows(r, f"team_layout rows of {t!r}") for t, r in lay["rows"].items()}
             sizes = {str(t): _meta_int(s, f"team size of {t!r}") for t, s in lay["team_sizes"].items()}
             saved_layout = TeamLayout(n_copies=_meta_int(lay["n_copies"], "n_copies"), team_sizes=sizes, rows=rows)
             _check_layout(saved_layout)
@@ -740,6 +740,15 @@ class TeamReplayBuffer(BaseBuffer):
             if not np.all((flags == 0) | (flags == 1)):
                 shown = _first_bad(flags, (flags != 0) & (flags != 1))
                 raise ValueError(f"{path}: {name} must be 0 or 1, the file holds {shown}")
+
+
+def _meta_rows(value: Any, label: str) -> np.ndarray:
+    """A layout's rows of one team, ``(n_copies, size)`` ints, as read from JSON (a float row is refused,
+    not truncated to another row)."""
+    if not isinstance(value, list) or not all(
+            isinstance(r, list) and all(isinstance(i, int) and not isinstance(i, bool) for i in r) for r in value):
+        raise ValueError(f"{label} must be lists of row indices (ints), got {str(value)[:80]}")
+    return np.asarray(value, dtype=np.int64)
 
 
 def _meta_bool(value: Any, label: str) -> bool:

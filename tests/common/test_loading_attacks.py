@@ -293,12 +293,13 @@ def _her(key: str, value: Any) -> Callable[[dict, dict], None]:
     (_set("actions", (5, 1, 0, 2), np.nan), "actions must hold values"),
     (_set("dones", (4, 0, 1), 0.5), "dones must be 0 or 1"),
     (lambda a, m: m.update(full="yes"), "full must be true or false"),
+    (lambda a, m: m["team_layout"]["rows"].update(blue=[[0.5], [2]]), "must be lists of row indices"),
 ])
 def test_team_buffer_contents_are_checked(saved, tmp_path, edit, message) -> None:
     bad = rewrite_buffer(saved["MADDPG_buffer"], tmp_path / "bad.npz", edit)
     with pytest.raises(ValueError, match=message):
         TeamReplayBuffer.load(bad)
-    if "full" not in message:  # a file you trust loads without the content checks
+    if "must hold" in message or "0 or 1" in message:  # a file you trust loads without the value checks
         assert TeamReplayBuffer.load(bad, check_contents=False).size() == 40
 
 
