@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
 import sys
 
 import numpy as np
@@ -131,7 +130,19 @@ def test_missing_rliable_names_what_to_install(monkeypatch):
         intervals.rliable_modules()
 
 
-def test_importing_the_package_does_not_import_rliable():
-    code = ("import sys, sb3_marl_gnn.common.intervals, sb3_marl_gnn.zoo.plots, sb3_marl_gnn.zoo.study_report; "
-            "sys.exit(sorted({'rliable', 'arch', 'seaborn'} & set(sys.modules)) or None)")
-    assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0
+def test_rliable_is_imported_lazily():
+    # `import sb3_marl_gnn` stays fast: no module-level import of rliable (or what it brings) in the modules
+    # that use intervals. A static check: a subprocess importing the package costs seconds of CPU.
+    import ast
+    import pathlib
+
+    import sb3_marl_gnn
+
+    root = pathlib.Path(sb3_marl_gnn.__file__).parent
+    heavy = {"rliable", "arch", "seaborn", "scipy"}
+    for rel in ("common/intervals.py", "zoo/plots.py", "zoo/study_report.py"):
+        tree = ast.parse((root / rel).read_text())
+        for node in tree.body:  # module level only; imports inside functions are the lazy ones
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            assert not {n.split(".")[0] for n in names} & heavy, (rel, names)
