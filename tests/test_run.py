@@ -187,9 +187,10 @@ def test_callbacks_logger_progress_bar_and_team_statistics(tmp_path, case):
     assert calls == [k * env.num_envs for k in range(1, steps + 1)]
     assert len(list((tmp_path / "ckpt").glob("*.zip"))) == 3
     header = (tmp_path / "log" / "progress.csv").read_text().splitlines()[0].split(",")
-    for key in ("blue/win_rate", "blue/exit_rate", "rollout/blue/success_rate", "red/win_rate",
+    for key in ("rollout/blue/success_rate", "blue/exit_rate", "rollout/red/success_rate",
                 f"train/blue/{case.loss_keys[0]}"):
         assert key in header, key
+    assert "blue/win_rate" not in header  # one win-rate key per team
     assert list((tmp_path / "log").glob("events.out.tfevents*"))
     stats = model.team_statistics()
     # 5-step games, 2 copies: at least 2 * steps / 5 finished games per team, one record per game

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .multi_team import env_config, n_obs_rows, take_rows
+from .multi_team import MultiTeamMixin, env_config, n_obs_rows, take_rows
 from .opponents import make_driver
 
 
@@ -40,7 +40,8 @@ def evaluate_teams(model_or_policies: Any, env: Any, n_episodes: int = 1000, det
             ``"heuristic"``, ``"passive"``, a model holding actors for that team, a saved model's path,
             an object with ``act(obs, drone)``, or a callable ``obs (N, D) -> actions (N, 3)``. Under
             ``VecNormalize`` these drivers read the unnormalised observations.
-        env: a VecEnv of the game with ``team_layout`` (``make_defence_vec_env`` or ``from_supersuit``).
+        env: a VecEnv of the game with ``team_layout`` (``make_defence_vec_env`` or ``from_supersuit``);
+            its rows are routed to the teams by that layout, whatever it is.
         n_episodes: games to count. Each copy plays ``ceil(n_episodes / n_copies)`` games and the first
             ``n_episodes`` in (round, copy) order are kept, so short games are not over-represented.
         deterministic: use the model's deterministic actions.
@@ -60,7 +61,7 @@ def evaluate_teams(model_or_policies: Any, env: Any, n_episodes: int = 1000, det
                          "or sb3_marl_gnn.vec.from_supersuit")
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, int) or n_episodes < 1:
         raise ValueError(f"n_episodes must be a positive int, got {n_episodes!r}")
-    n_copies, n_agents = layout.n_copies, layout.n_agents
+    n_copies = layout.n_copies
     if isinstance(model_or_policies, dict):
         unknown = set(model_or_policies) - set(layout.teams)
         if unknown or set(model_or_policies) != set(layout.teams):
@@ -71,25 +72,29 @@ def evaluate_teams(model_or_policies: Any, env: Any, n_episodes: int = 1000, det
             if hasattr(env, "get_original_obs"):  # VecNormalize: drivers read the raw game
                 obs = env.get_original_obs()
             out = np.zeros((n_obs_rows(obs), 3), dtype=np.float32)
-            for team, rows in layout.rows.items():
-                flat = rows.reshape(-1)
-                drone = np.tile(np.arange(rows.shape[1]), n_copies)
-                out[flat] = drivers[team](take_rows(obs, flat), drone)
+            for team in layout.teams:
+                rows, drone = layout.team_rows(team)
+                out[rows] = drivers[team](take_rows(obs, rows), drone)
             return out
+    elif (isinstance(model_or_policies, MultiTeamMixin)
+          and not model_or_policies._rows_layout(layout.n_rows)[0].same_rows(layout)):
+        def act(obs: np.ndarray) -> np.ndarray:  # this env's layout, not the one predict would read
+            return model_or_policies.predict_rows(obs, layout, deterministic=deterministic)[0]
     else:
         def act(obs: np.ndarray) -> np.ndarray:
             return model_or_policies.predict(obs, deterministic=deterministic)[0]
 
     per_copy = -(-n_episodes // n_copies)
-    first = {team: int(rows[0, 0]) for team, rows in layout.rows.items()}
+    game_rows = layout.game_rows()  # a game ends for all its drones at once
+    first = {team: rows[:, 0] for team, rows in layout.rows.items()}  # each team's record of a copy
     records: list[tuple[int, int, dict[str, dict[str, Any]]]] = []
     done_count = np.zeros(n_copies, dtype=np.int64)
     obs = env.reset()
     while done_count.min() < per_copy:
         obs, _, dones, infos = env.step(act(obs))
-        for copy in np.flatnonzero(dones[::n_agents]).tolist():
+        for copy in np.flatnonzero(np.asarray(dones)[game_rows]).tolist():
             if done_count[copy] < per_copy:
-                stats = {team: infos[copy * n_agents + offset]["episode_team"] for team, offset in first.items()}
+                stats = {team: infos[int(rows[copy])]["episode_team"] for team, rows in first.items()}
                 records.append((int(done_count[copy]), copy, stats))
             done_count[copy] += 1
     records.sort(key=lambda r: (r[0], r[1]))

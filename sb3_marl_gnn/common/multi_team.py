@@ -7,9 +7,15 @@ Dict rows and PettingZoo agent dicts, per-team episode statistics and their logg
 checks, and (through :class:`~sb3_marl_gnn.common.persistence.SafeSaveMixin`) safe save / load with the
 game in the file. ``common/`` never imports an algorithm folder: the algorithm supplies hooks.
 
+Rows are routed through the env's ``team_layout`` everywhere (acting, opponents, statistics): rows of
+the model's env follow its layout, whatever it is; rows that come without an env (a PettingZoo agent
+dict, rows of another size) are read as copy-major (``docs/design.md``, "Rows and teams").
+
 Hooks an algorithm defines:
-    - ``_learning_team_actions(obs, explore) -> np.ndarray``: actions ``(n_rows, action_dim)`` of the
-      rows of the learning teams (other rows are overwritten by the drivers).
+    - ``_learning_team_actions(obs, explore, layout) -> np.ndarray``: actions ``(n_rows, action_dim)``
+      of the rows of the learning teams (other rows are overwritten by the drivers); ``layout`` is the
+      rows' :class:`~sb3_marl_gnn.common.layout.TeamLayout` (``None``: :meth:`_rows_layout`), passed
+      on to the policy's ``_predict`` (``common/policies.py``, see :meth:`_policy_row_actions`).
     - ``_on_env_layout(layout)``: build what depends on the env's copies (a replay or rollout buffer).
     - ``_schedule_params`` (class attribute): constructor arguments besides ``learning_rate`` that may
       be schedules (PPO's ``clip_range``); saved as schedules (see ``SafeSaveMixin``).
@@ -24,6 +30,7 @@ from collections import deque
 from typing import Any
 
 import numpy as np
+import torch as th
 from stable_baselines3.common.utils import safe_mean
 
 from ..envs.config import DefenceConfig
@@ -122,6 +129,7 @@ class MultiTeamMixin(SafeSaveMixin):
         if dict(layout.team_sizes) != self._team_sizes:
             raise ValueError(f"the model's teams are {self._team_sizes}, the env's {dict(layout.team_sizes)}")
         self._layout = layout
+        self.__dict__["_layout_cache"] = {}  # routes of the old env's rows
         config = env_config(env)
         if config is not None:
             self._config = config
@@ -203,24 +211,41 @@ class MultiTeamMixin(SafeSaveMixin):
         load_state_dicts(self, params, where, exact_match=exact_match)
 
     # ------------------------------------------------------------------ acting
-    def _learning_team_actions(self, obs: Any, explore: bool) -> np.ndarray:
-        """Hook: actions ``(n_rows, action_dim)`` for the learning teams' rows (other rows are ignored)."""
+    def _learning_team_actions(self, obs: Any, explore: bool, layout: TeamLayout | None = None) -> np.ndarray:
+        """Hook: actions ``(n_rows, action_dim)`` for the learning teams' rows (other rows are ignored),
+        the rows laid out as ``layout`` (``None``: :meth:`_rows_layout`)."""
         raise NotImplementedError
 
-    def _rows_layout(self, n_rows: int) -> tuple[TeamLayout, np.ndarray]:
-        """The copy-major layout of ``n_rows`` rows and each row's drone index within its team (cached)."""
-        n_agents = sum(self._team_sizes.values())
-        copies = n_rows // n_agents
-        cache = self.__dict__.setdefault("_layout_cache", {})
-        if copies not in cache:
-            layout = TeamLayout.copy_major(copies, self._team_sizes)
-            drone = np.tile(np.concatenate([np.arange(s) for s in self._team_sizes.values()]), copies)
-            cache[copies] = (layout, drone)
-        return cache[copies]
+    def _policy_row_actions(self, obs: Any, deterministic: bool, layout: TeamLayout | None = None) -> np.ndarray:
+        """The policy's actions ``(n_rows, action_dim)`` of VecEnv rows ``obs`` (an array or a dict of arrays),
+        routed to the teams by ``layout`` (``None``: :meth:`_rows_layout`); zeros on rows of teams that do
+        not learn. No gradients."""
+        if layout is None:
+            layout, _ = self._rows_layout(n_obs_rows(obs))
+        with th.no_grad():
+            obs_t = self.policy.obs_to_tensor_rows(obs)
+            return self.policy._predict(obs_t, deterministic=deterministic, layout=layout).cpu().numpy()
 
-    def _learning_rows(self, n_rows: int) -> np.ndarray:
-        """The rows of the learning teams, team by team in ``learning_teams`` order."""
-        layout, _ = self._rows_layout(n_rows)
+    def _rows_layout(self, n_rows: int) -> tuple[TeamLayout, np.ndarray]:
+        """The layout of ``n_rows`` VecEnv rows and each row's drone index within its team (cached).
+
+        Rows of the model's env (as many as it has) follow the env's ``team_layout``; any other number of
+        rows (no env, or another env's) is read as copy-major.
+        """
+        cache = self.__dict__.setdefault("_layout_cache", {})
+        if n_rows not in cache:
+            layout = getattr(self, "_layout", None)
+            if layout is None or layout.n_rows != n_rows:
+                n_agents = sum(self._team_sizes.values())
+                layout = TeamLayout.copy_major(max(n_rows // n_agents, 1), self._team_sizes)
+            cache[n_rows] = (layout, layout.row_drones())
+        return cache[n_rows]
+
+    def _learning_rows(self, n_rows: int, layout: TeamLayout | None = None) -> np.ndarray:
+        """The rows of the learning teams, team by team in ``learning_teams`` order, each copy by copy
+        (``layout``: the rows' layout; ``None``: :meth:`_rows_layout`)."""
+        if layout is None:
+            layout, _ = self._rows_layout(n_rows)
         return np.concatenate([layout.rows[t].reshape(-1) for t in self.learning_teams])
 
     def _opponent_drivers(self) -> dict[str, TeamDriver]:
@@ -230,22 +255,25 @@ class MultiTeamMixin(SafeSaveMixin):
                              for t in self._team_sizes if t not in self.learning_teams}
         return self._drivers
 
-    def _override_opponents(self, actions: np.ndarray, raw_obs: Any) -> np.ndarray:
+    def _override_opponents(self, actions: np.ndarray, raw_obs: Any, layout: TeamLayout | None = None,
+                            ) -> np.ndarray:
         """Write the drivers' actions into the rows of the teams that do not learn (in place).
 
         Args:
             actions: ``(n_rows, action_dim)``.
             raw_obs: the unnormalised observations ``(n_rows, D)`` (or a dict of such).
+            layout: the rows' layout (``None``: :meth:`_rows_layout`).
 
         Returns:
             ``actions``.
         """
         drivers = self._opponent_drivers()
         if drivers:
-            layout, row_drone = self._rows_layout(len(actions))
+            if layout is None:
+                layout, _ = self._rows_layout(len(actions))
             for team, driver in drivers.items():
-                rows = layout.rows[team].reshape(-1)
-                actions[rows] = driver.act(take_rows(raw_obs, rows), row_drone[rows])
+                rows, drone = layout.team_rows(team)
+                actions[rows] = driver.act(take_rows(raw_obs, rows), drone)
         return actions
 
     def _unnormalize(self, obs: Any) -> Any:
@@ -264,7 +292,8 @@ class MultiTeamMixin(SafeSaveMixin):
         (under ``VecNormalize`` they are recovered with the training env's statistics).
 
         Args:
-            observation: VecEnv rows ``(k * n_agents, D)`` (copy-major), goal-mode rows
+            observation: VecEnv rows ``(k * n_agents, D)`` (laid out as the model's env's ``team_layout``
+                when there are as many as that env has, else copy-major), goal-mode rows
                 ``{"observation": (k * n_agents, D), "achieved_goal": ..., "desired_goal": ...}``, or a
                 PettingZoo dict ``{agent_name: obs}`` holding every agent.
             state: unused (no recurrent policies), as SB3.
@@ -282,6 +311,32 @@ class MultiTeamMixin(SafeSaveMixin):
         with torch_threads(getattr(self, "n_threads", None)):  # docs/design.md, "Threads"
             return self._predict_any(observation, deterministic)
 
+    def predict_rows(self, observation: Any, team_layout: TeamLayout, deterministic: bool = False,
+                     ) -> tuple[np.ndarray, None]:
+        """:meth:`predict` for the rows of any env, laid out as that env's ``team_layout`` (what
+        :func:`~sb3_marl_gnn.common.evaluation.evaluate_teams` calls for its env).
+
+        Args:
+            observation: VecEnv rows ``(team_layout.n_rows, D)`` or goal-mode rows.
+            team_layout: which rows are which team's drones.
+            deterministic: as :meth:`predict`.
+
+        Returns:
+            ``(actions, None)``, actions ``(team_layout.n_rows, 3)``.
+
+        Raises:
+            ValueError: if the rows do not fit the model's spaces or the layout, or the layout has other teams.
+        """
+        if not isinstance(team_layout, TeamLayout):
+            raise TypeError(f"team_layout must be a TeamLayout (env.team_layout), got {type(team_layout).__name__}")
+        if dict(team_layout.team_sizes) != self._team_sizes:
+            raise ValueError(f"the layout's teams are {dict(team_layout.team_sizes)}, the model's {self._team_sizes}")
+        obs = self._check_rows(observation)
+        if n_obs_rows(obs) != team_layout.n_rows:
+            raise ValueError(f"the layout has {team_layout.n_rows} rows, the observation {n_obs_rows(obs)}")
+        with torch_threads(getattr(self, "n_threads", None)):
+            return self._predict_rows(obs, deterministic, team_layout), None
+
     def _predict_any(self, observation: Any, deterministic: bool) -> tuple[Any, None]:
         """:meth:`predict`'s body: rows or an agent dict, under the model's thread count."""
         agents = self._agent_names()
@@ -294,7 +349,9 @@ class MultiTeamMixin(SafeSaveMixin):
                 rows: Any = {k: np.stack([np.asarray(v[k]) for v in values]) for k in values[0]}
             else:
                 rows = np.stack([np.asarray(v, dtype=np.float32) for v in values])
-            actions = self._predict_rows(self._check_rows(rows), deterministic)
+            # One game in agent order: copy-major, whatever the layout of the model's env.
+            game = TeamLayout.copy_major(1, self._team_sizes)
+            actions = self._predict_rows(self._check_rows(rows), deterministic, game)
             return {a: actions[i] for i, a in enumerate(agents)}, None
         return self._predict_rows(self._check_rows(observation), deterministic), None
 
@@ -322,15 +379,24 @@ class MultiTeamMixin(SafeSaveMixin):
                              f"or a PettingZoo observation dict, got shape {obs.shape}")
         return obs
 
-    def _predict_rows(self, obs: Any, deterministic: bool) -> np.ndarray:
+    def _predict_rows(self, obs: Any, deterministic: bool, layout: TeamLayout | None = None) -> np.ndarray:
+        """Actions of checked rows laid out as ``layout`` (``None``: :meth:`_rows_layout`)."""
         self.policy.set_training_mode(False)
-        actions = self._learning_team_actions(obs, explore=not deterministic)
-        return self._override_opponents(actions, self._unnormalize(obs))
+        if layout is None:
+            layout, _ = self._rows_layout(n_obs_rows(obs))
+        actions = self._learning_team_actions(obs, not deterministic, layout)
+        return self._override_opponents(actions, self._unnormalize(obs), layout)
 
     # ------------------------------------------------------------------ statistics and logging
     def _update_info_buffer(self, infos: list[dict[str, Any]], dones: np.ndarray | None = None) -> None:
+        """Per-team records of the games that ended (one per team and game, from the team's first row in
+        the env's layout), instead of SB3's per-row buffers.
+
+        SB3 counts ``is_success`` per done row (one per drone): that buffer is emptied. Its
+        ``ep_info_buffer`` (``VecMonitor``'s per-row records) is kept as SB3 keeps it, but not logged
+        (see :meth:`dump_logs`); a team's record holds its ``VecMonitor`` return (``"return"``).
+        """
         super()._update_info_buffer(infos, dones)
-        # SB3 counts is_success per done row (one per drone); success is counted per team and game below.
         self.ep_success_buffer.clear()
         if dones is None or not hasattr(self, "_first_rows"):
             return
@@ -340,13 +406,23 @@ class MultiTeamMixin(SafeSaveMixin):
                 continue
             for team, firsts in self._first_rows.items():
                 if row in firsts:  # one record per team and game
+                    episode = infos[row].get("episode")
+                    if isinstance(episode, dict) and "r" in episode:
+                        stats = {**stats, "return": float(episode["r"])}
                     self._team_stats[team].append(stats)
+
+    def _ended_game_rows(self, dones: np.ndarray) -> np.ndarray:
+        """One row per game that ended at this step (its first team's first drone, in the env's layout)."""
+        game_rows = self._layout.game_rows()
+        return game_rows[np.asarray(dones)[game_rows].astype(bool)]
 
     def team_statistics(self) -> dict[str, dict[str, float]]:
         """Per team over the last ``stats_window_size`` games.
 
         Returns:
-            ``{team: {"win_rate", "exit_rate", "collisions_opponents" (per drone), "episodes"}}``.
+            ``{team: {"win_rate", "exit_rate", "collisions_opponents" (per drone), "episodes",
+            "episode_length"}}``, and ``"return"`` (the team's mean episode reward) when the env is
+            wrapped in a ``VecMonitor``.
         """
         out = {}
         for team, records in self._team_stats.items():
@@ -355,24 +431,38 @@ class MultiTeamMixin(SafeSaveMixin):
                 "exit_rate": safe_mean([r["exit"] for r in records]),
                 "collisions_opponents": safe_mean([r["collisions_opponents"] for r in records]),
                 "episodes": float(len(records)),
+                "episode_length": safe_mean([r["length"] for r in records if "length" in r]),
             }
+            returns = [r["return"] for r in records if "return" in r]
+            if returns:
+                out[team]["return"] = safe_mean(returns)
         return out
 
     def dump_logs(self, *args: Any, **kwargs: Any) -> None:
-        """SB3's logs, with ``rollout/<team>/success_rate`` per team and ``time/episodes`` counting games."""
+        """SB3's logs, per team: ``rollout/<team>/success_rate`` (the win rate), ``rollout/<team>/ep_rew_mean``
+        (under ``VecMonitor``), ``<team>/exit_rate``, ``<team>/collisions_opponents_per_drone``; and
+        ``rollout/ep_len_mean`` and ``time/episodes`` counting games, not drones."""
+        lengths = []
         for team, stats in self.team_statistics().items():
             if stats["episodes"]:
-                self.logger.record(f"{team}/win_rate", stats["win_rate"])
                 self.logger.record(f"rollout/{team}/success_rate", stats["win_rate"])
+                if "return" in stats:
+                    self.logger.record(f"rollout/{team}/ep_rew_mean", stats["return"])
                 self.logger.record(f"{team}/exit_rate", stats["exit_rate"])
                 self.logger.record(f"{team}/collisions_opponents_per_drone", stats["collisions_opponents"])
-        episode_rows = self._episode_num
+                lengths.append(stats["episode_length"])
+        if lengths and not np.isnan(lengths[0]):
+            self.logger.record("rollout/ep_len_mean", lengths[0])  # every team plays the same games
+        episode_rows, monitor_records = self._episode_num, self.ep_info_buffer
         # SB3 logs time/episodes from _episode_num, which counts done rows (drones): report games instead.
         self._episode_num = episode_rows // max(sum(self._team_sizes.values()), 1)
+        # SB3 logs rollout/ep_rew_mean over every row's VecMonitor return, both teams pooled (about 0 in a
+        # zero-sum game): hide the records from it; the per-team means above replace it.
+        self.ep_info_buffer = deque(maxlen=monitor_records.maxlen) if monitor_records is not None else None
         try:
             super().dump_logs(*args, **kwargs)
         finally:
-            self._episode_num = episode_rows
+            self._episode_num, self.ep_info_buffer = episode_rows, monitor_records
 
 
 def warn_dropped_buffer(n_transitions: int) -> None:

@@ -264,7 +264,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
                        else (self.exploration_std, self.exploration_std))
         return force * factor, comm * factor
 
-    def _learning_team_actions(self, obs: Any, explore: bool) -> np.ndarray:
+    def _learning_team_actions(self, obs: Any, explore: bool, layout: TeamLayout | None = None) -> np.ndarray:
         """The multi-team base's hook: deterministic actor actions, plus exploration noise if ``explore``.
 
         Args:
@@ -272,14 +272,14 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             explore: add the Gaussian exploration noise (std :attr:`exploration_noise_stds`: the force std
                 on every action value but the last, the comm std on the last), clipped to ``[-1, 1]``, on
                 the learning teams' rows.
+            layout: the rows' team layout (``None``: the env's, see ``_rows_layout``).
 
         Returns:
             Actions ``(n_rows, action_dim)``.
         """
-        with th.no_grad():
-            actions = self.policy._predict(self.policy.obs_to_tensor_rows(obs)).cpu().numpy()
+        actions = self._policy_row_actions(obs, True, layout)
         if explore:
-            learn_rows = self._learning_rows(len(actions))
+            learn_rows = self._learning_rows(len(actions), layout)
             if isinstance(self.exploration_std, tuple):
                 force, comm = self.exploration_noise_stds
                 scale: float | np.ndarray = np.full(actions.shape[1], force)

@@ -1,9 +1,8 @@
 """MADDPG's team policies: decentralised deterministic MLP actors, one centralised Q critic per team
-(built with :func:`sb3_marl_gnn.nn.make_critic`), their target copies and optimisers, behind SB3's
-``BasePolicy`` interface.
+(built with :func:`sb3_marl_gnn.nn.make_critic`), their target copies and optimisers, behind the
+multi-team policy base :class:`~sb3_marl_gnn.common.policies.MultiTeamBasePolicy` (``docs/design.md``,
+"The policy layer"), which routes VecEnv rows to their team's actors through the env's team layout.
 
-A VecEnv row is one drone (``docs/design.md``, "Rows and teams"): row ``r`` is drone ``r % n_agents``
-of its copy, agents ordered all blue then all red, so a policy needs only the team sizes to route rows.
 What the actor and the critic read from an observation is decided by two hooks of :class:`TeamPolicy`
 (``actor_obs`` and ``critic_obs``), so a subclass can read Dict (goal-mode) observations while
 MADDPG's ``train`` stays unchanged.
@@ -14,23 +13,16 @@ from __future__ import annotations
 import copy
 from typing import Any
 
-import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
+from ..common.policies import MultiTeamBasePolicy, Obs, map_obs
 from ..nn import MLP, make_critic
 
-Obs = th.Tensor | dict[str, th.Tensor]
-
-
-def map_obs(fn: Any, obs: Any) -> Any:
-    """Apply ``fn`` to an observation tensor or to each tensor of a Dict observation."""
-    if isinstance(obs, dict):
-        return {k: fn(v) for k, v in obs.items()}
-    return fn(obs)
+__all__ = ["Actor", "GnnCriticPolicy", "MlpCriticPolicy", "MultiTeamPolicy", "Obs", "TeamActors", "TeamPolicy",
+           "map_obs"]
 
 
 class Actor(nn.Module):
@@ -172,20 +164,18 @@ class TeamPolicy(nn.Module):
         return self.critic_module(target, twin)(self.critic_obs(obs), actions)
 
 
-class MultiTeamPolicy(BasePolicy):
-    """One :class:`TeamPolicy` per learning team, routing VecEnv rows to their team's actors.
+class MultiTeamPolicy(MultiTeamBasePolicy):
+    """One :class:`TeamPolicy` per learning team; the base routes VecEnv rows to their team's actors.
 
     Args:
         observation_space, action_space: a drone's spaces (every row has the same ones).
         lr_schedule: learning rate schedule of both optimisers.
         team_sizes: drones per team in agent order, e.g. ``{"blue": 3, "red": 3}``.
-        learning_teams: the teams this policy holds networks for.
-        share_parameters: one actor per team (True) or one per drone (False).
-        net_arch: hidden sizes of each actor.
-        critic_kwargs: keyword arguments of the critic (sizes, ``impl``), see ``sb3_marl_gnn.nn``.
-        optimizer_class, optimizer_kwargs: optimiser of actors and critics (Adam).
         n_critics: critics per team: 1 (MADDPG) or 2 (TD3's clipped double Q, as SB3 TD3's
             ``policy_kwargs=dict(n_critics=2)``; MATD3 of Ackermann et al., 2019).
+        **kwargs: the shared arguments of :class:`~sb3_marl_gnn.common.policies.MultiTeamBasePolicy`
+            (``learning_teams``, ``share_parameters``, ``net_arch``, ``critic_kwargs``, ``optimizer_class``
+            and ``optimizer_kwargs``: optimiser of actors and critics, Adam, fused).
 
     Raises:
         ValueError: if the observation space is not one this policy reads (see ``check_observation_space``),
@@ -194,50 +184,17 @@ class MultiTeamPolicy(BasePolicy):
 
     critic_kind = "gnn_q"
     team_policy_class: type[TeamPolicy] = TeamPolicy
+    observation_hint = "; for goal-mode Dict observations use MADDPGv2"
 
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Box,
-        lr_schedule: Schedule,
-        team_sizes: dict[str, int],
-        learning_teams: tuple[str, ...] = ("blue", "red"),
-        share_parameters: bool = True,
-        net_arch: tuple[int, ...] | list[int] = (128, 128, 128),
-        critic_kwargs: dict[str, Any] | None = None,
-        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
-        optimizer_kwargs: dict[str, Any] | None = None,
-        n_critics: int = 1,
-    ) -> None:
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Box, lr_schedule: Schedule,
+                 team_sizes: dict[str, int], *, n_critics: int = 1, **kwargs: Any) -> None:
         if isinstance(n_critics, bool) or n_critics not in (1, 2):
             raise ValueError(f"n_critics must be 1 or 2 (TD3's clipped double Q), got {n_critics!r}")
-        optimizer_kwargs = dict(optimizer_kwargs or {})
-        if optimizer_class in (th.optim.Adam, th.optim.AdamW) and not {"fused", "foreach"} & set(optimizer_kwargs):
-            # The fused kernel steps all of a critic's small tensors at once: about 7x faster than the
-            # default per-tensor loop on CPU for these networks, with the same maths.
-            optimizer_kwargs["fused"] = True
-        super().__init__(observation_space, action_space, optimizer_class=optimizer_class,
-                         optimizer_kwargs=optimizer_kwargs, squash_output=False)
-        self.check_observation_space(observation_space)
-        self.team_sizes = dict(team_sizes)
-        self.learning_teams = tuple(learning_teams)
-        self.share_parameters = share_parameters
-        self.net_arch = tuple(net_arch)
-        self.critic_kwargs = dict(critic_kwargs or {})
+        super().__init__(observation_space, action_space, team_sizes, **kwargs)
         self.n_critics = n_critics
-        self.obs_dim = self.node_obs_dim(observation_space)
-        self.action_dim = int(action_space.shape[0])
-        self.n_agents = sum(self.team_sizes.values())
-        # Per agent index: its team and its index inside the team.
-        names, drone = [], []
-        for team, size in self.team_sizes.items():
-            names += [team] * size
-            drone += list(range(size))
-        self.agent_team = np.array(names)
-        self.agent_drone = np.array(drone)
         self.teams = nn.ModuleDict({
-            team: self.team_policy_class(self.team_sizes[team], self.obs_dim, self.action_dim, share_parameters,
-                             self.net_arch, self.critic_kind, self.critic_kwargs, n_critics)
+            team: self.team_policy_class(self.team_sizes[team], self.obs_dim, self.action_dim, self.share_parameters,
+                                         self.net_arch, self.critic_kind, self.critic_kwargs, n_critics)
             for team in self.learning_teams
         })
         for team_policy in self.teams.values():
@@ -246,68 +203,16 @@ class MultiTeamPolicy(BasePolicy):
             team_policy.critic_optimizer = self.optimizer_class(
                 team_policy.critic_parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
 
-    @staticmethod
-    def check_observation_space(space: spaces.Space) -> None:
-        """Hook: raise ``ValueError`` for observations this policy cannot read (MADDPG: a flat Box)."""
-        if not isinstance(space, spaces.Box) or len(space.shape) != 1:
-            raise ValueError(f"this policy needs flat Box observations, got {space}; for goal-mode Dict "
-                             "observations use MADDPGv2")
-
-    @staticmethod
-    def node_obs_dim(space: spaces.Space) -> int:
-        """Hook: the length of a drone's observation as the actors read it."""
-        return int(space.shape[0])
-
-    def obs_to_tensor_rows(self, obs: Any) -> Obs:
-        """Observation rows (an array or a dict of arrays) as float tensors on the policy's device."""
-        return map_obs(lambda x: th.as_tensor(np.asarray(x), dtype=th.float32, device=self.device), obs)
-
-    def set_training_mode(self, mode: bool) -> None:
-        # SB3 switches modes at every rollout and every training round, and walking every submodule
-        # costs about a millisecond each time. Only dropout and batch norm behave differently in the two
-        # modes; without them the walk is skipped and only the flag changes.
-        sensitive = self.__dict__.get("_mode_sensitive")
-        if sensitive is None:
-            kinds = (nn.Dropout, nn.modules.batchnorm._BatchNorm)
-            sensitive = self.__dict__["_mode_sensitive"] = any(isinstance(m, kinds) for m in self.modules())
-        if sensitive:
-            super().set_training_mode(mode)
-        else:
-            self.training = mode
-
     def optimizer_names(self) -> list[str]:
         """Attribute paths of every optimiser, for saving (``policy.teams.<team>.<which>_optimizer``)."""
         return [f"policy.teams.{team}.{kind}_optimizer" for team in self.teams for kind in ("actor", "critic")]
 
-    def team_actions(self, team: str, obs: Obs, drone: th.Tensor) -> th.Tensor:
-        """Deterministic actions of some of ``team``'s drones.
-
-        Args:
-            team: a learning team.
-            obs: the drones' observations ``(N, D)`` (or a dict of such).
-            drone: each row's drone index in the team ``(N,)``.
-
-        Returns:
-            Actions ``(N, action_dim)``.
-        """
+    def _act_team_rows(self, team: str, obs: Obs, drone: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        """The base's hook: the deterministic actor actions ``(N, action_dim)`` of ``team``'s drones
+        ``drone`` ``(N,)``. ``deterministic`` is ignored: exploration noise is the algorithm's, as in
+        SB3's TD3."""
         tp = self.teams[team]
         return tp.actors.act(tp.actor_obs(obs), drone)
-
-    def _predict(self, observation: Obs, deterministic: bool = True) -> th.Tensor:
-        """Deterministic actions of all rows ``(N, D) -> (N, action_dim)``; rows of teams without actors
-        get zeros. ``deterministic`` is ignored: the actors are deterministic (exploration noise is the
-        algorithm's, as in SB3's TD3)."""
-        first = next(iter(observation.values())) if isinstance(observation, dict) else observation
-        n = first.shape[0]
-        if n % self.n_agents:
-            raise ValueError(f"expected whole games of {self.n_agents} drones (rows copy-major), got {n} rows")
-        agent = np.arange(n) % self.n_agents
-        actions = first.new_zeros((n, self.action_dim))
-        for team in self.learning_teams:  # at most two teams
-            rows = np.flatnonzero(self.agent_team[agent] == team)
-            drone = th.as_tensor(self.agent_drone[agent[rows]], device=first.device)
-            actions[rows] = self.team_actions(team, map_obs(lambda x, r=rows: x[r], observation), drone)
-        return actions
 
     def forward(self, obs: Obs, deterministic: bool = True) -> th.Tensor:
         return self._predict(obs, deterministic)

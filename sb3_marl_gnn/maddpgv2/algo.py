@@ -291,8 +291,7 @@ class MADDPGv2(MADDPG):
         super()._update_info_buffer(infos, dones)
         if self.curriculum is None or dones is None:
             return
-        n_agents = sum(self._team_sizes.values())
-        rows = np.flatnonzero(np.asarray(dones)[::n_agents]) * n_agents  # first row of each ended copy
+        rows = self._ended_game_rows(dones)  # one row of each ended game, in the env's team layout
         games = [infos[r] for r in rows.tolist() if "outcome" in infos[r] and "episode_goals" in infos[r]]
         if not games:
             return

@@ -250,19 +250,18 @@ class MAPPO(MultiTeamMixin, PPO):
         return ["policy", "policy.optimizer"], []
 
     # ------------------------------------------------------------------ acting
-    def _learning_team_actions(self, obs: Any, explore: bool) -> np.ndarray:
+    def _learning_team_actions(self, obs: Any, explore: bool, layout: TeamLayout | None = None) -> np.ndarray:
         """The multi-team base's hook: the learning teams' Gaussian actions, clipped into the action box.
 
         Args:
-            obs: VecEnv rows ``(n_rows, D)``, whole games (copy-major).
+            obs: VecEnv rows ``(n_rows, D)``, whole games.
             explore: sample from the Gaussians; ``False`` gives the clipped means.
+            layout: the rows' team layout (``None``: the env's, see ``_rows_layout``).
 
         Returns:
             Actions ``(n_rows, action_dim)`` (zeros on the rows of teams that do not learn).
         """
-        with th.no_grad():
-            obs_t = self.policy.obs_to_tensor_rows(obs)
-            return self.policy._predict(obs_t, deterministic=not explore).cpu().numpy()
+        return self._policy_row_actions(obs, not explore, layout)
 
     def _raw_obs(self) -> np.ndarray:
         """The unnormalised observation (scripted drivers and death masking read raw values)."""
@@ -446,6 +445,11 @@ class MAPPO(MultiTeamMixin, PPO):
         for key, values in logs.items():
             self._last_losses[key] = float(th.stack(values).mean())
             self.logger.record(f"train/{key}", self._last_losses[key])
+        # SB3's PPO keys too: the value loss averaged over minibatches (and teams), the last minibatch's loss.
+        value_losses = [v for team, _ in teams for v in logs.get(f"{team}/value_loss", [])]
+        if value_losses:
+            self.logger.record("train/value_loss", float(th.stack(value_losses).mean()))
+            self.logger.record("train/loss", float(loss.detach()))
         for k, (team, _) in enumerate(teams):
             ev = explained_variance(buf.values[..., k].reshape(-1), buf.returns[..., k].reshape(-1))
             self._last_losses[f"{team}/explained_variance"] = float(ev)

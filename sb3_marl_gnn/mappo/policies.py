@@ -1,4 +1,6 @@
-"""MAPPO team policies: decentralised Gaussian actors per drone, one centralised value per team.
+"""MAPPO team policies: decentralised Gaussian actors per drone, one centralised value per team, behind
+the multi-team policy base :class:`~sb3_marl_gnn.common.policies.MultiTeamBasePolicy` (``docs/design.md``,
+"The policy layer"), which routes VecEnv rows to their team's actors through the env's team layout.
 
 ``"GnnCriticPolicy"`` reads the team as a complete graph (GATv2 + GMT, :class:`sb3_marl_gnn.nn.VCritic`);
 ``"MlpCriticPolicy"`` reads the concatenated team observation (:class:`sb3_marl_gnn.nn.MlpVCritic`),
@@ -14,10 +16,10 @@ import numpy as np
 import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import Schedule
 from torch import nn
 
+from ..common.policies import MultiTeamBasePolicy
 from ..nn import make_critic
 
 LOG_2PI_E = math.log(2 * math.pi * math.e)
@@ -228,7 +230,7 @@ class TeamActorCritic(nn.Module):
         return v if self.value_norm is None else self.value_norm.denormalize(v)
 
 
-class MAPPOPolicy(BasePolicy):
+class MAPPOPolicy(MultiTeamBasePolicy):
     """One :class:`TeamActorCritic` per learning team, and one Adam over all of them.
 
     The teams' parameters are disjoint, so one Adam is the same as one per team; gradients are
@@ -238,75 +240,40 @@ class MAPPOPolicy(BasePolicy):
         observation_space, action_space: a drone's spaces.
         lr_schedule: learning rate schedule.
         team_sizes: drones per team in agent order, e.g. ``{"blue": 1, "red": 1}``.
-        learning_teams: the teams this policy holds networks for.
-        share_parameters: one actor per team (True) or one per drone (False).
-        net_arch: hidden sizes of each actor (3 x 128).
-        critic_kwargs: keyword arguments of the value critic (sizes, ``impl``), see ``sb3_marl_gnn.nn``.
         log_std_init: initial log std of the Gaussian actions (-0.5: std 0.61 for actions in [-1, 1]).
         normalize_value: value normalisation by running statistics (:class:`ValueNorm`).
         value_norm_beta: the running statistics' decay per rollout.
-        optimizer_class, optimizer_kwargs: the optimiser (Adam, eps 1e-5 as SB3's PPO, fused on CPU).
+        **kwargs: the shared arguments of :class:`~sb3_marl_gnn.common.policies.MultiTeamBasePolicy`
+            (``learning_teams``, ``share_parameters``, ``net_arch`` (3 x 128), ``critic_kwargs`` of the
+            value critic, ``optimizer_class`` and ``optimizer_kwargs``: Adam, eps 1e-5 as SB3's PPO, fused).
 
     Raises:
         ValueError: for observations that are not a flat ``Box``, or an unknown team.
     """
 
     critic_kind = "gnn_v"
+    adam_defaults = {"eps": 1e-5}  # as SB3's PPO
+    observation_hint = "; MAPPO reads the plain game (make_defence_vec_env(..., goal_conditioned=False))"
 
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Box,
-        lr_schedule: Schedule,
-        team_sizes: dict[str, int],
-        learning_teams: tuple[str, ...] = ("blue", "red"),
-        share_parameters: bool = True,
-        net_arch: tuple[int, ...] | list[int] = (128, 128, 128),
-        critic_kwargs: dict[str, Any] | None = None,
-        log_std_init: float = -0.5,
-        normalize_value: bool = True,
-        value_norm_beta: float = 0.99,
-        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
-        optimizer_kwargs: dict[str, Any] | None = None,
-    ) -> None:
-        optimizer_kwargs = dict(optimizer_kwargs or {})
-        if optimizer_class in (th.optim.Adam, th.optim.AdamW):
-            optimizer_kwargs.setdefault("eps", 1e-5)
-            if not {"fused", "foreach"} & set(optimizer_kwargs):
-                optimizer_kwargs["fused"] = True  # one kernel for all small tensors (as common/policies.py)
-        super().__init__(observation_space, action_space, optimizer_class=optimizer_class,
-                         optimizer_kwargs=optimizer_kwargs, squash_output=False)
-        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
-            raise ValueError(f"MAPPO needs flat Box observations (goal_conditioned=False), got {observation_space}")
-        unknown = [t for t in learning_teams if t not in team_sizes]
-        if unknown:
-            raise ValueError(f"learning_teams {unknown} are not teams of {dict(team_sizes)}")
-        self.team_sizes = dict(team_sizes)
-        self.learning_teams = tuple(t for t in self.team_sizes if t in learning_teams)
-        self.share_parameters = share_parameters
-        self.net_arch = tuple(net_arch)
-        self.critic_kwargs = dict(critic_kwargs or {})
+    def __init__(self, observation_space: spaces.Space, action_space: spaces.Box, lr_schedule: Schedule,
+                 team_sizes: dict[str, int], *, log_std_init: float = -0.5, normalize_value: bool = True,
+                 value_norm_beta: float = 0.99, **kwargs: Any) -> None:
+        super().__init__(observation_space, action_space, team_sizes, **kwargs)
+        # Agent order (the order of the grouped rollout observations), whatever order the caller gave.
+        self.learning_teams = tuple(t for t in self.team_sizes if t in self.learning_teams)
         self.normalize_value = normalize_value
-        self.obs_dim = int(observation_space.shape[0])
-        self.action_dim = int(action_space.shape[0])
-        self.n_agents = sum(self.team_sizes.values())
         self.team_slices: dict[str, slice] = {}
         start = 0
         for team in self.learning_teams:
             self.team_slices[team] = slice(start, start + self.team_sizes[team])
             start += self.team_sizes[team]
         self.teams = nn.ModuleDict({
-            team: TeamActorCritic(self.team_sizes[team], self.obs_dim, self.action_dim, share_parameters,
+            team: TeamActorCritic(self.team_sizes[team], self.obs_dim, self.action_dim, self.share_parameters,
                                   self.net_arch, log_std_init, self.critic_kind, self.critic_kwargs,
                                   normalize_value, value_norm_beta)
             for team in self.learning_teams
         })
         self.optimizer = self.optimizer_class(self.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)
-
-    def set_training_mode(self, mode: bool) -> None:
-        # No dropout or batch norm in these networks: flip the flag without walking every module
-        # (SB3 switches at every rollout and training round).
-        self.training = mode
 
     # ------------------------------------------------------------ rollouts (grouped teams)
     def forward(self, obs: th.Tensor, deterministic: bool = False) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
@@ -357,32 +324,10 @@ class MAPPOPolicy(BasePolicy):
         return out
 
     # ------------------------------------------------------------ acting on VecEnv rows
-    def obs_to_tensor_rows(self, obs: Any) -> th.Tensor:
-        """VecEnv rows ``(N, D)`` as a float tensor on the policy's device (the multi-team base's and
-        ``common.opponents.ModelDriver``'s interface)."""
-        return th.as_tensor(np.asarray(obs, dtype=np.float32), device=self.device)
-
-    def team_actions(self, team: str, obs: th.Tensor, drone: th.Tensor, deterministic: bool = True) -> th.Tensor:
-        """Clipped actions ``(N, A)`` of ``team``'s drones ``drone`` ``(N,)`` for rows ``obs`` ``(N, D)``
-        (the interface of ``common.opponents.ModelDriver``); no gradients."""
-        with th.no_grad():
-            return self.teams[team].actors.act_rows(obs, drone, deterministic)
-
-    def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
-        """Clipped actions of all rows ``(N, D) -> (N, A)``, rows copy-major; rows of teams without
-        actors get zeros."""
-        n = observation.shape[0]
-        if n % self.n_agents:
-            raise ValueError(f"expected whole games of {self.n_agents} drones (rows copy-major), got {n} rows")
-        games = observation.reshape(n // self.n_agents, self.n_agents, self.obs_dim)
-        actions = observation.new_zeros((n // self.n_agents, self.n_agents, self.action_dim))
-        offset = 0
-        for team, size in self.team_sizes.items():
-            if team in self.teams:
-                a, _ = self.teams[team].actors.sample(games[:, offset:offset + size], deterministic)
-                actions[:, offset:offset + size] = a.clamp(-1.0, 1.0)
-            offset += size
-        return actions.reshape(n, self.action_dim)
+    def _act_team_rows(self, team: str, obs: th.Tensor, drone: th.Tensor, deterministic: bool = True) -> th.Tensor:
+        """The base's hook: clipped actions ``(N, A)`` of ``team``'s drones ``drone`` ``(N,)`` for rows
+        ``obs`` ``(N, D)``; sampled from the Gaussians unless ``deterministic`` (clipped means)."""
+        return self.teams[team].actors.act_rows(obs, drone, deterministic)
 
 
 class GnnCriticPolicy(MAPPOPolicy):

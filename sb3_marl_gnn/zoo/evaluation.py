@@ -149,11 +149,6 @@ def evaluate_vs_scripted(model: Any, env: Any, n_episodes: int, opponent: Any = 
     return out
 
 
-def team_scores(results: dict[str, dict[str, dict[str, float]]]) -> dict[str, dict[str, float]]:
-    """``{team: that team's metrics}`` from :func:`evaluate_vs_scripted`'s result."""
-    return {team: r[team] for team, r in results.items()}
-
-
 def format_tables(results: dict[str, dict[str, dict[str, float]]], title: str) -> str:
     """Markdown tables of :func:`evaluate_vs_scripted`'s result, one per learning team."""
     from ..common.evaluation import format_table

@@ -56,15 +56,6 @@ def available_algos() -> list[str]:
     return out
 
 
-def algo_name_of(model_or_class: Any) -> str:
-    """The ``--algo`` name of a model or algorithm class (``MADDPG`` -> ``"maddpg"``)."""
-    cls = model_or_class if isinstance(model_or_class, type) else type(model_or_class)
-    for name, (_, cls_name) in ALGOS.items():
-        if cls.__name__ == cls_name:
-            return name
-    raise ValueError(f"{cls.__name__} is not one of the zoo's algorithms ({', '.join(ALGOS)})")
-
-
 @dataclass(frozen=True)
 class EnvSpec:
     """A parsed env id: ``Defence-<n_blue>v<n_red>-v0``."""
