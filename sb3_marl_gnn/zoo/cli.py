@@ -42,8 +42,8 @@ COMMANDS = {
 class HelpFormatter(argparse.RawDescriptionHelpFormatter):
     """Keeps the description's line breaks and ends every flag's help with its default.
 
-    Switches (flags without a value) show ``(default: off)`` / ``(default: on)``; ``None`` shows as
-    ``none``; a list as its items.
+    Switches (flags without a value) show ``(default: off)`` / ``(default: on)``; ``None`` and ``""``
+    show as ``none``; a list as its items.
     """
 
     def _get_help_string(self, action: argparse.Action) -> str:
@@ -53,7 +53,7 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
         default = action.default
         if action.nargs == 0:  # a switch: store_true / store_false / store_const
             shown = "on" if default == action.const else "off"
-        elif default is None:
+        elif default is None or default == "":
             shown = "none"
         elif isinstance(default, (list, tuple)):
             shown = " ".join(str(v) for v in default)

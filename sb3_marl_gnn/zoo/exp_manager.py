@@ -720,11 +720,14 @@ class ExperimentManager:
     def _failed(self, path: pathlib.Path, err: Exception) -> None:
         """A ``train`` that raised: remove its run folder if it holds nothing but what :meth:`save_config`
         and the start of training wrote, else mark it failed (``status.json``) so that ``enjoy``'s latest
-        run skips it; a resumed run's folder is only marked.
+        run skips it. A ``--resume`` leaves the folder as it is (a refused resume is the command's error,
+        not the run's; the run stays ``interrupted`` and resumable).
 
         A folder with only its config would otherwise be the "latest run" that ``enjoy`` and
         ``record-video`` pick, and fail on.
         """
+        if self.resuming:
+            return
         own = {STATUS_FILE, ".train.lock", "games.csv", self.env_id}
         games = path / "games.csv"
         try:
@@ -735,7 +738,7 @@ class ExperimentManager:
             names = {p.name for p in path.iterdir()}
         except OSError:
             return
-        if not self.resuming and names <= own and few_games \
+        if names <= own and few_games \
                 and {p.name for p in (path / self.env_id).iterdir()} <= {"config.yml", "args.yml", "command.txt"}:
             shutil.rmtree(path, ignore_errors=True)
             print(f"train failed before writing a model or a game; removed its run folder {path}", flush=True)
