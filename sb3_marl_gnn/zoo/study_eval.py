@@ -171,7 +171,8 @@ class StudyEvalCallback(BaseCallback):
         self.state_dir.mkdir(parents=True, exist_ok=True)
         layout = self.training_env.team_layout
         self._n_agents = layout.n_agents
-        self.games = games_of(self.model)
+        # Games so far (a resumed model's counter counts done rows, one per drone).
+        self.games = int(self.model._episode_num) // self._n_agents
         # A resumed run keeps the evaluations up to its checkpoint and redoes the later ones: they would
         # otherwise be counted twice. With the checkpoint's state (zoo train --resume) the count is the
         # state's; without it, the evaluations made at or before the model's timesteps.
