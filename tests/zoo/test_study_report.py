@@ -247,3 +247,22 @@ def test_main_writes_report(study, tmp_path, capsys):
     assert (tmp_path / "report.md").is_file() and "report.md" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         study_report.main([str(tmp_path / "missing")])
+
+
+def test_a_study_in_progress(study, tmp_path):
+    # Only interim rows yet, and one run short of the others: the report still writes, counting what is there.
+    folder, _ = study
+    with open(folder / "results.csv", newline="", encoding="utf-8") as f:
+        reader = csv.DictReader(f)
+        rows = [r for r in reader if r["kind"] == "interim" and not (r["seed"] == "0" and r["eval_index"] == "4")]
+    with open(tmp_path / "results.csv", "w", newline="", encoding="utf-8") as f:
+        writer = csv.DictWriter(f, fieldnames=list(COLUMNS))
+        writer.writeheader()
+        writer.writerows(rows)
+    study_report.write_report(tmp_path, reps=50, figures=False)
+    summary = json.loads((tmp_path / "report.json").read_text())
+    assert summary["aggregates"] == [] and summary["probability_of_improvement"] == []
+    assert all(c["finished"] == 0 for c in summary["cpu"])
+    parsed = study_report.read_results(tmp_path)
+    curves, games, _, seeds, _ = study_report.curve_tensor(parsed, ("1v1_maddpg", "", GRAPH_CRITIC), "heuristic")
+    assert seeds == [1, 2, 3, 4, 5] and curves.shape == (5, 6, K) and games.tolist() == [100, 200, 300, 400, 500]
