@@ -14,6 +14,7 @@ import pytest
 import torch
 from algo_cases import CASES, _one_thread, case_params, plain_obs, policy_params  # noqa: F401
 
+from sb3_marl_gnn.common.persistence import load_vec_normalize
 from sb3_marl_gnn.envs.heuristics import scripted_red
 
 
@@ -169,3 +170,32 @@ def test_save_is_atomic(tmp_path, monkeypatch, case):
     monkeypatch.undo()
     assert path.read_bytes() == before
     assert case.cls.load(path).num_timesteps == 0
+
+
+# ---------------------------------------------------------------- files of the format-1 writer
+# Written by sb3_marl_gnn at commit daeb92c (before persistence was split) with tests/data/format_v1/
+# make_files.py.txt (tiny networks, a few updates); committed, never regenerated, so a change of the file
+# format that breaks them fails here.
+FORMAT_V1 = pathlib.Path(__file__).resolve().parent / "data" / "format_v1"
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: c.name)
+def test_format_v1_model_loads_and_acts_as_saved(case):
+    name = case.name.lower()
+    obs_file = FORMAT_V1 / f"{name}_obs.npz"
+    obs = dict(np.load(obs_file, allow_pickle=False)) if obs_file.exists() else np.load(FORMAT_V1 / f"{name}_obs.npy")
+    model = case.cls.load(FORMAT_V1 / f"{name}.zip")
+    assert model.num_timesteps > 0 and model._n_updates > 0
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], np.load(FORMAT_V1 / f"{name}_action.npy"))
+    env = case.make_env(n_envs=1)
+    with_env = case.cls.load(FORMAT_V1 / f"{name}.zip", env=env, force_reset=False)
+    with_env.learn(case.round_steps, reset_num_timesteps=False)
+
+
+def test_format_v1_replay_buffer_and_vec_normalize_load():
+    case = CASES[0]
+    model = case.cls.load(FORMAT_V1 / "maddpg.zip", env=case.make_env(n_envs=1))
+    model.load_replay_buffer(FORMAT_V1 / "maddpg_buffer.npz")
+    assert model.replay_buffer.size() > 0
+    venv = load_vec_normalize(FORMAT_V1 / "vecnormalize.npz", case.make_env(n_envs=1))
+    assert venv.obs_rms.count > 1
