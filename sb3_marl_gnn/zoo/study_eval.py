@@ -306,8 +306,11 @@ def final_and_absolute(model: Any, state_dir: str | pathlib.Path, protocol: Any,
     with _RandomStates():
         results = _plain(evaluate_protocol(model, env, protocol.final_games, protocol.final_seed))
     last = records[-1] if records else None
-    final = {"eval_index": -1, "games": games_of(model), "timesteps": int(model.num_timesteps),
-             "cpu_seconds": last["cpu_seconds"] if last else 0.0, "results": results}
+    # The last interim point is the end of training (the callback stops there, before SB3 counts that
+    # step's games in the model), so the final policy's games, timesteps and CPU time are that point's.
+    final = {"eval_index": -1, "games": last["games"] if last else games_of(model),
+             "timesteps": int(model.num_timesteps), "cpu_seconds": last["cpu_seconds"] if last else 0.0,
+             "results": results}
     absolute: dict[str, Any] = {}
     n_games = protocol.absolute_factor * protocol.eval_games
     for team, index in sorted(best_interim(records).items()):
