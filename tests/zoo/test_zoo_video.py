@@ -1,0 +1,82 @@
+"""record-video: ONE file per call holding several games, each game's number and outcome drawn on its frames,
+long enough to follow (at least ~10 s by default)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import FAST_TRAIN, SMALL_PARAMS
+
+from sb3_marl_gnn.zoo.cli import main
+from sb3_marl_gnn.zoo.enjoy import annotate, video_frames
+
+ENV = "Defence-1v1-v0"
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("logs")
+    main(["train", "--algo", "maddpg", "--env", ENV, "-f", str(folder), "-n", "96", "--eval-freq", "-1",
+          "--save-freq", "-1", *FAST_TRAIN, "-params", *SMALL_PARAMS, "n_envs:2"])
+    return folder
+
+
+def _gif_seconds(path) -> tuple[int, float]:
+    from PIL import Image
+
+    with Image.open(path) as image:
+        total = 0.0
+        for i in range(image.n_frames):
+            image.seek(i)
+            total += image.info["duration"] / 1000.0
+        return image.n_frames, total
+
+
+def test_one_video_of_several_games_at_a_followable_length(run, tmp_path, capsys):
+    import imageio.v3 as iio
+
+    written = main(["record-video", "--algo", "maddpg", "--env", ENV, "-f", str(run), "-o", str(tmp_path)])
+    assert [p.name for p in written] == [f"{ENV}-final-5games.mp4"]  # one file, the default 5 games
+    frames = iio.imread(written[0])  # (n_frames, H, W, 3)
+    fps = iio.immeta(written[0])["fps"]
+    assert fps == 4 and frames.shape[0] / fps >= 10.0, (frames.shape, fps)
+    out = capsys.readouterr().out
+    assert "5 games" in out and "| blue |" in out
+    gif = main(["record-video", "--algo", "maddpg", "--env", ENV, "-f", str(run), "-o", str(tmp_path), "-n", "1",
+                "--format", "gif", "--fps", "5", "--pause", "1"])
+    n_frames, seconds = _gif_seconds(gif[0])
+    assert gif[0].name == f"{ENV}-final-1games.gif"
+    assert seconds >= 1.0 + 0.2, seconds  # the game's steps at 0.2 s each, then its outcome held 1 s
+
+
+def test_frames_carry_game_number_score_and_outcome():
+    rng = np.random.default_rng(0)
+    games = [[rng.integers(200, 255, (120, 160, 3), dtype=np.uint8) for _ in range(n)] for n in (3, 5)]
+    frames = video_frames(games, ["blue_win", "red_exit"], fps=4, pause=1.5)
+    hold = 6  # 1.5 s at 4 frames per second
+    assert len(frames) == 3 + hold + 5 + hold
+    assert all(f.shape == (120, 160, 3) and f.dtype == np.uint8 for f in frames)
+    # the step frames differ from the raw frames only in the top strip (the text), not in the arena
+    assert not np.array_equal(frames[0][:10], games[0][0][:10])
+    np.testing.assert_array_equal(frames[0][20:], games[0][0][20:])
+    # the held frame has the outcome banner across the bottom; the hold repeats it
+    assert not np.array_equal(frames[3][-40:], games[0][-1][-40:])
+    assert all(np.array_equal(frames[3], frames[3 + k]) for k in range(hold))
+    # another outcome draws another banner; another game number another top strip
+    assert not np.array_equal(frames[3 + hold + 5][-40:], frames[3][-40:])
+    assert not np.array_equal(frames[3 + hold][:10], frames[0][:10])
+
+
+def test_annotate_leaves_its_input_alone():
+    frame = np.full((100, 100, 3), 250, dtype=np.uint8)
+    before = frame.copy()
+    drawn = annotate(frame, "game 1/2", banner="game 1: blue wins", banner_color=(40, 90, 220))
+    np.testing.assert_array_equal(frame, before)
+    blue = (drawn[..., 2] > 150) & (drawn[..., 0] < 120)
+    assert blue.any()  # the banner text in blue
+
+
+def test_negative_pause_is_refused(run, tmp_path):
+    with pytest.raises(ValueError, match="--pause"):
+        main(["record-video", "--algo", "maddpg", "--env", ENV, "-f", str(run), "-o", str(tmp_path),
+              "--pause", "-1"])
