@@ -105,7 +105,7 @@ def test_record_video_one_file_per_game(run, tmp_path, fmt):
     folder, _ = run
     written = main(["record-video", "--algo", "maddpg", "--env", ENV, "-f", str(folder), "--exp-id", "1", "-n", "2",
                     "-o", str(tmp_path), "--format", fmt])
-    assert [p.name for p in written] == [f"{ENV}-game0.{fmt}", f"{ENV}-game1.{fmt}"]
+    assert [p.name for p in written] == [f"{ENV}-final-2games.{fmt}"]  # one video of both games (test_zoo_video.py)
     frames = iio.imread(written[0])  # (n_frames, H, W, 3)
     assert frames.ndim == 4 and frames.shape[0] >= 2 and frames.shape[-1] in (3, 4)
     assert frames[0].std() > 0  # a drawn arena, not a blank image
