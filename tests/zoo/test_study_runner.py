@@ -158,6 +158,10 @@ def test_run_one_writes_the_protocol_rows(tmp_path):
     assert sorted({r[col["eval_index"]] for r in interim}) == list(range(protocol.n_evaluations))
     games = {r[col["eval_index"]]: r[col["games"]] for r in interim}
     assert all(games[k] >= p for k, p in enumerate(eval_points(spec.games, protocol.n_evaluations)))
+    # The last interim point is the end of training: the final policy's.
+    final = [r for r in rows if r[col["kind"]] == "final"]
+    assert {(r[col["games"]], r[col["timesteps"]]) for r in final} == \
+        {(games[protocol.n_evaluations - 1], interim[-1][col["timesteps"]])}
     assert all(games[k] < games[k + 1] for k in range(protocol.n_evaluations - 1)) or spec.games < 4 * 3
     assert {(r[col["team"]], r[col["opponent"]]) for r in rows} == {
         ("blue", "heuristic"), ("red", "heuristic"), ("blue", "head_to_head"), ("red", "head_to_head")}
