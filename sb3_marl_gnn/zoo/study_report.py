@@ -238,6 +238,12 @@ def aggregate(rows: Sequence[Row], reps: int = intervals.DEFAULT_REPS, seed: int
                            "studies": sorted({r.study for r in rows}), "aggregates": [],
                            "probability_of_improvement": [], "cpu": []}
     arms = _arms(rows)
+    costs = _run_costs(rows)
+
+    def mean_cpu(arm: tuple[str, str, str]) -> float | None:
+        done = [v[0] for v in costs.get(arm, {}).values() if v[2]]
+        return float(np.mean(done)) if done else None
+
     for arm in arms:
         for kind in ("final", "absolute"):
             for opponent in OPPONENTS:
@@ -261,11 +267,13 @@ def aggregate(rows: Sequence[Row], reps: int = intervals.DEFAULT_REPS, seed: int
             x = graph[:, [g_cols.index(c) for c in cols]]
             y = mlp[:, [m_cols.index(c) for c in cols]]
             est = intervals.probability_of_improvement(x, y, reps, confidence, seed)
+            cpu_x, cpu_y = mean_cpu((setup, variant, GRAPH_CRITIC)), mean_cpu((setup, variant, MLP_CRITIC))
             out["probability_of_improvement"].append({
+                "cpu_ratio": cpu_x / cpu_y if cpu_x is not None and cpu_y else None,
                 "setup": setup, "variant": variant, "kind": kind, "metric": "win_rate", "opponent": "heuristic",
                 "teams": teams, "x": GRAPH_CRITIC, "y": MLP_CRITIC, "n_runs_x": len(x), "n_runs_y": len(y),
                 "poi": est.as_dict()})
-    for arm, per_seed in sorted(_run_costs(rows).items(), key=lambda kv: arms.index(kv[0])):
+    for arm, per_seed in sorted(costs.items(), key=lambda kv: arms.index(kv[0])):
         finished = [v for v in per_seed.values() if v[2]]
         cpu = [v[0] for v in finished]
         out["cpu"].append({"setup": arm[0], "variant": arm[1], "critic": arm[2], "runs": len(per_seed),
@@ -328,11 +336,15 @@ def render_markdown(summary: dict[str, Any], figures: Sequence[pathlib.Path] = (
     if summary["probability_of_improvement"]:
         lines += ["## Probability of improvement of the graph critic over the MLP critic", "",
                   f"P(a graph-critic run's win rate > an MLP-critic run's), against the scripted opponent, "
-                  f"averaged over the learning teams, with its {pct} interval; 0.5 is no difference.", "",
-                  "| set-up | evaluation | teams | runs (graph / MLP) | P(graph > MLP) |", "|---|---|---|---|---|"]
+                  f"averaged over the learning teams, with its {pct} interval; 0.5 is no difference. At equal "
+                  "training games; the last column is the graph critic's cost: its runs' mean CPU seconds over "
+                  "the MLP critic's.", "",
+                  "| set-up | evaluation | teams | runs (graph / MLP) | P(graph > MLP) | CPU graph / MLP |",
+                  "|---|---|---|---|---|---|"]
         for p in summary["probability_of_improvement"]:
+            ratio = f"{p['cpu_ratio']:.2f}x" if p["cpu_ratio"] is not None else ""
             lines.append(f"| {_condition_label(p['setup'], p['variant'])} | {p['kind']} | {', '.join(p['teams'])} "
-                         f"| {p['n_runs_x']} / {p['n_runs_y']} | {_fmt(p['poi'])} |")
+                         f"| {p['n_runs_x']} / {p['n_runs_y']} | {_fmt(p['poi'])} | {ratio} |")
         lines.append("")
     if summary["cpu"]:
         lines += ["## CPU time", "", "Process CPU seconds of each run's training (finished runs).", "",

@@ -175,6 +175,7 @@ def test_report_intervals_agree_with_rliable(study):
     cpu = {(c["setup"], c["critic"]): c for c in summary["cpu"]}
     ratio = cpu[("1v1_maddpg", GRAPH_CRITIC)]["cpu_seconds_mean"] / cpu[("1v1_maddpg", MLP_CRITIC)]["cpu_seconds_mean"]
     assert 1.7 < ratio < 2.3 and cpu[("1v1_maddpg", GRAPH_CRITIC)]["finished"] == 6
+    assert got_poi["cpu_ratio"] == pytest.approx(ratio)
 
 
 def test_report_is_reproducible(study, tmp_path):
