@@ -145,7 +145,7 @@ def record_episode(n_blue: int = 3, n_red: int = 3, seed: int = 0, max_cycles: i
 
 
 def write_gif(frames: Sequence[np.ndarray], path: str, fps: float = 10.0, hold_last_s: float = 1.0) -> None:
-    """Write RGB frames as a looping GIF with Pillow (imageio is used only if Pillow is missing).
+    """Write RGB frames as a looping GIF with Pillow (a core dependency).
 
     The last frame is shown for ``hold_last_s`` seconds so the end of the episode can be seen.
     """
@@ -153,15 +153,8 @@ def write_gif(frames: Sequence[np.ndarray], path: str, fps: float = 10.0, hold_l
         raise ValueError("write_gif needs at least one frame")
     step_ms = int(round(1000.0 / fps))
     durations = [step_ms] * (len(frames) - 1) + [max(step_ms, int(round(1000.0 * hold_last_s)))]
-    try:
-        from PIL import Image
-    except ImportError:
-        try:
-            import imageio.v2 as imageio
-        except ImportError:
-            raise RuntimeError("writing a GIF needs Pillow: pip install pillow") from None
-        imageio.mimsave(path, list(frames), format="GIF", duration=[d / 1000.0 for d in durations], loop=0)
-        return
+    from PIL import Image
+
     images = [Image.fromarray(np.asarray(f, dtype=np.uint8)) for f in frames]
     images[0].save(path, save_all=True, append_images=images[1:], duration=durations, loop=0, optimize=False)
 

@@ -23,8 +23,8 @@ state afterwards. The same inputs and seed give the same interval, and a test ca
 ``np.random.seed(seed)`` followed by the same ``rliable.library`` call.
 
 rliable is imported lazily, inside the functions (``import sb3_marl_gnn`` stays fast: rliable brings
-pandas, seaborn and arch). It is a core dependency; rliable 1.2 pins ``arch<8`` and arch 7 does not
-import under pandas 3, hence the ``pandas<3`` pin in setup.py.
+pandas, seaborn and arch). It comes with the ``zoo`` extra (``pip install "sb3_marl_gnn[zoo]"``); rliable 1.2
+pins ``arch<8`` and arch 7 does not import under pandas 3, hence that extra's ``pandas<3`` pin in setup.py.
 """
 
 from __future__ import annotations
@@ -37,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from .extras import require
+
 #: The coverage of every interval the package draws or reports.
 CONFIDENCE = 0.95
 #: Bootstrap resamples of the study report (rliable's own default is 50,000 for intervals and 2,000 for
@@ -46,8 +48,7 @@ DEFAULT_REPS = 2000
 #: Seed of the report's bootstraps.
 DEFAULT_SEED = 0
 
-_INSTALL_HINT = ('pip install "rliable>=1.2" "pandas<3"  (both are dependencies of sb3_marl_gnn: '
-                 'pip install -e . installs them)')
+_INSTALL_HINT = 'pip install "sb3_marl_gnn[zoo]"  (rliable>=1.2, pandas<3; in a checkout: pip install -e ".[zoo]")'
 
 
 @dataclass(frozen=True)
@@ -243,7 +244,7 @@ def t_interval(values: Any, confidence: float = CONFIDENCE) -> tuple[np.ndarray,
     n = arr.shape[0]
     if n == 1:
         return mean, mean.copy(), mean.copy()
-    from scipy import stats
+    stats = require("scipy.stats", "zoo", "the t-interval")
 
     half = stats.t.ppf(0.5 + _check_conf(confidence) / 2, n - 1) * arr.std(axis=0, ddof=1) / np.sqrt(n)
     return mean, mean - half, mean + half

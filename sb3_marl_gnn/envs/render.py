@@ -75,7 +75,9 @@ class HumanWindow:
     """A pygame window that shows frames; created lazily so headless use never imports pygame."""
 
     def __init__(self, size: int, fps: int) -> None:
-        import pygame  # only for render_mode="human"
+        from ..common.extras import require  # at call time: envs/ imports nothing of common/ at import
+
+        pygame = require("pygame", "render", "render_mode='human'")  # only for the window
 
         self._pygame = pygame
         pygame.init()

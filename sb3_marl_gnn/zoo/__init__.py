@@ -4,6 +4,6 @@
 """
 
 from .literal import parse_literal
-from .registry import ALGOS, available_algos, get_algo_class, make_env, parse_env_id
+from .registry import ALGOS, get_algo_class, make_env, parse_env_id
 
-__all__ = ["ALGOS", "available_algos", "get_algo_class", "make_env", "parse_env_id", "parse_literal"]
+__all__ = ["ALGOS", "get_algo_class", "make_env", "parse_env_id", "parse_literal"]

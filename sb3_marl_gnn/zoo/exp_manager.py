@@ -835,9 +835,13 @@ class ExperimentManager:
             summary["after"] = table_eval.full(model, args.table_episodes)
             print(format_tables(summary["after"], "after training"), flush=True)
         if not args.no_plot:
+            from ..common.extras import MissingExtraError
             from .plots import plot_training_curves
 
-            summary["plots"] = plot_training_curves([path], path / "curves", title=f"{self.algo} {self.env_id}")
+            try:
+                summary["plots"] = plot_training_curves([path], path / "curves", title=f"{self.algo} {self.env_id}")
+            except MissingExtraError as err:  # the core install trains; only the figures need the zoo extra
+                print(f"plots skipped: {err}", flush=True)
         _write_status(path, "finished", timesteps=int(model.num_timesteps))  # last: every file is there
         summary["status"] = "finished"
         summary["model"] = model

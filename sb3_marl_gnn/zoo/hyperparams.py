@@ -37,8 +37,11 @@ NORMALIZE_KEYS = ("norm_obs", "norm_reward", "clip_obs", "clip_reward", "gamma",
 #: ``norm_obs_keys`` of the goal-conditioned game (Dict observations) unless the config sets it: the
 #: goals stay in game units (steps to hold out, a radius), as HER's ``compute_reward`` reads them.
 GOAL_NORM_OBS_KEYS = ("observation",)
-#: Where the shipped files live (top of the repository).
-DEFAULT_CONFIG_DIR = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs"
+#: Where the shipped files live: inside the package for a wheel install (setup.py's package data), else the
+#: top of the repository (a checkout or an editable install).
+_PACKAGED_CONFIG_DIR = pathlib.Path(__file__).resolve().parents[1] / "zoo_configs"
+DEFAULT_CONFIG_DIR = (_PACKAGED_CONFIG_DIR if _PACKAGED_CONFIG_DIR.is_dir()
+                      else pathlib.Path(__file__).resolve().parents[2] / "zoo_configs")
 
 _BARE_WORD = re.compile(r"^[\w./:\-]+$")
 

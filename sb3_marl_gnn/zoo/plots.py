@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from sb3_marl_gnn.common import intervals
+from sb3_marl_gnn.common.extras import require
 
 CURVE_METRICS = {"win_rate": ("win", "win rate"), "exit_rate": ("exit", "screen exits"),
                  "return": ("return", "episode return")}
@@ -26,8 +27,7 @@ TEAM_COLOURS = {"blue": "#285adc", "red": "#d7322d"}
 
 
 def _pyplot() -> Any:
-    import matplotlib
-
+    matplotlib = require("matplotlib", "zoo", "zoo plot")
     matplotlib.use("Agg")  # files only: works without a display
     import matplotlib.pyplot as plt
 

@@ -1,8 +1,4 @@
-"""Algorithm names and env ids of the zoo (docs/zoo.md, "Algorithms and env ids").
-
-The algorithm classes are resolved lazily, on first use, so that the zoo works while an algorithm is
-still missing from the package: only using that one raises, with a message saying so.
-"""
+"""Algorithm names and env ids of the zoo (docs/zoo.md, "Algorithms and env ids")."""
 
 from __future__ import annotations
 
@@ -34,26 +30,12 @@ def get_algo_class(name: str) -> type:
         The class, e.g. :class:`sb3_marl_gnn.MADDPG`.
 
     Raises:
-        ValueError: for an unknown name, or one whose class this installation does not have yet.
+        ValueError: for an unknown name, listing the known ones.
     """
     if not isinstance(name, str) or name.lower() not in ALGOS:
         raise ValueError(f"unknown algorithm {name!r}; the zoo knows {', '.join(ALGOS)}")
     module_name, cls_name = ALGOS[name.lower()]
-    cls = getattr(importlib.import_module(module_name), cls_name, None)
-    if cls is None:
-        raise ValueError(f"algorithm {name!r} is not available in this installation of sb3_marl_gnn "
-                         f"({module_name}.{cls_name} does not exist yet); available: "
-                         f"{', '.join(available_algos())}")
-    return cls
-
-
-def available_algos() -> list[str]:
-    """The ``--algo`` names whose classes exist in this installation."""
-    out = []
-    for name, (module_name, cls_name) in ALGOS.items():
-        if getattr(importlib.import_module(module_name), cls_name, None) is not None:
-            out.append(name)
-    return out
+    return getattr(importlib.import_module(module_name), cls_name)
 
 
 @dataclass(frozen=True)

@@ -287,8 +287,8 @@ class RayExecutor:
         try:
             import ray
         except ImportError as err:
-            raise ValueError('the ray executor needs ray: pip install -e ".[distributed]" (or pip install ray)'
-                             ) from err
+            raise ValueError('the ray executor needs ray: pip install "sb3_marl_gnn[distributed]" (in a checkout: '
+                             'pip install -e ".[distributed]")') from err
         self.ray = ray
         env = {"env_vars": {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}}
         if address:

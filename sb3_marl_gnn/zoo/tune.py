@@ -37,11 +37,13 @@ import time
 from collections.abc import Callable, Iterator
 from typing import Any
 
-import optuna
 import yaml
 
+from ..common.extras import require
 from . import hyperparams as hp
 from .exp_manager import ExperimentManager
+
+optuna = require("optuna", "zoo", "zoo tune")
 
 #: Study names become file names (``best_<study>.yml``, ``<optimization-log-path>/<study>/``).
 _STUDY_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,127}$")
@@ -476,8 +478,7 @@ def write_plots(study: Any, folder: pathlib.Path) -> list[pathlib.Path]:
     """
     import warnings
 
-    import matplotlib
-
+    matplotlib = require("matplotlib", "zoo", "zoo tune's plots")
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from optuna.visualization import matplotlib as optuna_plots

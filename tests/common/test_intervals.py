@@ -126,7 +126,7 @@ def test_bad_input_is_a_value_error(call, match):
 
 def test_missing_rliable_names_what_to_install(monkeypatch):
     monkeypatch.setitem(sys.modules, "rliable", None)  # as if not installed
-    with pytest.raises(ImportError, match=r'pip install "rliable>=1.2" "pandas<3"'):
+    with pytest.raises(ImportError, match=r'pip install "sb3_marl_gnn\[zoo\]"'):
         intervals.rliable_modules()
 
 

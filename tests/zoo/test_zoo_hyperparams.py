@@ -140,15 +140,10 @@ def test_env_ids_and_game_fields():
         make_env("Defence-1v1-v0", n_envs=1, n_blue=2)
 
 
-def test_registry_resolves_and_explains_missing(monkeypatch):
+def test_registry_resolves_and_names_the_known_algorithms():
     assert get_algo_class("MADDPG") is MADDPG
     with pytest.raises(ValueError, match="knows maddpg, maddpgv2, mappo"):
         get_algo_class("ppo")
-    import sb3_marl_gnn
-
-    monkeypatch.delattr(sb3_marl_gnn, "MAPPO", raising=False)
-    with pytest.raises(ValueError, match="not available in this installation"):
-        get_algo_class("mappo")
 
 
 def test_shipped_yaml_is_safe_yaml():
