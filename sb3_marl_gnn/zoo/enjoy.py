@@ -14,12 +14,12 @@ import argparse
 import os
 import pathlib
 import re
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 import numpy as np
 
 from ..common.evaluation import evaluate_teams, format_table
-from ..common.extras import require
 from ..common.persistence import load_vec_normalize
 from .evaluation import play_as_trained
 from .exp_manager import read_run_config, run_folder, vecnormalize_path
@@ -137,31 +137,31 @@ def enjoy(args: argparse.Namespace) -> dict[str, dict[str, float]]:
     return results
 
 
-def _play(model: Any, env: Any, n_episodes: int, deterministic: bool, render: bool = False,
-          frames: list[list[np.ndarray]] | None = None,
-          outcomes: list[str] | None = None) -> dict[str, dict[str, float]]:
-    """Play copy 0 game by game (rendering, or collecting frames per game, ``(H, W, 3)`` uint8, and each
-    game's outcome name, see :data:`~sb3_marl_gnn.envs.OUTCOMES`); returns per-team rates."""
+def _games(model: Any, env: Any, n_episodes: int, deterministic: bool, stats: list[dict[str, Any]],
+           render: bool = False, record: bool = False) -> Iterator[tuple[list[np.ndarray], str]]:
+    """Play copy 0 game by game, yielding each finished game's frames (``(H, W, 3)`` uint8, one per step;
+    ``[]`` unless ``record``) and outcome name (:data:`~sb3_marl_gnn.envs.OUTCOMES`); each game's
+    ``episode_team`` entries go into ``stats``. One game's frames are held at a time."""
     first = {t: int(rows[0, 0]) for t, rows in env.team_layout.rows.items()}
-    stats: list[dict[str, Any]] = []
     obs = env.reset()
     current: list[np.ndarray] = []
     while len(stats) < n_episodes:
         if render:
             env.render("human")
-        if frames is not None:
+        if record:
             current.append(env.render("rgb_array"))
         actions, _ = model.predict(obs, deterministic=deterministic)
         obs, _, dones, infos = env.step(actions)
         if dones[0]:
             stats.append({t: infos[row]["episode_team"] for t, row in first.items()})
-            if outcomes is not None:
-                outcomes.append(str(next(iter(stats[-1].values())).get("outcome", "none")))
-            if frames is not None:
-                frames.append(current)
-                current = []
+            yield current, str(next(iter(stats[-1].values())).get("outcome", "none"))
+            current = []
+
+
+def _rates(stats: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Per-team rates (``evaluate_teams``' keys) of the games' ``episode_team`` entries."""
     out = {}
-    for team in first:
+    for team in (stats[0] if stats else {}):
         wins = np.array([s[team]["win"] for s in stats], dtype=np.float64)
         exits = np.array([s[team]["exit"] for s in stats], dtype=np.float64)
         coll = np.array([s[team]["collisions_opponents"] for s in stats], dtype=np.float64)
@@ -173,10 +173,22 @@ def _play(model: Any, env: Any, n_episodes: int, deterministic: bool, render: bo
     return out
 
 
+def _play(model: Any, env: Any, n_episodes: int, deterministic: bool,
+          render: bool = False) -> dict[str, dict[str, float]]:
+    """Play copy 0 game by game (in the window when ``render``); returns per-team rates."""
+    stats: list[dict[str, Any]] = []
+    for _ in _games(model, env, n_episodes, deterministic, stats, render=render):
+        pass
+    return _rates(stats)
+
+
 def _se(values: np.ndarray) -> float:
     return float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else 0.0
 
 
+#: Bounds of ``record-video``'s ``--pause`` (seconds) and ``--fps`` (a video's length stays the games').
+MAX_PAUSE = 60.0
+MAX_FPS = 120
 #: What the video says of each outcome, and the colour it says it in.
 OUTCOME_TEXT = {"blue_win": ("blue wins", (40, 90, 220)), "red_win": ("red wins", (215, 50, 45)),
                 "blue_exit": ("blue left the screen", (120, 120, 120)),
@@ -216,41 +228,48 @@ def annotate(frame: np.ndarray, top: str, banner: str | None = None,
     return np.asarray(image)
 
 
-def video_frames(games: list[list[np.ndarray]], outcomes: list[str], fps: int, pause: float,
-                 teams: tuple[str, ...] = ("blue", "red")) -> list[np.ndarray]:
-    """The frames of one video of several games: each step's frame with ``game k/n  step s`` and the running
-    score on top, then the game's last frame held ``pause`` seconds with its outcome across it.
+def iter_video_frames(games: Iterable[tuple[list[np.ndarray], str]], n_games: int, fps: int, pause: float,
+                      teams: tuple[str, ...] = ("blue", "red")) -> Iterator[np.ndarray]:
+    """The frames of one video of several games, as they come: each step's frame with ``game k/n   step s``
+    and the running score on top, then the game's last frame held ``pause`` seconds with its outcome in a
+    box at the bottom.
 
     Args:
-        games: per game, its frames ``(H, W, 3)`` uint8, one per step.
-        outcomes: per game, its outcome name (:data:`~sb3_marl_gnn.envs.OUTCOMES`).
+        games: ``(frames, outcome)`` per game: its frames ``(H, W, 3)`` uint8, one per step, and its outcome
+            name (:data:`~sb3_marl_gnn.envs.OUTCOMES`).
+        n_games: the number of games (for ``k/n``).
         fps: frames per second of the video (one game step per frame).
         pause: seconds each game's last frame is held.
         teams: the teams whose wins are counted.
 
-    Returns:
-        The frames, in order.
+    Yields:
+        The frames, in order (a held frame is the same array, repeated).
     """
-    out: list[np.ndarray] = []
     wins = {t: 0 for t in teams}
-    n = len(games)
     hold = max(int(round(pause * fps)), 1)
-    for k, (frames, outcome) in enumerate(zip(games, outcomes), start=1):
+    for k, (frames, outcome) in enumerate(games, start=1):
         score = " - ".join(f"{t} {wins[t]}" for t in teams)
         for step, frame in enumerate(frames, start=1):
-            out.append(annotate(frame, f"game {k}/{n}   step {step}   {score}"))
+            yield annotate(frame, f"game {k}/{n_games}   step {step}   {score}")
         for team in teams:
             wins[team] += outcome == f"{team}_win"
         text, color = OUTCOME_TEXT.get(outcome, (outcome, (40, 40, 40)))
         score = " - ".join(f"{t} {wins[t]}" for t in teams)
-        last = annotate(frames[-1], f"game {k}/{n}   {score}", banner=f"game {k}: {text}", banner_color=color)
-        out.extend([last] * hold)
-    return out
+        last = annotate(frames[-1], f"game {k}/{n_games}   {score}", banner=f"game {k}: {text}", banner_color=color)
+        for _ in range(hold):
+            yield last
 
 
-def write_video(frames: list[np.ndarray], path: pathlib.Path, fps: int) -> pathlib.Path:
-    """Write frames as MP4 (imageio + imageio-ffmpeg) or, for a ``.gif`` path or without ffmpeg, GIF."""
-    imageio = require("imageio.v2", "zoo", "zoo record-video")
+def video_frames(games: list[list[np.ndarray]], outcomes: list[str], fps: int, pause: float,
+                 teams: tuple[str, ...] = ("blue", "red")) -> list[np.ndarray]:
+    """:func:`iter_video_frames` of ``games`` (their frames) and ``outcomes``, as a list."""
+    return list(iter_video_frames(zip(games, outcomes), len(games), fps, pause, teams))
+
+
+def write_video(frames: Iterable[np.ndarray], path: pathlib.Path, fps: int) -> pathlib.Path:
+    """Write frames as MP4 (imageio + imageio-ffmpeg, streamed) or, for a ``.gif`` path or without ffmpeg, GIF."""
+    import imageio.v2 as imageio
+
     if path.suffix == ".mp4":
         try:
             import imageio_ffmpeg  # noqa: F401  (the MP4 writer's backend)
@@ -261,7 +280,8 @@ def write_video(frames: list[np.ndarray], path: pathlib.Path, fps: int) -> pathl
             return path
         except ImportError:
             path = path.with_suffix(".gif")  # no ffmpeg: fall back to GIF
-    imageio.mimsave(path, frames, duration=1000.0 / fps, loop=0)  # duration in ms (imageio's pillow plugin)
+    # (a GIF is written at once: its frames are gathered; duration in ms, imageio's pillow plugin)
+    imageio.mimsave(path, list(frames), duration=1000.0 / fps, loop=0)
     return path
 
 
@@ -276,20 +296,26 @@ def record_video(args: argparse.Namespace) -> list[pathlib.Path]:
     Returns:
         ``[path]``, the written file.
     """
-    if args.pause < 0:
-        raise ValueError(f"--pause must be a number of seconds >= 0, got {args.pause}")
+    if not 0 <= args.pause <= MAX_PAUSE:
+        raise ValueError(f"--pause must be a number of seconds in [0, {MAX_PAUSE}], got {args.pause}")
+    if args.fps > MAX_FPS:
+        raise ValueError(f"--fps must be at most {MAX_FPS}, got {args.fps}")
     model, env = load_run(args, n_envs=1, render_mode="rgb_array")
-    games: list[list[np.ndarray]] = []
-    outcomes: list[str] = []
-    results = _play(play_as_trained(model, env), env, args.n_episodes, args.deterministic, frames=games,
-                    outcomes=outcomes)
     folder, path = model_path(args)
     out = pathlib.Path(args.output_folder) if args.output_folder else folder / "videos"
     out.mkdir(parents=True, exist_ok=True)
-    frames = video_frames(games, outcomes, args.fps, args.pause, teams=tuple(env.team_layout.teams))
     which = "final" if path.stem == args.env else path.stem  # final, best_model, rl_model_<steps>_steps
-    written = write_video(frames, out / f"{args.env}-{which}-{args.n_episodes}games.{args.format}", args.fps)
+    stats: list[dict[str, Any]] = []
+    count = [0]
+
+    def frames() -> Iterator[np.ndarray]:  # played while the writer takes them: one game in memory at a time
+        games = _games(play_as_trained(model, env), env, args.n_episodes, args.deterministic, stats, record=True)
+        for frame in iter_video_frames(games, args.n_episodes, args.fps, args.pause, tuple(env.team_layout.teams)):
+            count[0] += 1
+            yield frame
+
+    written = write_video(frames(), out / f"{args.env}-{which}-{args.n_episodes}games.{args.format}", args.fps)
     env.close()
-    print(format_table(results))
-    print(f"wrote {written} ({len(games)} games, {len(frames)} frames, {len(frames) / args.fps:.1f} s)")
+    print(format_table(_rates(stats)))
+    print(f"wrote {written} ({len(stats)} games, {count[0]} frames, {count[0] / args.fps:.1f} s)")
     return [written]

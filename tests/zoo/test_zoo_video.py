@@ -76,7 +76,8 @@ def test_annotate_leaves_its_input_alone():
     assert blue.any()  # the banner text in blue
 
 
-def test_negative_pause_is_refused(run, tmp_path):
-    with pytest.raises(ValueError, match="--pause"):
-        main(["record-video", "--algo", "maddpg", "--env", ENV, "-f", str(run), "-o", str(tmp_path),
-              "--pause", "-1"])
+@pytest.mark.parametrize("flag,value", [("--pause", "-1"), ("--pause", "1e9"), ("--fps", "100000")])
+def test_out_of_range_pause_and_fps_are_refused(run, tmp_path, flag, value):
+    with pytest.raises(ValueError, match=flag):
+        main(["record-video", "--algo", "maddpg", "--env", ENV, "-f", str(run), "-o", str(tmp_path), flag, value])
+    assert not list(tmp_path.iterdir())
