@@ -164,14 +164,14 @@ def test_failed_train_with_output_is_marked_failed(tmp_path, monkeypatch):
 def test_train_prints_a_short_progress_display(tmp_path, capsys):
     """--verbose 1: a line per evaluation / tenth with the interim win rate and the time left, no SB3 tables;
     --save-freq's default writes four checkpoints; --eval-env-kwargs, -uuid and --log-interval are taken."""
-    summary = main(["train", "--algo", "maddpg", "--env", ENV, "-f", str(tmp_path), "-n", "480", "--eval-freq",
-                    "240", *FAST_TRAIN, "--verbose", "1", "--eval-env-kwargs", "max_cycles:4", "-uuid",
+    summary = main(["train", "--algo", "maddpg", "--env", ENV, "-f", str(tmp_path), "-n", "320", "--eval-freq",
+                    "160", *FAST_TRAIN, "--verbose", "1", "--eval-env-kwargs", "max_cycles:4", "-uuid",
                     "--log-interval", "1", "-params", *SMALL_PARAMS, "n_envs:4"])
     out = capsys.readouterr().out
     lines = [line for line in out.splitlines() if line.startswith("[")]
     assert 5 <= len(lines) <= 14, out
     assert "| time/" not in out and "Using cpu device" not in out
-    assert re.search(r"100%\s+480/480 steps \| eval blue \d\.\d\d \(best \d\.\d\d\) \|", lines[-1]), lines[-1]
+    assert re.search(r"100%\s+320/320 steps \| eval blue \d\.\d\d \(best \d\.\d\d\) \|", lines[-1]), lines[-1]
     assert re.search(r"elapsed, ~\d+:\d\d left", lines[0])
     path = summary["path"]
     assert re.fullmatch(rf"{ENV}_1_[0-9a-f-]{{36}}", path.name)
