@@ -533,8 +533,11 @@ class DefenceCore:
             bad = np.argwhere(~np.isfinite(actions))[0]
             raise ValueError(f"actions contain NaN or inf (first at copy {bad[0]}, agent "
                              f"{self.agents[bad[1]]}, component {bad[2]})")
-        # float64 whatever came in, so every front end computes bit-identical physics.
-        return np.clip(actions, -1.0, 1.0, dtype=np.float64)
+        # float64 whatever came in, so every front end computes bit-identical physics. maximum + minimum
+        # in place equal np.clip bit for bit (signed zeros included; NaN was refused above) at less
+        # per-call overhead, which dominates at these sizes.
+        clipped = np.maximum(actions, -1.0, dtype=np.float64)
+        return np.minimum(clipped, 1.0, out=clipped)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
         """Advance every copy one step. Copies already ended must be reset first (not checked here).
