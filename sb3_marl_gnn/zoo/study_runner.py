@@ -38,15 +38,15 @@ CALLBACK_PATH = "sb3_marl_gnn.zoo.study_eval.StudyEvalCallback"
 def add_study_flags(p: argparse.ArgumentParser) -> None:
     """The ``study`` sub-command's flags."""
     p.add_argument("study_file", help="study file (zoo_configs/studies/*.yml)")
-    p.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1 instead of the file's")
-    p.add_argument("--jobs", type=int, default=None, help="runs at once (default: the machine's cores)")
+    p.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1 instead of the file's (none: the file's)")
+    p.add_argument("--jobs", type=int, default=None, help="runs at once (none: the machine's cores)")
     p.add_argument("--executor", default="local", choices=EXECUTORS, help="local process pool, or Ray tasks")
-    p.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray instance)")
+    p.add_argument("--address", default=None, help="Ray cluster address (none: start a local Ray instance)")
     p.add_argument("--max-retries", type=int, default=3, help="Ray: retries of a run whose worker died")
     p.add_argument("--quick", action="store_true", help="the study's quick version (tiny budgets: a smoke test)")
     p.add_argument("--dry-run", action="store_true", help="list the runs and their state; train nothing")
     p.add_argument("--no-report", action="store_true", help="do not write the report after the runs")
-    p.add_argument("-f", "--log-folder", default="logs", help="log folder (the study goes to <it>/studies/<name>)")
+    p.add_argument("-f", "--log-folder", default="logs", help="log folder; the study goes to <it>/studies/<name>")
 
 
 # ---------------------------------------------------------------------------------------------- one run
