@@ -1,10 +1,15 @@
-"""Memory-bounded loading: each file bomb of issue 9 is refused quickly, without a big allocation.
+"""Memory-bounded loading: each file bomb of issue 9 is refused without being inflated or allocated.
 
 Every bomb is built here as a small file (a few MB at most; nothing large is ever held in memory or
 written to disk): deflate streams of repeated, independently flushed blocks inflate to gigabytes.
-The load runs in a fresh subprocess, which reports its peak resident memory (``VmHWM``) before and
-after the load and how long the load took; the test asserts the error, the time (< 1 s) and that the
-peak grew by less than 100 MB.
+The loads run in a fresh subprocess, which reports, for each load, its peak resident memory (``VmHWM``)
+before and after and the bytes the process read (``rchar`` of ``/proc/self/io``) during it; the test
+asserts the error, that the peak grew by less than 100 MB, and, for the deflate bombs, that the load read
+less than 1/16 of the file. Bytes read, not seconds, show that such a bomb was refused without being
+inflated: a 1 GiB member is about a megabyte of deflate stream, and inflating it (even chunk by chunk,
+with bounded memory) reads all of it, while refusing it from the zip directory or an array header reads a
+few kilobytes. The child runs every load twice and measures the second, so the lazy imports of the first
+(module files read from disk) are not counted.
 
 The CRC fields of the inflating members are left at 0 on purpose: a loader that refuses from the zip
 directory never gets to a CRC check, and a loader that does inflate the member exceeds the memory
@@ -37,7 +42,9 @@ from sb3_marl_gnn.common.team_buffer import TeamReplayBuffer
 REPO = pathlib.Path(__file__).resolve().parents[2]
 MIB = 2**20
 MAX_GROWTH_MB = 100.0
-MAX_SECONDS = 1.0
+#: A load may read at most this fraction of a deflate bomb's file (about 65 KB of 1 MB; refusing it reads the
+#: zip directory and headers, under 5 KB; inflating the member reads all of its ~1 MB stream).
+MAX_READ_FRACTION = 1 / 16
 
 # ---------------------------------------------------------------------------------- bomb building
 
@@ -150,7 +157,7 @@ def members_of(path: pathlib.Path) -> list[tuple[str, int, Segments, int, int]]:
 
 CHILD = textwrap.dedent(
     """
-    import json, sys, time
+    import json, os, sys
 
     def hwm_mb():
         with open("/proc/self/status") as f:
@@ -163,17 +170,17 @@ CHILD = textwrap.dedent(
         with open("/proc/self/clear_refs", "w") as f:
             f.write("5")
 
+    def bytes_read():
+        with open("/proc/self/io") as f:
+            return int(next(l for l in f if l.startswith("rchar:")).split()[1])
+
     import sb3_marl_gnn  # noqa: F401  (imports first: they are the baseline)
     from sb3_marl_gnn.common.save_util import LoadLimits, load_zip
     from sb3_marl_gnn.common.team_buffer import TeamReplayBuffer
     from sb3_marl_gnn.common.init_params import validate_init_params
     from sb3_marl_gnn import MADDPG
 
-    results = []
-    for kind, path, extra in json.loads(sys.argv[1]):
-        reset_hwm()
-        before = hwm_mb()
-        start = time.perf_counter()
+    def load(kind, path, extra):
         error = None
         try:
             if kind == "zip":
@@ -186,8 +193,18 @@ CHILD = textwrap.dedent(
                 validate_init_params(MADDPG, data["init_params"], path)
         except ValueError as e:
             error = str(e)
-        seconds = time.perf_counter() - start
-        results.append({"before": before, "after": hwm_mb(), "seconds": seconds, "error": error})
+        return error
+
+    results = []
+    for kind, path, extra in json.loads(sys.argv[1]):
+        load(kind, path, extra)  # warm-up: lazy imports and caches
+        reset_hwm()
+        before = hwm_mb()
+        read_before = bytes_read()
+        error = load(kind, path, extra)
+        read = bytes_read() - read_before
+        results.append({"before": before, "after": hwm_mb(), "bytes_read": read, "file_bytes": os.path.getsize(path),
+                        "error": error})
     print(json.dumps(results))
     """
 )
@@ -205,9 +222,16 @@ def run_loads(jobs: list[tuple[str, pathlib.Path, dict]]) -> list[dict]:
 
 
 def assert_bounded(result: dict) -> None:
+    """Peak memory grew by < 100 MB; for a bomb whose file holds the deflate stream, little of it was read.
+
+    (The other bombs are small files that only *claim* huge sizes: there, memory is the measure.)
+    """
     growth = result["after"] - result["before"]
     assert growth < MAX_GROWTH_MB, f"peak memory grew by {growth:.0f} MB during the load"
-    assert result["seconds"] < MAX_SECONDS, f"the load took {result['seconds']:.2f} s"
+    if result["inflates"]:
+        read, size = result["bytes_read"], result["file_bytes"]
+        assert size > MIB and read < MAX_READ_FRACTION * size, \
+            f"the load read {read:,} of the file's {size:,} bytes: it inflated the bomb"
 
 
 # ---------------------------------------------------------------------------------- the bombs
@@ -332,7 +356,8 @@ def results(tmp_path_factory) -> dict[str, dict]:
     }
     jobs = {name: build(tmp_path_factory.mktemp(name)) for name, build in builders.items()}
     out = run_loads(list(jobs.values()))
-    return {name: {**result, "path": jobs[name][1]} for name, result in zip(jobs, out)}
+    inflating = {"json", "pth", "pth_skipped", "buffer_header"}  # files holding a > 1 GB deflate stream
+    return {name: {**result, "path": jobs[name][1], "inflates": name in inflating} for name, result in zip(jobs, out)}
 
 
 def refused(result: dict) -> str:
@@ -377,3 +402,4 @@ def test_buffer_metadata_claiming_a_huge_capacity_is_refused(results) -> None:
 def test_init_params_asking_for_huge_allocations_are_refused(results, name) -> None:
     error = refused(results[f"init_{name}"])
     assert re.search(INIT_PARAM_BOMBS[name][1], error), error
+
