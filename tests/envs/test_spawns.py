@@ -2,11 +2,8 @@
 
 from __future__ import annotations
 
-import types
-
 import numpy as np
 import pytest
-from pettingzoo.test import max_cycles_test
 
 from sb3_marl_gnn import make_defence_vec_env
 from sb3_marl_gnn.envs import DefenceConfig, DefenceCore, defence_v0
@@ -65,39 +62,45 @@ def test_too_many_drones_fail_with_the_limit_and_large_small_teams_work():
     assert len(obs) == 600 and all(np.isfinite(o).all() for o in obs.values())
 
 
-def _module(n_blue, n_red, seed):
-    """A defence_v0-like module of one team size whose action spaces are seeded (a reproducible test)."""
-    def seeded(env):
-        spaces = env.action_spaces if hasattr(env, "action_spaces") else env.unwrapped.action_spaces
-        for i, space in enumerate(spaces.values()):
-            space.seed(seed + i)
-        return env
-
-    def parallel_env(**kw):
-        env = defence_v0.parallel_env(n_blue=n_blue, n_red=n_red, **kw)
-        env.reset(seed=seed)  # the test's own reset() continues this stream
-        return seeded(env)
-
-    def env(**kw):
-        env = defence_v0.env(n_blue=n_blue, n_red=n_red, **kw)
-        env.reset(seed=seed)
-        return seeded(env)
-
-    return types.SimpleNamespace(parallel_env=parallel_env, env=env)
+#: Measured share of random-action games (uniform actions, ``max_cycles=4``) that an outcome ends before the
+#: time limit, on steps 2-3: 4,000 games per size, seeds 0 and 1 (``make_defence_vec_env(n_envs=2000, ...)``).
+EARLY_END_RATE = {(1, 1): 147 / 4000, (3, 3): 480 / 4000, (8, 8): 1218 / 4000, (2, 5): 740 / 4000,
+                  (5, 2): 271 / 4000}
+REFERENCE_GAMES = 4000
+TEST_GAMES = 2000
+#: Tolerance of the rate, in standard errors of the difference of two binomial shares (the test's and the
+#: reference's): a correct game fails one size with probability about 6e-5 under another seed.
+TOLERANCE_SE = 4.0
 
 
-@pytest.mark.parametrize("n_blue,n_red", SIZES)
-def test_pettingzoo_max_cycles(n_blue, n_red):
-    # max_cycles_test plays uniform random actions and wants the game to last exactly 4 steps. No spawn
-    # ends a game on step 1 any more, but random forces can legitimately fly a red drone off screen on
-    # steps 2-3 (measured: 3.7 % of 1v1, 11 % of 3v3, 31 % of 8v8 games), so the test is seeded and one of
-    # five fixed seeds must pass (each size passes at least one of them; none did before fair spawns for
-    # 1v1, 2v5, 5v2 reliably).
-    errors = []
-    for seed in range(5):
-        try:
-            max_cycles_test(_module(n_blue, n_red, seed=seed))
-            return
-        except AssertionError as err:
-            errors.append(err)
-    raise errors[0]
+@pytest.mark.parametrize("n_blue,n_red", list(EARLY_END_RATE))
+def test_random_play_lasts_max_cycles_unless_an_outcome_ends_it(n_blue, n_red):
+    # PettingZoo's max_cycles_test wants random play to last exactly max_cycles; in this game random forces
+    # can legitimately fly a red drone off screen (or into the zone) on steps 2-3, so that is a rate, not a
+    # rule. The rules: no game ends on step 1 (fair spawns), none outlasts max_cycles, a game's recorded length
+    # is its step count; and the share ended early matches the measured rate within the stated tolerance.
+    # (test_pettingzoo_suite.py runs max_cycles_test itself where no outcome can come first.)
+    max_cycles, n_agents = 4, n_blue + n_red
+    env = make_defence_vec_env(n_envs=TEST_GAMES, n_blue=n_blue, n_red=n_red, seed=7, max_cycles=max_cycles)
+    env.reset()
+    rng = np.random.default_rng(7)
+    low, high = env.action_space.low, env.action_space.high
+    end_step = np.zeros(TEST_GAMES, dtype=int)
+    for step in range(1, max_cycles + 1):
+        actions = rng.uniform(low, high, size=(env.num_envs, *env.action_space.shape)).astype(np.float32)
+        _, _, dones, infos = env.step(actions)
+        dones = dones.reshape(TEST_GAMES, n_agents)
+        assert (dones.all(axis=1) == dones.any(axis=1)).all(), "a game's drones end together"
+        new = (end_step == 0) & dones[:, 0]
+        for c in np.flatnonzero(new):
+            assert infos[c * n_agents]["episode_team"]["length"] == step
+            assert infos[c * n_agents]["outcome"] != "none"
+        end_step[new] = step
+    assert (end_step >= 2).all(), f"{(end_step == 1).sum()} games ended on step 1"
+    assert (end_step > 0).all(), "a game outlasted max_cycles"
+    p_ref = EARLY_END_RATE[(n_blue, n_red)]
+    observed = float((end_step < max_cycles).mean())
+    se = np.sqrt(p_ref * (1 - p_ref) * (1 / TEST_GAMES + 1 / REFERENCE_GAMES))
+    assert abs(observed - p_ref) <= TOLERANCE_SE * se, (
+        f"{observed:.3f} of {TEST_GAMES} random games ended before max_cycles, measured {p_ref:.3f} "
+        f"(tolerance {TOLERANCE_SE * se:.3f}): the spawns or the physics changed; re-measure EARLY_END_RATE")
