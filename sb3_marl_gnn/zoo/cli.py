@@ -48,7 +48,8 @@ class HelpFormatter(argparse.RawDescriptionHelpFormatter):
 
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
-        if "%(default)" in text or action.default is argparse.SUPPRESS or not action.option_strings:
+        if "%(default)" in text or "(default:" in text or action.default is argparse.SUPPRESS \
+                or not action.option_strings:  # (a help text that says its default itself keeps its words)
             return text
         default = action.default
         if action.nargs == 0:  # a switch: store_true / store_false / store_const
@@ -237,7 +238,8 @@ def build_parser() -> argparse.ArgumentParser:
     _enjoy_flags(add("enjoy"))
     _enjoy_flags(add("record-video"), video=True)
     _plot_flags(add("plot"))
-    _study_flags(sub.add_parser("study", help="a study file's runs (set-ups x factors x seeds), docs/study.md"))
+    _study_flags(sub.add_parser("study", help="a study file's runs (set-ups x factors x seeds), docs/study.md",
+                                formatter_class=HelpFormatter))
     return parser
 
 

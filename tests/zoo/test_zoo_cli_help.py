@@ -38,7 +38,7 @@ def test_top_level_help_lists_every_command_with_one_line(capsys):
     assert set(COMMANDS) == set(_subparsers(build_parser()))
 
 
-@pytest.mark.parametrize("command", ["train", "tune", "enjoy", "record-video", "plot"])
+@pytest.mark.parametrize("command", ["train", "tune", "enjoy", "record-video", "plot", "study"])
 def test_every_flag_has_help_and_shows_its_default(command):
     parser = _subparsers(build_parser())[command]
     assert isinstance(parser.formatter_class, type) and issubclass(parser.formatter_class, HelpFormatter)
@@ -46,8 +46,9 @@ def test_every_flag_has_help_and_shows_its_default(command):
     for action in parser._actions:
         if isinstance(action, argparse._HelpAction) or action.help == argparse.SUPPRESS:
             continue
-        assert action.help, f"{command} {action.option_strings} has no help text"
-        assert "(default: " in formatter._get_help_string(action), f"{command} {action.option_strings}"
+        assert action.help, f"{command} {action.option_strings or action.dest} has no help text"
+        if action.option_strings:  # (a positional argument is required: no default)
+            assert "(default: " in formatter._get_help_string(action), f"{command} {action.option_strings}"
     assert "(default: )" not in parser.format_help()
 
 

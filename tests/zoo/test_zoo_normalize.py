@@ -239,7 +239,7 @@ def test_record_video_plays_normalised(run, tmp_path, monkeypatch):
     seen = _spy_on_predict(monkeypatch)
     written = main(["record-video", "--algo", "maddpg", "--env", ENV, "-f", str(folder), "--exp-id", "1", "-n", "1",
                     "--load-best", "-o", str(tmp_path), "--format", "gif"])
-    assert [p.name for p in written] == [f"{ENV}-game0.gif"]
+    assert [p.name for p in written] == [f"{ENV}-best_model-1games.gif"]  # one video per call
     raw = make_env(ENV, 1, seed=0, max_cycles=10).reset()
     np.testing.assert_allclose(seen[0], np.clip((raw - mean) / np.sqrt(var + 1e-8), -10, 10), rtol=1e-6, atol=1e-6)
 
