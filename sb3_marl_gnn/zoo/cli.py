@@ -106,8 +106,8 @@ def _model_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--allow-import", action="store_true",
                    help="allow callback / wrapper import paths outside sb3_marl_gnn. and stable_baselines3.")
     p.add_argument("--verbose", type=int, default=1,
-                   help="0: quiet; 1: a progress line per evaluation (win rate, time left); 2: also SB3's "
-                        "logger tables")
+                   help="0: quiet; 1: train's progress line per evaluation (win rate, time left); 2: also SB3's "
+                        "logger tables (in tune: per trial)")
 
 
 def _train_only_flags(p: argparse.ArgumentParser, hidden: bool = False) -> None:
