@@ -199,3 +199,142 @@ def test_format_v1_replay_buffer_and_vec_normalize_load():
     assert model.replay_buffer.size() > 0
     venv = load_vec_normalize(FORMAT_V1 / "vecnormalize.npz", case.make_env(n_envs=1))
     assert venv.obs_rms.count > 1
+
+
+# ---------------------------------------------------------------- SB3's semantics (issue 24, item 4)
+MADDPG_CASE_, MADDPGV2_CASE_, MAPPO_CASE_ = CASES
+
+
+def test_custom_objects_override_constructor_arguments_and_kwargs_win(tmp_path):
+    model, env = MADDPG_CASE_.model(gamma=0.9, exploration_std=0.7)
+    model.save(tmp_path / "m")
+    loaded = MADDPG_CASE_.cls.load(tmp_path / "m", env=env, custom_objects={
+        "gamma": 0.5, "exploration_std": 0.1, "learning_rate": 1e-4, "batch_size": 8}, batch_size=4)
+    assert loaded.gamma == 0.5 and loaded.exploration_std == 0.1 and loaded.batch_size == 4
+    assert loaded.lr_schedule(1.0) == pytest.approx(1e-4)
+    constant = MADDPG_CASE_.cls.load(tmp_path / "m", custom_objects={"lr_schedule": lambda _: 0.0})
+    assert constant.lr_schedule(0.3) == 0.0 and constant.gamma == 0.9  # the file's gamma otherwise
+    with pytest.warns(UserWarning, match="neither arguments"):
+        MADDPG_CASE_.cls.load(tmp_path / "m", custom_objects={"no_such_thing": 1})
+
+
+def test_mappo_custom_objects_replace_a_schedule(tmp_path):
+    model, env = MAPPO_CASE_.model()
+    model.save(tmp_path / "m")
+    loaded = MAPPO_CASE_.cls.load(tmp_path / "m", env=env, custom_objects={"clip_range": 0.05, "gamma": 0.8})
+    assert loaded.clip_range(1.0) == pytest.approx(0.05) and loaded.gamma == 0.8
+
+
+def test_save_exclude_and_include_names_are_checked(tmp_path):
+    model, _ = MADDPG_CASE_.model(gamma=0.9)
+    with pytest.raises(ValueError, match="not saved entries"):
+        model.save(tmp_path / "m", exclude=["gama"])
+    with pytest.raises(ValueError, match="no attributes"):
+        model.save(tmp_path / "m", include=["no_such_attribute"])
+    assert not (tmp_path / "m.zip").exists()
+    model.save(tmp_path / "m", exclude=["gamma", "replay_buffer", "training_state"])
+    data = json.loads(zipfile.ZipFile(tmp_path / "m.zip").read("data"))
+    assert "gamma" not in data["init_params"] and "training_state" not in data
+    assert MADDPG_CASE_.cls.load(tmp_path / "m").gamma == 0.99  # the constructor's default
+
+
+@pytest.mark.parametrize("case", [MADDPG_CASE_, MAPPO_CASE_], ids=lambda c: c.name)
+def test_save_and_load_file_objects(case):
+    model, env = case.model()
+    buffer = io.BytesIO()
+    assert model.save(buffer) is buffer
+    buffer.seek(0)
+    loaded = case.cls.load(buffer, env=env)
+    obs = env.reset()
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    with pytest.raises(ValueError, match="not a valid zip"):
+        case.cls.load(io.BytesIO(b"not a zip file"))
+
+
+def test_policy_delay_updates_actors_every_other_critic_update():
+    model, env = MADDPG_CASE_.model(policy_delay=2, learning_starts=0)
+    model.learn(4 * env.num_envs)  # fills the buffer; trains too
+    tp = model.policy.teams["blue"]
+    n0 = model._n_updates
+    if n0 % 2 == 1:
+        model.train(1, batch_size=8)
+    actor, critic = ([p.detach().clone() for p in m.parameters()] for m in (tp.actors, tp.critic))
+    model.train(1, batch_size=8)  # update n0+1: odd, critic only
+    assert all(torch.equal(a, b) for a, b in zip(actor, tp.actors.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(critic, tp.critic.parameters()))
+    model.train(1, batch_size=8)  # even: the actor too
+    assert not all(torch.equal(a, b) for a, b in zip(actor, tp.actors.parameters()))
+    with pytest.raises(ValueError, match="policy_delay"):
+        MADDPG_CASE_.model(policy_delay=0)
+
+
+def test_action_noise_replaces_the_exploration_gaussian():
+    from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
+
+    quiet, env = MADDPG_CASE_.model(action_noise=NormalActionNoise(np.zeros(3), np.zeros(3)), exploration_std=5.0)
+    obs = env.reset()
+    learn_rows = quiet._learning_rows(len(plain_obs(obs)))
+    np.testing.assert_array_equal(quiet._learning_team_actions(obs, explore=True)[learn_rows],
+                                  quiet._learning_team_actions(obs, explore=False)[learn_rows])
+    ou, env = MADDPG_CASE_.model(action_noise=OrnsteinUhlenbeckActionNoise(np.zeros(3), 0.3 * np.ones(3)))
+    ou.learn(3 * MADDPG_CASE_.round_steps * env.num_envs)
+    assert ou._n_updates > 0
+    with pytest.raises(TypeError, match="ActionNoise"):
+        MADDPG_CASE_.model(action_noise=0.1)
+
+
+def test_mappo_rollout_buffer_class_and_kwargs():
+    from sb3_marl_gnn.common.team_rollout_buffer import TeamRolloutBuffer
+
+    class Recording(TeamRolloutBuffer):
+        def __init__(self, *args, marker=None, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.marker = marker
+
+    model, env = MAPPO_CASE_.model(rollout_buffer_class=Recording, rollout_buffer_kwargs={"marker": 7})
+    assert isinstance(model.rollout_buffer, Recording) and model.rollout_buffer.marker == 7
+    model.learn(MAPPO_CASE_.round_steps * env.num_envs)
+    with pytest.raises(TypeError, match="TeamRolloutBuffer"):
+        MAPPO_CASE_.model(rollout_buffer_class=dict)
+
+
+@pytest.mark.parametrize("case", CASES, ids=lambda c: c.name)
+def test_unsupported_sb3_options_and_a_missing_env_are_refused_up_front(case):
+    env = case.make_env()
+    with pytest.raises(ValueError, match="use_sde"):
+        case.cls("MlpCriticPolicy", env, use_sde=True)
+    with pytest.raises(ValueError, match="needs an env"):
+        case.cls("MlpCriticPolicy", None)
+    if case.cls is not MAPPO_CASE_.cls:
+        with pytest.raises(ValueError, match="optimize_memory_usage"):
+            case.cls("MlpCriticPolicy", env, optimize_memory_usage=True)
+        with pytest.raises(ValueError, match="train_freq"):
+            case.cls("MlpCriticPolicy", env, train_freq=(1, "episode"))
+
+
+def test_maddpg_with_the_her_buffer_on_the_goal_game(tmp_path):
+    from sb3_marl_gnn.common.her_buffer import MultiAgentHerReplayBuffer
+    from sb3_marl_gnn.maddpgv2.policies import GoalGnnCriticPolicy
+
+    env = MADDPGV2_CASE_.make_env()
+    kwargs = MADDPGV2_CASE_.kwargs("GnnCriticPolicy", env)
+    model = MADDPG_CASE_.cls("GnnCriticPolicy", env, replay_buffer_class=MultiAgentHerReplayBuffer, seed=0, **kwargs)
+    assert model.policy_class is GoalGnnCriticPolicy
+    model.learn(2 * MADDPGV2_CASE_.round_steps * env.num_envs)
+    assert model._n_updates > 0
+    model.save(tmp_path / "her")
+    obs = env.reset()
+    for loaded in (MADDPG_CASE_.cls.load(tmp_path / "her", env=env), MADDPG_CASE_.cls.load(tmp_path / "her")):
+        assert loaded.policy_class is GoalGnnCriticPolicy
+        np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0],
+                                      model.predict(obs, deterministic=True)[0])
+
+
+def test_maddpgv2_forwards_maddpg_arguments():
+    from sb3_marl_gnn.zoo.hyperparams import constructor_keys
+
+    model, _ = MADDPGV2_CASE_.model(policy_delay=2, target_policy_noise=0.1)
+    assert model.policy_delay == 2 and model.target_policy_noise == 0.1 and model.buffer_size == 500
+    assert {"policy_delay", "batch_size", "n_sampled_goal", "action_noise"} <= set(constructor_keys(MADDPGV2_CASE_.cls))
+    with pytest.raises(ValueError, match="always MultiAgentHerReplayBuffer"):
+        MADDPGV2_CASE_.model(replay_buffer_class=object)

@@ -32,7 +32,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["DEFAULT_INIT_PARAM_LIMITS", "MACHINE_SPECIFIC", "InitParamLimits", "validate_init_params"]
+__all__ = ["DEFAULT_INIT_PARAM_LIMITS", "MACHINE_SPECIFIC", "InitParamLimits", "check_sb3_options",
+           "validate_init_params"]
 
 #: Constructor arguments that describe the machine, not the model: never taken from a file.
 MACHINE_SPECIFIC = frozenset({"tensorboard_log", "device", "n_threads"})
@@ -131,6 +132,10 @@ def _accepts(value: Any, hint: Any) -> bool:
     if hint is str:
         return isinstance(value, str)
     container = origin if origin is not None else hint
+    if container is type:
+        # A class decoded from its path (class_paths' allow-list checked it): it must fit the annotation.
+        base = args[0] if args else object
+        return isinstance(value, type) and (not isinstance(base, type) or issubclass(value, base))
     if container in (list, tuple, Sequence) or container is typing.Sequence:
         # JSON has no tuple: a saved tuple comes back as a list.
         if not isinstance(value, (list, tuple)):
@@ -362,3 +367,40 @@ def validate_init_params(
                       "pass them to load() to set them", UserWarning, stacklevel=2)
     out.update(overrides)
     return out
+
+
+# ----------------------------------------------------------------------------------------------------
+# SB3 options the algorithms do not support
+# ----------------------------------------------------------------------------------------------------
+
+
+def check_sb3_options(algo: str, env: Any, init_setup_model: bool, train_freq: Any = 1,
+                      **unsupported: Any) -> None:
+    """Refuse, up front, what the library's algorithms take from SB3's signatures but do not support.
+
+    SB3 would fail later, inside ``learn`` (or silently do something else): here the constructor says so.
+
+    Args:
+        algo: the class name, for the messages.
+        env: the constructor's env; ``None`` is only for ``load`` (``init_setup_model`` False).
+        init_setup_model: the constructor's ``_init_setup_model``.
+        train_freq: SB3's ``train_freq``; only steps count here (``(n, "episode")`` is refused: a copy's
+            episodes end at different steps, so "every n episodes" has no single meaning across rows).
+        unsupported: options that must be falsy (``use_sde=False``, ``optimize_memory_usage=False``).
+
+    Raises:
+        ValueError: naming the option and what to do instead.
+    """
+    if env is None and init_setup_model:
+        raise ValueError(f"{algo} needs an env to be built: pass the game's VecEnv, e.g. "
+                         f"{algo}(policy, sb3_marl_gnn.make_defence_vec_env(n_envs=8)); to act without one, "
+                         f"load a saved model with {algo}.load(path)")
+    for name, value in unsupported.items():
+        if value:
+            raise ValueError(f"{algo} does not support {name}={value!r} (SB3's option has no multi-team "
+                             f"counterpart here); leave it at its default")
+    if isinstance(train_freq, (tuple, list)):
+        unit = train_freq[1] if len(train_freq) == 2 else None
+        if unit != "step":
+            raise ValueError(f"{algo} trains every n VecEnv steps only: train_freq=(n, 'step') or an int, got "
+                             f"{tuple(train_freq)!r} (episodes of the env copies end at different steps)")

@@ -27,10 +27,12 @@ from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor, VecNorma
 from ..envs.config import DefenceConfig
 from ..version import __version__
 from .class_paths import decode_classes, encode_classes
-from .init_params import validate_init_params
+from .init_params import _signature_params, validate_init_params
 from .save_util import (
     PathLike,
+    PathOrFile,
     atomic_write,
+    file_label,
     load_zip,
     save_zip,
     schedule_from_data,
@@ -60,9 +62,45 @@ class SafeSaveMixin:
     #: other included name with a warning, so a file can never choose ``tensorboard_log``, ``policy`` or
     #: a ``batch_size`` (docs/safe_loading.md, "What a model file restores").
     _restorable_attributes: ClassVar[dict[str, str]] = {}
+    #: Policy aliases for a goal-mode (``Dict``) observation space, by alias name (``{}``: none). ``load`` and
+    #: the constructor pick from them when the observation space is a ``Dict`` (see :meth:`_policy_class_for`).
+    goal_policy_aliases: ClassVar[dict[str, type]] = {}
+    #: What ``save(exclude=...)`` may name besides the constructor arguments: top-level entries of the file.
+    _excludable_entries: ClassVar[tuple[str, ...]] = ("learning_rate", "training_state", "game", "seed")
 
-    def save(self, path: PathLike, exclude: list[str] | None = None, include: list[str] | None = None,
-             ) -> pathlib.Path:
+    @classmethod
+    def _policy_class_for(cls, alias: str, observation_space: Any) -> type:
+        """The policy class of ``alias`` for ``observation_space``: the goal-conditioned one of
+        :attr:`goal_policy_aliases` for a ``Dict`` space (so ``MADDPG("GnnCriticPolicy", goal_env)`` works as
+        SB3's ``"MultiInputPolicy"`` idiom would), else :attr:`policy_aliases`'s."""
+        from gymnasium import spaces
+
+        if isinstance(observation_space, spaces.Dict) and alias in cls.goal_policy_aliases:
+            return cls.goal_policy_aliases[alias]
+        return cls.policy_aliases[alias]
+
+    def _policy_alias(self) -> str | None:
+        """The alias name of the model's policy class (either alias table), ``None`` for another class."""
+        for table in (self.policy_aliases, self.goal_policy_aliases):
+            alias = next((name for name, klass in table.items() if klass is self.policy_class), None)
+            if alias is not None:
+                return alias
+        return None
+
+    def _check_save_names(self, exclude: set[str], include: list[str]) -> None:
+        """``ValueError`` for a name of ``save(exclude=..., include=...)`` that the model does not have
+        (SB3 ignores a misspelt name silently; here it is an error, so a file never lacks what was meant)."""
+        excludable = set(self._init_params) | set(self._schedule_params) | set(self._excludable_entries)
+        unknown = sorted(n for n in exclude if n not in excludable and not hasattr(self, n))
+        if unknown:
+            raise ValueError(f"save(exclude=...): {unknown} are not saved entries of {type(self).__name__}; "
+                             f"the names it saves: {sorted(excludable)}")
+        missing = sorted(n for n in include if not isinstance(n, str) or not hasattr(self, n))
+        if missing:
+            raise ValueError(f"save(include=...): {type(self).__name__} has no attributes {missing}")
+
+    def save(self, path: PathOrFile, exclude: list[str] | None = None, include: list[str] | None = None,
+             ) -> pathlib.Path | Any:
         """Write the model to ``path`` (``.zip`` added), atomically: a crash leaves any old file intact.
 
         Besides the weights and optimisers the file holds the training state (docs/checkpoints.md): the
@@ -70,20 +108,25 @@ class SafeSaveMixin:
         win-rate windows. :meth:`resume` (or ``load(..., force_reset=False)`` for the env part) uses it.
 
         Args:
-            path: the file.
-            exclude: constructor arguments not to save (``load`` then uses their defaults or its kwargs).
+            path: the file, or an open binary file object (``io.BytesIO``, written in place).
+            exclude: constructor arguments (or the entries ``learning_rate``, ``training_state``, ``game``,
+                ``seed``) not to save: ``load`` then uses their defaults or its kwargs. Names of attributes
+                that are never saved (``replay_buffer``, ``env``) are accepted and change nothing.
             include: further attributes to save (plain data only). ``load`` sets back only those the class
                 lists in ``_restorable_attributes`` (validated); any other is saved for the caller to read
                 (``load_zip(path)[0]["included"]``) and skipped by ``load`` with a warning (a warning here
                 says so).
 
         Returns:
-            The path written.
+            The path written (the file object, for one).
 
         Raises:
-            ValueError: if the policy is not an alias, or an included attribute is not plain data.
+            ValueError: if the policy is not an alias, an excluded or included name is not the model's, or
+                an included attribute is not plain data.
         """
-        alias = next((name for name, cls in self.policy_aliases.items() if cls is self.policy_class), None)
+        excluded = set(exclude or ())
+        self._check_save_names(excluded, list(include or ()))
+        alias = self._policy_alias()
         if alias is None:
             raise ValueError(f"only the policy aliases {sorted(self.policy_aliases)} can be saved safely, "
                              f"not the class {self.policy_class.__name__}")
@@ -92,7 +135,7 @@ class SafeSaveMixin:
             "algorithm": type(self).__name__,
             "sb3_marl_gnn_version": __version__,
             "policy_alias": alias,
-            "init_params": {k: v for k, v in self._init_params.items() if k not in set(exclude or ())},
+            "init_params": {k: v for k, v in self._init_params.items() if k not in excluded},
             "learning_rate": schedule_to_data(self.learning_rate),
             "observation_space": space_to_data(self.observation_space),
             "action_space": space_to_data(self.action_space),
@@ -103,7 +146,7 @@ class SafeSaveMixin:
             "seed": self.seed,
         }
         for name in self._schedule_params:
-            if name not in set(exclude or ()):
+            if name not in excluded:
                 value = getattr(self, name)
                 data[name] = None if value is None else schedule_to_data(value)
         config = getattr(self, "_config", None)
@@ -123,13 +166,16 @@ class SafeSaveMixin:
         names, _ = self._get_torch_save_params()
         state_dicts = {name: attrgetter(name)(self).state_dict() for name in names}
         # What an exact resume needs besides the weights (docs/checkpoints.md): small, plain data.
-        training_state, arrays = self._get_training_state()
-        training_state["arrays"], state_dicts[TRAINING_STATE_MEMBER] = arrays_to_tensors(arrays)
-        data["training_state"] = training_state
+        if "training_state" not in excluded:
+            training_state, arrays = self._get_training_state()
+            training_state["arrays"], state_dicts[TRAINING_STATE_MEMBER] = arrays_to_tensors(arrays)
+            data["training_state"] = training_state
+        for name in excluded & set(self._excludable_entries):
+            data.pop(name, None)
         return save_zip(path, data, state_dicts)
 
     @classmethod
-    def load(cls, path: PathLike, env: Any = None, device: th.device | str = "auto",
+    def load(cls, path: PathOrFile, env: Any = None, device: th.device | str = "auto",
              custom_objects: dict[str, Any] | None = None, print_system_info: bool = False,
              force_reset: bool = True, allow_pickle: bool = False, allow_other_game: bool = False,
              **kwargs: Any) -> Any:
@@ -143,13 +189,17 @@ class SafeSaveMixin:
         continuation use :meth:`resume`, which also restores the RNG states and the replay buffer.
 
         Args:
-            path: the model file.
+            path: the model file, or an open binary file object (``io.BytesIO``).
             env: the VecEnv to train or act on; its team sizes, spaces and game must match the file's.
                 Without it the saved game is rebuilt, so ``predict`` and scripted opponents behave as
                 when saved.
             device: torch device for the weights.
-            custom_objects: ``{key: value}`` replacing entries of the file's data without reading them
-                (as SB3; never unpickled), e.g. ``{"learning_rate": 1e-4}``.
+            custom_objects: ``{key: value}`` replacing what the file holds, as SB3: a constructor argument
+                (``{"gamma": 0.9, "learning_rate": 1e-4, "exploration_std": 0.1}``) is passed to the
+                constructor instead of the file's (``kwargs`` win over it); ``lr_schedule`` replaces the
+                model's schedule after loading; any other name replaces the file's top-level data entry
+                without reading it (never unpickled). A name that is none of these is ignored with a
+                warning.
             print_system_info: print the versions the file was saved with and the current ones.
             force_reset: reset the env before the next ``learn`` (SB3's meaning). ``False`` continues the
                 saved games when ``env`` is the library's env with the saved number of copies (else a
@@ -179,7 +229,18 @@ class SafeSaveMixin:
         :meth:`resume` needs them, raising instead of warning)."""
         data, state_dicts, _ = load_zip(path, allow_pickle=allow_pickle, device="cpu",
                                         custom_objects=custom_objects)
-        where = str(path)
+        where = file_label(path)
+        # SB3's custom_objects replace constructor arguments too (they live under init_params here); the
+        # caller's kwargs win over them, as a kwarg would over the file's value.
+        signature = _signature_params(cls)
+        custom = dict(custom_objects or {})
+        lr_schedule = custom.pop("lr_schedule", None)
+        ctor_custom = {k: v for k, v in custom.items() if k in signature and k not in ("policy", "env", "device")}
+        ignored = sorted(k for k in custom if k not in ctor_custom and k not in data)
+        if ignored:
+            warnings.warn(f"{where}: custom_objects {ignored} are neither arguments of {cls.__name__} nor entries of "
+                          "the file: ignored", UserWarning, stacklevel=3)
+        kwargs = {**ctor_custom, **kwargs}
         version = data.get("format_version", 1)
         if not isinstance(version, int) or version > FORMAT_VERSION:
             raise ValueError(f"{where} has model format {version!r}, newer than this library's {FORMAT_VERSION} "
@@ -217,7 +278,8 @@ class SafeSaveMixin:
         params = decode_classes(dict(data["init_params"]), f"{where}: init_params")
         # Names, types and sizes checked before anything is built; machine paths never come from a file.
         params = validate_init_params(cls, params, where, overrides=kwargs)
-        params["learning_rate"] = kwargs.get("learning_rate", schedule_from_data(data.get("learning_rate", 5e-4)))
+        if "learning_rate" not in kwargs and "learning_rate" in data:  # else the constructor's default
+            params["learning_rate"] = schedule_from_data(data["learning_rate"], f"{where}: learning_rate")
         for name in cls._schedule_params:
             if name in data and name not in kwargs:
                 value = data[name]  # a callable only when given through custom_objects
@@ -235,7 +297,8 @@ class SafeSaveMixin:
             if diff:
                 raise ValueError(f"{where} was trained on another game: {'; '.join(diff)} (file != env); build the "
                                  "env with the saved parameters, or pass allow_other_game=True")
-        model = cls(policy=data["policy_alias"], env=env, device=device, _init_setup_model=False, **params)
+        policy_class = cls._policy_class_for(data["policy_alias"], obs_space)
+        model = cls(policy=policy_class, env=env, device=device, _init_setup_model=False, **params)
         model.observation_space, model.action_space = obs_space, act_space
         model._team_sizes = team_sizes
         if env is None and game is not None:
@@ -252,6 +315,11 @@ class SafeSaveMixin:
         model._allow_other_game = bool(allow_other_game)
         model._restore_included(data.get("included"), where)
         model.policy.to(model.device)
+        if lr_schedule is not None:  # as SB3's custom_objects={"lr_schedule": ...}: read by every train()
+            if not callable(lr_schedule):
+                raise TypeError(f"custom_objects['lr_schedule'] must be a callable(progress_remaining) -> float, "
+                                f"got {type(lr_schedule).__name__}")
+            model.lr_schedule = lr_schedule
         training_state = data.get("training_state")
         arrays: dict[str, np.ndarray] = {}
         if training_state is not None:

@@ -69,6 +69,21 @@ __all__ = [
 ]
 
 PathLike = str | os.PathLike
+#: A model file given as a path or, as SB3 allows, an open binary file object (``io.BytesIO``).
+PathOrFile = str | os.PathLike | io.BufferedIOBase
+
+
+def is_file_object(path: Any) -> bool:
+    """``path`` is an open file object (it has ``read`` or ``write``), not a path."""
+    return hasattr(path, "read") or hasattr(path, "write")
+
+
+def file_label(path: Any) -> str:
+    """How messages name ``path``: the path, a file object's ``name``, or ``"<file object>"``."""
+    if is_file_object(path):
+        name = getattr(path, "name", None)
+        return str(name) if isinstance(name, (str, os.PathLike)) else "<file object>"
+    return str(path)
 
 #: Key SB3 uses for cloudpickled entries of the ``data`` JSON.
 SERIALIZED_KEY = ":serialized:"
@@ -485,17 +500,18 @@ def atomic_write(path: pathlib.Path, write: Callable[[io.BufferedWriter], None])
 
 
 def save_zip(
-    path: PathLike,
+    path: PathOrFile,
     data: dict[str, Any],
     state_dicts: dict[str, dict[str, Any]],
     pytorch_variables: dict[str, Any] | None = None,
-) -> pathlib.Path:
+) -> pathlib.Path | io.BufferedIOBase:
     """Save a model in SB3's zip layout, with plain-JSON ``data`` only.
 
     Args:
         path: target file (str or path-like); ``.zip`` is appended when it has no suffix, missing
             parent folders are created. The write is atomic (:func:`atomic_write`): a crash mid-save
-            leaves a previous file at ``path`` intact, and its permission bits are kept.
+            leaves a previous file at ``path`` intact, and its permission bits are kept. An open binary
+            file object (``io.BytesIO``, as SB3 accepts) is written in place (the caller owns it).
         data: class parameters; must be plain data (see :func:`to_plain_data`): convert spaces with
             :func:`space_to_data`, schedules with :func:`schedule_to_data`, classes to alias strings.
         state_dicts: ``{name: state_dict}``, each written as member ``<name>.pth``
@@ -503,7 +519,7 @@ def save_zip(
         pytorch_variables: optional dict of extra tensors, written as ``pytorch_variables.pth``.
 
     Returns:
-        The path written.
+        The path written (the file object, for one).
 
     Raises:
         ValueError: if ``data`` holds something that is not plain data (naming the key), or a state
@@ -517,7 +533,6 @@ def save_zip(
             raise ValueError(f"state dict name {name!r} must be a non-empty string without path separators")
         if name == "pytorch_variables":
             raise ValueError("state dict name 'pytorch_variables' is reserved for the pytorch_variables arg")
-    path = _save_path(path)
 
     def write(f: io.BufferedWriter) -> None:
         with zipfile.ZipFile(f, mode="w") as archive:
@@ -531,6 +546,10 @@ def save_zip(
             archive.writestr("_stable_baselines3_version", sb3.__version__)
             archive.writestr("system_info.txt", get_system_info(print_info=False)[1])
 
+    if is_file_object(path):
+        write(path)
+        return path
+    path = _save_path(path)
     atomic_write(path, write)
     return path
 
@@ -786,7 +805,7 @@ def _members_to_read(
 
 
 def load_zip(
-    path: PathLike,
+    path: PathOrFile,
     allow_pickle: bool = False,
     device: th.device | str = "cpu",
     custom_objects: dict[str, Any] | None = None,
@@ -801,7 +820,8 @@ def load_zip(
     named in ``state_dict_names``) are never decompressed.
 
     Args:
-        path: the file; if it does not exist, ``path + ".zip"`` is tried (as SB3 does).
+        path: the file; if it does not exist, ``path + ".zip"`` is tried (as SB3 does). Or an open
+            binary file object (``io.BytesIO``), read from its current position.
         allow_pickle: opt-in for files **you trust**: unpickle SB3's ``':serialized:'`` data entries
             (with SB3's ``json_to_data``) and load ``.pth`` members that ``weights_only`` loading
             refuses with ``torch.load(weights_only=False)``. Default ``False``: nothing is unpickled.
@@ -825,13 +845,18 @@ def load_zip(
             unpickling when ``allow_pickle`` is False. Damaged members and refused pickles have
             different messages; only the latter mentions ``allow_pickle``.
     """
-    path = _load_path(path)
+    if is_file_object(path):
+        # zipfile reads the directory at the end first and checks every size below, as for a path.
+        source: Any = path
+        path = pathlib.Path(file_label(path))  # names the file in messages only
+    else:
+        path = source = _load_path(path)
     limits = DEFAULT_LOAD_LIMITS if limits is None else limits
     if not isinstance(limits, LoadLimits):
         raise TypeError(f"limits must be a LoadLimits or None, got {type(limits).__name__}")
     custom_objects = dict(custom_objects or {})
     try:
-        archive = zipfile.ZipFile(path)
+        archive = zipfile.ZipFile(source)
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as e:
         raise ValueError(f"{path}: not a valid zip archive (truncated, or not a model file): {e}") from e
     with archive:

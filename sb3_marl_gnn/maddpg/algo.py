@@ -18,11 +18,13 @@ import numpy as np
 import torch as th
 import torch.nn.functional as F
 from gymnasium import spaces
+from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule
 from stable_baselines3.common.utils import polyak_update
 
+from ..common.init_params import check_sb3_options
 from ..common.layout import TeamLayout
 from ..common.multi_team import MultiTeamMixin, warn_dropped_buffer
 from ..common.persistence import plain_init_params
@@ -78,6 +80,14 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             ``+-target_noise_clip``, added to the target actors' actions in the critic target, which are
             then clipped to ``[-1, 1]`` (0: off, the study's MADDPG).
         target_noise_clip: the clip of that noise (0.5, TD3's); must be > 0.
+        policy_delay: TD3's delayed policy update: the actors and every target network are updated once
+            per ``policy_delay`` critic updates (1: every update, MADDPG's; TD3 uses 2).
+        action_noise: an SB3 :class:`~stable_baselines3.common.noise.ActionNoise` (``NormalActionNoise``,
+            ``OrnsteinUhlenbeckActionNoise``, ...) added to the learning teams' actions instead of the
+            ``exploration_std`` Gaussian (which is then unused), clipped to ``[-1, 1]``. SB3 vectorises it
+            over the VecEnv rows and resets a row's noise when its episode ends. It is not saved in the
+            model file (pass it to ``load`` again).
+        optimize_memory_usage, use_sde: SB3 options without a multi-team counterpart: only ``False``.
         actor_gradient: ``"per_drone"`` (Lowe et al.: the policy gradient of drone ``i`` replaces only its
             own action by its actor's, the others are replayed; ``n`` critic calls, batched) or ``"joint"``
             (every drone's action from the current actors in one critic call, FACMAC's centralised
@@ -125,6 +135,8 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         actor_reg: float = 0.0,
         target_policy_noise: float = 0.0,
         target_noise_clip: float = 0.5,
+        policy_delay: int = 1,
+        action_noise: ActionNoise | None = None,
         actor_gradient: Literal["per_drone", "joint"] = "per_drone",
         critic_dtype: Literal["float32", "bfloat16"] = "float32",
         learning_teams: tuple[str, ...] | list[str] = ("blue", "red"),
@@ -137,10 +149,21 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         seed: int | None = None,
         device: th.device | str = "auto",
         n_threads: int | None = 1,
+        optimize_memory_usage: bool = False,
+        use_sde: bool = False,
         _init_setup_model: bool = True,
     ) -> None:
         if isinstance(policy, str) and policy not in self.policy_aliases:
             raise ValueError(f"unknown policy {policy!r}; {type(self).__name__} offers {sorted(self.policy_aliases)}")
+        check_sb3_options(type(self).__name__, env, _init_setup_model, train_freq,
+                          optimize_memory_usage=optimize_memory_usage, use_sde=use_sde)
+        if isinstance(policy, str) and env is not None:  # a goal-mode (Dict) env gets the goal-conditioned class
+            policy = self._policy_class_for(policy, env.observation_space)
+        if isinstance(policy_delay, bool) or not isinstance(policy_delay, int) or policy_delay < 1:
+            raise ValueError(f"policy_delay must be an int >= 1 (1: every update; TD3 uses 2), got {policy_delay!r}")
+        if action_noise is not None and not isinstance(action_noise, ActionNoise):
+            raise TypeError(f"action_noise must be an SB3 ActionNoise (e.g. NormalActionNoise(mean, sigma)), got "
+                            f"{type(action_noise).__name__}")
         for name, value in (("buffer_size", buffer_size), ("batch_size", batch_size)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
@@ -173,6 +196,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         self.actor_reg = float(actor_reg)
         self.target_policy_noise = float(target_policy_noise)
         self.target_noise_clip = float(target_noise_clip)
+        self.policy_delay = policy_delay
         self.actor_gradient = actor_gradient
         self.critic_dtype = critic_dtype
         # Fraction of a gradient step owed by earlier rounds (gradient_steps=-1 with a fractional ratio).
@@ -189,7 +213,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             "n_steps": n_steps, "max_grad_norm": max_grad_norm, "exploration_std": exploration_std,
             "exploration_decay": exploration_decay, "updates_per_game_step": self.updates_per_game_step,
             "actor_reg": self.actor_reg, "target_policy_noise": self.target_policy_noise,
-            "target_noise_clip": self.target_noise_clip, "actor_gradient": actor_gradient,
+            "target_noise_clip": self.target_noise_clip, "policy_delay": policy_delay, "actor_gradient": actor_gradient,
             "critic_dtype": critic_dtype, "learning_teams": self.learning_teams,
             "opponent": self.opponent if isinstance(self.opponent, str) else None, "share_parameters": share_parameters,
             "policy_kwargs": policy_kwargs, "stats_window_size": stats_window_size,
@@ -198,7 +222,8 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             policy, env, learning_rate, buffer_size=buffer_size, replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs, learning_starts=learning_starts,
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
-            policy_kwargs=policy_kwargs, stats_window_size=stats_window_size, tensorboard_log=tensorboard_log,
+            action_noise=action_noise, policy_kwargs=policy_kwargs, stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
             verbose=verbose, device=device, seed=seed, support_multi_env=True, sde_support=False,
             supported_action_spaces=(spaces.Box,),
         )
@@ -212,6 +237,10 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         """SB3's off-policy set-up (schedule, seed, policy, train frequency, replay buffer through
         ``replay_buffer_class``), with the buffer sized by the env's team layout."""
         self._check_teams()
+        if isinstance(self.observation_space, spaces.Dict):
+            config = self._game()
+            # Blue's goal counts steps (up to max_cycles), red's is a radius: both enter the networks as O(1).
+            self.policy_kwargs = {**self.policy_kwargs, "goal_scales": {"blue": 1.0 / config.max_cycles, "red": 1.0}}
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self.policy = self.policy_class(
@@ -278,7 +307,13 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             Actions ``(n_rows, action_dim)``.
         """
         actions = self._policy_row_actions(obs, True, layout)
-        if explore:
+        if explore and self.action_noise is not None:
+            learn_rows = self._learning_rows(len(actions), layout)
+            # SB3 vectorises the noise over the VecEnv rows (one process per row, reset at its episode's end).
+            noise = np.asarray(self.action_noise(), dtype=np.float64)
+            noise = noise[learn_rows] if noise.ndim == 2 and len(noise) == len(actions) else noise
+            actions[learn_rows] = np.clip(actions[learn_rows] + noise, -1.0, 1.0)
+        elif explore:
             learn_rows = self._learning_rows(len(actions), layout)
             if isinstance(self.exploration_std, tuple):
                 force, comm = self.exploration_noise_stds
@@ -332,6 +367,9 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         return rollout._replace(episode_timesteps=steps)
 
     def train(self, gradient_steps: int, batch_size: int = 128) -> None:
+        ep_length = getattr(self.replay_buffer, "ep_length", None)
+        if ep_length is not None and not (ep_length > 0).any():
+            return  # an episode buffer (HER) samples finished episodes only: none yet
         self.policy.set_training_mode(True)
         lr = self.lr_schedule(self._current_progress_remaining)
         for team_policy in self.policy.teams.values():
@@ -342,12 +380,15 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
                                                                                                  "actor_loss")}
         saturation: dict[str, list[float]] = {t: [] for t in self.learning_teams}
         q_means: dict[str, list[float]] = {t: [] for t in self.learning_teams}
-        for _ in range(gradient_steps):
+        for step in range(gradient_steps):
             samples = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            # TD3's delayed policy update: the actors and targets once per policy_delay critic updates.
+            update_actor = (self._n_updates + step + 1) % self.policy_delay == 0
             for team in self.learning_teams:
-                critic_loss, actor_loss = self._train_team(team, samples[team])
+                critic_loss, actor_loss = self._train_team(team, samples[team], update_actor=update_actor)
                 losses[f"{team}/critic_loss"].append(critic_loss)
-                losses[f"{team}/actor_loss"].append(actor_loss)
+                if actor_loss is not None:
+                    losses[f"{team}/actor_loss"].append(actor_loss)
                 # A subclass whose _train_team does not set it logs no saturation rather than a stale value.
                 saturation[team].append(self._step_saturation.pop(team, math.nan))
                 q_means[team].append(self._step_q.pop(team, math.nan))
@@ -358,6 +399,8 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         if isinstance(self.exploration_std, tuple):
             self.logger.record("train/exploration_std_comm", self.exploration_noise_stds[1])
         for key, values in losses.items():
+            if not values:  # no actor step in this round (policy_delay)
+                continue
             self._last_losses[key] = float(np.mean(values))
             self.logger.record(f"train/{key}", self._last_losses[key])
         for team, values in saturation.items():
@@ -437,8 +480,9 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             loss = loss + self.actor_reg * pre.pow(2).mean()
         return loss, own
 
-    def _train_team(self, team: str, batch: Any) -> tuple[float, float]:
-        """One critic and one actor update of ``team`` on a batch of its team transitions.
+    def _train_team(self, team: str, batch: Any, update_actor: bool = True) -> tuple[float, float | None]:
+        """One critic update of ``team`` on a batch of its team transitions, and (``update_actor``) one
+        actor update and the soft target updates; the actor loss is ``None`` without them (TD3's delay).
 
         Also sets ``_step_saturation[team]``: the share of the current actors' action values on the
         batch's observations (before the actor step, no noise) with ``|a| > 0.99``.
@@ -468,6 +512,8 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         critic_loss.backward()
         th.nn.utils.clip_grad_norm_(tp.critic_parameters(), self.max_grad_norm)
         tp.critic_optimizer.step()
+        if not update_actor:
+            return float(critic_loss.item()), None
 
         actor_loss, own = self._actor_loss(tp, obs, actions)
         self._step_saturation[team] = float((own.detach().abs() > 0.99).float().mean())

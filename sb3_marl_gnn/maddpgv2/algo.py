@@ -13,15 +13,15 @@ from __future__ import annotations
 import pathlib
 import warnings
 from collections.abc import Mapping
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar
 
 import numpy as np
-import torch as th
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 
 from ..common.curriculum import HARDER_IS_LARGER, EloCurriculum, check_elo_params, goal_lists
 from ..common.her_buffer import GOAL_SELECTION_STRATEGIES, MultiAgentHerReplayBuffer
+from ..common.init_params import check_sb3_options
 from ..common.multi_team import env_config
 from ..common.persistence import plain_init_params
 from ..common.save_util import PathLike
@@ -38,7 +38,8 @@ class MADDPGv2(MADDPG):
     Needs the goal-mode env, ``make_defence_vec_env(..., goal_conditioned=True)``. The arguments are
     MADDPG's (see :class:`~sb3_marl_gnn.maddpg.MADDPG`; the replay buffer class is always
     ``MultiAgentHerReplayBuffer``, and ``replay_buffer_kwargs`` may give it ``goals``), with the replay
-    memory of the study's MADDPGv2 (100,000 team transitions), plus:
+    memory of the study's MADDPGv2 (100,000 team transitions); every MADDPG argument not named here is
+    forwarded to MADDPG's constructor (``**kwargs``). Plus:
 
     Args:
         n_sampled_goal: ``k``, relabelled goals per real transition (the study: 4); ``0`` turns HER off.
@@ -70,25 +71,7 @@ class MADDPGv2(MADDPG):
         learning_rate: float | Schedule = 5e-4,
         buffer_size: int = 100_000,
         replay_buffer_kwargs: dict[str, Any] | None = None,
-        learning_starts: int = 1_000,
-        batch_size: int = 128,
-        tau: float = 0.01,
-        gamma: float = 0.99,
-        train_freq: int | tuple[int, str] = 1,
-        gradient_steps: int = 1,
-        n_steps: int = 1,
-        max_grad_norm: float = 1.0,
-        exploration_std: float | tuple[float, float] = 1.0,
-        exploration_decay: float = 2e-4,
-        updates_per_game_step: float = 1.0,
-        actor_reg: float = 0.0,
-        target_policy_noise: float = 0.0,
-        target_noise_clip: float = 0.5,
-        actor_gradient: Literal["per_drone", "joint"] = "per_drone",
-        critic_dtype: Literal["float32", "bfloat16"] = "float32",
         learning_teams: tuple[str, ...] | list[str] = ("blue", "red"),
-        opponent: Any = "heuristic",
-        share_parameters: bool = True,
         n_sampled_goal: int = 4,
         goal_selection_strategy: str | dict[str, str] = "goal_distribution_v2",
         her_teams: tuple[str, ...] | list[str] = ("blue", "red"),
@@ -96,15 +79,15 @@ class MADDPGv2(MADDPG):
         elo_start: float = 1000.0,
         elo_k: float = 32.0,
         elo_d: float = 400.0,
-        policy_kwargs: dict[str, Any] | None = None,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
-        n_threads: int | None = 1,
         _init_setup_model: bool = True,
+        **kwargs: Any,
     ) -> None:
+        # Every other argument is MADDPG's, forwarded as is (a new MADDPG option needs no change here).
+        check_sb3_options(type(self).__name__, env, _init_setup_model)  # MADDPG's check sees _init_setup_model=False
+        if "replay_buffer_class" in kwargs:
+            raise ValueError("MADDPGv2's replay buffer is always MultiAgentHerReplayBuffer; pass its options "
+                             "(n_sampled_goal, goal_selection_strategy, her_teams, replay_buffer_kwargs) instead "
+                             "of replay_buffer_class")
         if env is not None:
             config = env_config(env)
             if config is None or not config.goal_conditioned:
@@ -132,15 +115,7 @@ class MADDPGv2(MADDPG):
         super().__init__(
             policy, env, learning_rate=learning_rate, buffer_size=buffer_size,
             replay_buffer_class=MultiAgentHerReplayBuffer, replay_buffer_kwargs=buffer_kwargs,
-            learning_starts=learning_starts, batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq,
-            gradient_steps=gradient_steps, n_steps=n_steps, max_grad_norm=max_grad_norm,
-            exploration_std=exploration_std,
-            exploration_decay=exploration_decay, updates_per_game_step=updates_per_game_step, actor_reg=actor_reg,
-            target_policy_noise=target_policy_noise, target_noise_clip=target_noise_clip,
-            actor_gradient=actor_gradient, critic_dtype=critic_dtype, learning_teams=learning_teams, opponent=opponent,
-            share_parameters=share_parameters, policy_kwargs=policy_kwargs, stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log, verbose=verbose, seed=seed, device=device, n_threads=n_threads,
-            _init_setup_model=False,
+            learning_teams=learning_teams, _init_setup_model=False, **kwargs,
         )
         # Saved arguments are MADDPGv2's own (the buffer class is fixed, its kwargs are the user's).
         params = dict(self._init_params)
@@ -187,10 +162,7 @@ class MADDPGv2(MADDPG):
 
     # ------------------------------------------------------------------ setup
     def _setup_model(self) -> None:
-        """MADDPG's set-up with goal scales for the policy, then the curriculum."""
-        config = self._game()
-        # Blue's goal counts steps (up to max_cycles), red's is a radius: both enter the networks as O(1).
-        self.policy_kwargs = {**self.policy_kwargs, "goal_scales": {"blue": 1.0 / config.max_cycles, "red": 1.0}}
+        """MADDPG's set-up (which gives a goal-mode policy its goal scales), then the curriculum."""
         super()._setup_model()
         if self.curriculum_kind == "elo" and self.curriculum is None:
             self.curriculum = EloCurriculum(self._goal_lists(), teams=self.learning_teams, elo_start=self.elo_start,
@@ -305,12 +277,6 @@ class MADDPGv2(MADDPG):
         if known.any():
             self.curriculum.record(np.asarray(outcomes)[known], goals[known])
 
-    def train(self, gradient_steps: int, batch_size: int = 128) -> None:
-        """MADDPG's ``train``, skipped until some copy has finished an episode (HER samples whole episodes)."""
-        if not (self.replay_buffer.ep_length > 0).any():
-            return
-        super().train(gradient_steps, batch_size)
-
     def dump_logs(self, *args: Any, **kwargs: Any) -> None:
         """MADDPG's logs plus the curriculum's ratings, weights and goal probabilities per team."""
         if self.curriculum is not None:
@@ -326,3 +292,8 @@ class MADDPGv2(MADDPG):
         if self.curriculum is not None and _CURRICULUM_ATTR not in include:
             include.append(_CURRICULUM_ATTR)
         return super().save(path, exclude=exclude, include=include)
+
+
+# SB3's HER idiom, ``MADDPG("GnnCriticPolicy", goal_env, replay_buffer_class=MultiAgentHerReplayBuffer)``: MADDPG
+# picks these classes for a Dict observation space. Registered from here because only maddpgv2 imports maddpg.
+MADDPG.goal_policy_aliases = dict(MADDPGv2.policy_aliases)

@@ -22,6 +22,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import FloatSchedule, explained_variance
 from stable_baselines3.common.vec_env import VecEnv
 
+from ..common.init_params import check_sb3_options
 from ..common.layout import TeamLayout
 from ..common.multi_team import MultiTeamMixin
 from ..common.persistence import plain_init_params
@@ -76,6 +77,12 @@ class MAPPO(MultiTeamMixin, PPO):
             separately (10, Yu et al.).
         target_kl: stop an update's epochs when a team's approximate KL exceeds 1.5x this (None: off).
         death_masking: rows of disabled drones carry no policy gradient or entropy (True).
+        rollout_buffer_class: the rollout buffer, as SB3's (default
+            :class:`~sb3_marl_gnn.common.team_rollout_buffer.TeamRolloutBuffer`; a subclass of it), built as
+            ``cls(n_steps, observation_space, action_space, team_layout, learning_teams, gamma=...,
+            gae_lambda=..., device=..., **rollout_buffer_kwargs)``.
+        rollout_buffer_kwargs: extra arguments of the rollout buffer.
+        use_sde: SB3's option without a multi-team counterpart: only ``False``.
         learning_teams: the teams that learn, ``("blue", "red")`` by default.
         opponent: drives every team that does not learn: ``"heuristic"``, ``"passive"``, a saved MADDPG
             or MAPPO model's path, or a loaded model holding actors for that team.
@@ -120,6 +127,8 @@ class MAPPO(MultiTeamMixin, PPO):
         max_grad_norm: float = 10.0,
         target_kl: float | None = None,
         death_masking: bool = True,
+        rollout_buffer_class: type[TeamRolloutBuffer] | None = None,
+        rollout_buffer_kwargs: dict[str, Any] | None = None,
         learning_teams: tuple[str, ...] | list[str] = ("blue", "red"),
         opponent: Any = "heuristic",
         share_parameters: bool = True,
@@ -130,10 +139,18 @@ class MAPPO(MultiTeamMixin, PPO):
         seed: int | None = None,
         device: th.device | str = "auto",
         n_threads: int | None = 1,
+        use_sde: bool = False,
         _init_setup_model: bool = True,
     ) -> None:
         if isinstance(policy, str) and policy not in self.policy_aliases:
             raise ValueError(f"unknown policy {policy!r}; {type(self).__name__} offers {sorted(self.policy_aliases)}")
+        check_sb3_options(type(self).__name__, env, _init_setup_model, use_sde=use_sde)
+        if rollout_buffer_class is not None and not (isinstance(rollout_buffer_class, type)
+                                                     and issubclass(rollout_buffer_class, TeamRolloutBuffer)):
+            raise TypeError(f"rollout_buffer_class must be a subclass of TeamRolloutBuffer (MAPPO's buffer stores "
+                            f"team rows), got {rollout_buffer_class!r}")
+        if rollout_buffer_kwargs is not None and not isinstance(rollout_buffer_kwargs, dict):
+            raise TypeError(f"rollout_buffer_kwargs must be a dict, got {type(rollout_buffer_kwargs).__name__}")
         self._init_teams(env, learning_teams, opponent)
         self.n_threads = check_n_threads(n_threads)
         if env is not None:
@@ -184,6 +201,7 @@ class MAPPO(MultiTeamMixin, PPO):
             "gae_lambda": gae_lambda, "normalize_advantage": normalize_advantage, "normalize_value": normalize_value,
             "value_loss": value_loss, "huber_delta": huber_delta, "ent_coef": ent_coef, "vf_coef": vf_coef,
             "max_grad_norm": max_grad_norm, "target_kl": target_kl, "death_masking": death_masking,
+            "rollout_buffer_class": rollout_buffer_class, "rollout_buffer_kwargs": rollout_buffer_kwargs,
             "learning_teams": self.learning_teams,
             "opponent": self.opponent if isinstance(self.opponent, str) else None,
             "share_parameters": share_parameters, "policy_kwargs": policy_kwargs,
@@ -199,7 +217,8 @@ class MAPPO(MultiTeamMixin, PPO):
                 normalize_advantage=normalize_advantage, ent_coef=ent_coef, vf_coef=vf_coef,
                 max_grad_norm=max_grad_norm, target_kl=target_kl, stats_window_size=stats_window_size,
                 tensorboard_log=tensorboard_log, policy_kwargs=policy_kwargs, verbose=verbose, seed=seed,
-                device=device, _init_setup_model=False,
+                device=device, rollout_buffer_class=rollout_buffer_class, rollout_buffer_kwargs=rollout_buffer_kwargs,
+                _init_setup_model=False,
             )
         self.batch_size = batch_size
         if _init_setup_model:
@@ -236,9 +255,10 @@ class MAPPO(MultiTeamMixin, PPO):
         game = self._game()
         lay = ObservationLayout(game.n_landmarks, max(game.n_blue, game.n_red))
         self._status_index = lay.own.start + STATUS_IN_OWN
-        self.rollout_buffer = TeamRolloutBuffer(
+        buffer_class = self.rollout_buffer_class or TeamRolloutBuffer  # SB3's rollout_buffer_class / _kwargs
+        self.rollout_buffer = buffer_class(
             self.n_steps, self.observation_space, self.action_space, layout, self.policy.learning_teams,
-            gamma=self.gamma, gae_lambda=self.gae_lambda, device=self.device)
+            gamma=self.gamma, gae_lambda=self.gae_lambda, device=self.device, **(self.rollout_buffer_kwargs or {}))
         pairs = self.n_steps * layout.n_copies
         if self.batch_size is not None and pairs < self.batch_size:
             raise ValueError(f"n_steps * n_copies = {pairs} is smaller than one minibatch (batch_size="

@@ -114,9 +114,8 @@ def block_for_env(data: dict[str, dict[str, Any]], env_id: str, where: str = "co
 
 def constructor_keys(algo_class: type) -> list[str]:
     """Names of the algorithm constructor's arguments that a config block may set."""
-    params = inspect.signature(algo_class.__init__).parameters
-    return [n for n, p in params.items() if n != "self" and n not in CLI_ONLY
-            and p.kind not in (inspect.Parameter.VAR_POSITIONAL, inspect.Parameter.VAR_KEYWORD)]
+    # _signature_params follows a **kwargs (MADDPGv2's) to the parent's arguments.
+    return [n for n in _signature_params(algo_class) if n != "self" and n not in CLI_ONLY]
 
 
 def check_keys(block: dict[str, Any], algo_class: type, where: str = "config") -> None:

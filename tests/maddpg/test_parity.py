@@ -17,6 +17,7 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_marl_gnn import MADDPG, evaluate_teams, make_defence_vec_env
+from sb3_marl_gnn.common.save_util import load_zip
 from sb3_marl_gnn.common.team_buffer import TeamReplayBuffer
 from sb3_marl_gnn.envs.heuristics import scripted_actions
 
@@ -36,11 +37,14 @@ def test_load_kwargs_save_exclude_include_and_class_kwargs(tmp_path, capsys):
     model, env = small_model(policy_kwargs={"net_arch": [8], "optimizer_class": th.optim.AdamW,
                                             "critic_kwargs": {"gnn_hidden": 8, "pool_hidden": 8}})
     model.marker = [1, 2]
-    model.save(tmp_path / "m", exclude=["batch_size"], include=["marker"])
-    loaded = MADDPG.load(tmp_path / "m", env=env, custom_objects={"learning_rate": 1e-3},
-                         print_system_info=True, force_reset=False)
+    with pytest.warns(UserWarning, match="does not set them back"):
+        model.save(tmp_path / "m", exclude=["batch_size"], include=["marker"])
+    with pytest.warns(UserWarning, match="skipped"):  # a file never sets other attributes (safe_loading.md)
+        loaded = MADDPG.load(tmp_path / "m", env=env, custom_objects={"learning_rate": 1e-3},
+                             print_system_info=True, force_reset=False)
     assert "sb3_marl_gnn" in capsys.readouterr().out
-    assert loaded.learning_rate == 1e-3 and loaded.batch_size == 128 and loaded.marker == [1, 2]
+    assert loaded.learning_rate == 1e-3 and loaded.batch_size == 128 and not hasattr(loaded, "marker")
+    assert load_zip(tmp_path / "m.zip")[0]["included"]["marker"] == [1, 2]
     assert isinstance(loaded.policy.teams["blue"].actor_optimizer, th.optim.AdamW)
     with pytest.raises(ValueError, match="plain data"):
         model.save(tmp_path / "bad", include=["env"])

@@ -165,8 +165,10 @@ def test_maddpg_takes_the_her_buffer_on_the_goal_env():
     assert isinstance(buffer, MultiAgentHerReplayBuffer) and buffer.env is env
     assert buffer.goal_selection_strategy == {"blue": "future", "red": "future"}
     assert model._n_updates > 0
-    with pytest.raises(ValueError, match="MADDPGv2"):
-        MADDPG("GnnCriticPolicy", env)  # MADDPG's own policies read flat observations
+    # SB3's HER idiom needs no class import: the alias picks the goal-conditioned policy for a Dict space.
+    by_alias = MADDPG("GnnCriticPolicy", env, replay_buffer_class=MultiAgentHerReplayBuffer, buffer_size=500,
+                      policy_kwargs=SMALL, seed=0)
+    assert by_alias.policy_class is GoalGnnCriticPolicy
 
 
 def test_strategy_per_team_and_no_relabelling():
@@ -205,16 +207,16 @@ def test_her_teams_as_string_is_refused():
 
 
 def test_every_maddpg_argument_is_a_maddpgv2_argument():
-    """MADDPGv2 lists MADDPG's arguments (SB3 style: the signature is the list of defaults); a new MADDPG
-    option must reach the subclass, or a saved MADDPGv2 file holding it would not load."""
-    import inspect
-
+    """MADDPGv2 forwards MADDPG's arguments (``**kwargs``): every MADDPG option reaches the subclass (a saved
+    MADDPGv2 file holding it loads), with MADDPG's defaults unless MADDPGv2 names its own."""
     from sb3_marl_gnn import MADDPG, MADDPGv2
+    from sb3_marl_gnn.common.init_params import _signature_params
 
-    parent = inspect.signature(MADDPG.__init__).parameters
-    child = inspect.signature(MADDPGv2.__init__).parameters
-    missing = [k for k in parent if k not in child and k != "replay_buffer_class"]  # v2's buffer is fixed
+    parent, child = _signature_params(MADDPG), _signature_params(MADDPGv2)
+    missing = [k for k in parent if k not in child]
     assert not missing
     for name in parent:
-        if name in child and name not in ("self", "buffer_size", "policy"):
-            assert child[name].default == parent[name].default, name
+        if name not in ("self", "buffer_size", "policy"):
+            assert child[name][0].default == parent[name][0].default, name
+    model, _ = small_model(policy_delay=2)  # an option MADDPGv2 does not name
+    assert model.policy_delay == 2
