@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
 
@@ -177,12 +179,23 @@ def test_reset_restores_perturbed_layer_norms(game_obs_dim, small_gnn) -> None:
     assert torch.equal(critic.encoder.pool.pool_1.norm1.weight, torch.ones(16))
 
 
-def test_repr(game_obs_dim) -> None:
-    text = repr(QCritic(game_obs_dim(3), 3, 3, goal_dim=1, impl="pyg"))
-    assert text.startswith("QCritic(\n  obs_dim=37, action_dim=3, n_nodes=3, goal_dim=1, impl='pyg'")
-    assert "PygGATv2Conv(41, 128, heads=1)" in text
-    assert "num_seeds=1" in text
-    assert repr(MlpVCritic(5, 2)).startswith("MlpVCritic(\n  obs_dim=5, n_nodes=2, goal_dim=0\n")
+def _fields(text: str) -> dict[str, str]:
+    """The ``name=value`` pairs of a module repr (any order, any spacing)."""
+    return dict(re.findall(r"(\w+)\s*=\s*('[^']*'|[^,\s()]+)", text))
+
+
+def test_repr_shows_the_configuration(game_obs_dim) -> None:
+    # What matters: the class, its sizes and implementation, and that the first graph layer reads a node's
+    # observation, action and goal (37 + 3 + 1 = 41 features); not the exact layout of the text.
+    obs_dim = game_obs_dim(3)
+    text = repr(QCritic(obs_dim, 3, 3, goal_dim=1, impl="pyg"))
+    assert text.startswith("QCritic(")
+    assert {"obs_dim": str(obs_dim), "action_dim": "3", "n_nodes": "3", "goal_dim": "1", "impl": "'pyg'",
+            "num_seeds": "1"}.items() <= _fields(text).items()
+    assert re.search(rf"PygGATv2Conv\(\s*{obs_dim + 3 + 1},", text), text
+    text = repr(MlpVCritic(5, 2))
+    assert text.startswith("MlpVCritic(") and "action_dim" not in _fields(text)
+    assert {"obs_dim": "5", "n_nodes": "2", "goal_dim": "0"}.items() <= _fields(text).items()
 
 
 def test_make_critic(game_obs_dim, small_q) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
 from torch_geometric.nn import GATv2Conv
@@ -147,10 +149,14 @@ def test_reset_parameters(impl: str) -> None:
         assert torch.equal(value, after[key]), key
 
 
-def test_repr() -> None:
-    assert repr(DenseGATv2Conv(6, 5, heads=2)) == "DenseGATv2Conv(6, 5, heads=2)"
-    assert repr(PygGATv2Conv(6, 5)) == "PygGATv2Conv(6, 5, heads=1)"
-    assert "impl='pyg'" in repr(GATv2Stack(6, 8, impl="pyg"))
+def test_repr_shows_the_configuration() -> None:
+    # What matters: the class, the input and output widths (in that order) and the heads; not the spacing.
+    for conv, heads in ((DenseGATv2Conv(6, 5, heads=2), 2), (PygGATv2Conv(6, 5), 1)):
+        text = repr(conv)
+        assert re.fullmatch(rf"{type(conv).__name__}\(\s*6,\s*5\b.*\)", text, re.S), text
+        assert re.search(rf"\bheads\s*=\s*{heads}\b", text), text
+    stack = repr(GATv2Stack(6, 8, impl="pyg"))
+    assert re.search(r"\bimpl\s*=\s*'pyg'", stack) and "PygGATv2Conv" in stack and "DenseGATv2Conv" not in stack
 
 
 @pytest.mark.parametrize("impl", ["dense", "pyg"])

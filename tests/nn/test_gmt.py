@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
 
@@ -120,9 +122,11 @@ def test_reset_parameters_and_repr() -> None:
     torch.manual_seed(5)
     gmt.reset_parameters()
     assert all(torch.equal(v, first[k]) for k, v in gmt.state_dict().items())
+    # The repr shows the pooling sizes and that every graph layer (the keys' and values') maps the 8 input
+    # features to 16 (none 16 -> 16).
     text = repr(gmt)
-    assert "num_seeds=2" in text and "n_nodes=8" in text and "DenseGATv2Conv(16, 16, heads=1)" not in text
-    assert "DenseGATv2Conv(8, 16, heads=1)" in text
+    assert re.search(r"\bnum_seeds\s*=\s*2\b", text) and re.search(r"\bn_nodes\s*=\s*8\b", text)
+    assert set(re.findall(r"DenseGATv2Conv\(\s*(\d+),\s*(\d+)", text)) == {("8", "16")}, text
 
 
 def test_bad_input() -> None:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib
-
 import pytest
 import torch
 
@@ -22,10 +20,3 @@ FAST_TRAIN = ["--env-kwargs", "max_cycles:10", "--eval-episodes", "8", "--n-eval
 def _one_thread():
     torch.set_num_threads(1)
 
-
-def algo_class_or_skip(cls_name: str) -> type:
-    """The algorithm class, or skip the test while this installation does not have it yet."""
-    cls = getattr(importlib.import_module("sb3_marl_gnn"), cls_name, None)
-    if cls is None:
-        pytest.skip(f"sb3_marl_gnn.{cls_name} does not exist yet (being written); its zoo config is untested")
-    return cls

@@ -1,41 +1,68 @@
-"""Every shipped config block builds its model and trains a few hundred timesteps."""
+"""Every shipped config block trains with its own values through ``zoo train``; only ``n_timesteps`` is shrunk.
+
+One block per config file runs in the default suite (the block the file is for, ``Defence-1v1-v0`` for the
+three-size files); the other blocks run in the slow suite. A missing algorithm is a failure, not a skip.
+"""
 
 from __future__ import annotations
 
 import pathlib
 
-import numpy as np
 import pytest
-from conftest import algo_class_or_skip
 
 from sb3_marl_gnn.zoo import hyperparams as hp
-from sb3_marl_gnn.zoo.registry import make_env
+from sb3_marl_gnn.zoo.cli import main
+from sb3_marl_gnn.zoo.registry import get_algo_class, parse_env_id
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs"
-CASES = [(algo, cls, env_id) for algo, cls in (("maddpg", "MADDPG"), ("maddpgv2", "MADDPGv2"), ("mappo", "MAPPO"))
-         for env_id in ("Defence-1v1-v0", "Defence-2v2-v0", "Defence-3v3-v0")]
-#: Extra config files (used with -conf): (file, algorithm, class, env id).
-EXTRA = [("learning_3v3.yml", "maddpg", "MADDPG", "Defence-3v3-v0"),
-         ("maddpg_3v3_blue.yml", "maddpg", "MADDPG", "Defence-3v3-v0"),
-         ("maddpg_3v3_red.yml", "maddpg", "MADDPG", "Defence-3v3-v0"),
-         ("mappo_3v3_blue.yml", "mappo", "MAPPO", "Defence-3v3-v0"),
-         ("mappo_3v3_red.yml", "mappo", "MAPPO", "Defence-3v3-v0")]
-#: Only what makes a few hundred timesteps include gradient steps; the networks are the config's.
-FAST = {"maddpg": {"learning_starts": 48, "batch_size": 32}, "maddpgv2": {"learning_starts": 48, "batch_size": 32},
-        "mappo": {"n_steps": 16, "batch_size": 16}}
+#: The three-size files of each algorithm.
+MAIN = {"maddpg.yml": "maddpg", "maddpgv2.yml": "maddpgv2", "mappo.yml": "mappo"}
+#: Files for one set-up (used with -conf): file -> (algorithm, env id).
+EXTRA = {"learning_3v3.yml": ("maddpg", "Defence-3v3-v0"), "maddpg_3v3_blue.yml": ("maddpg", "Defence-3v3-v0"),
+         "maddpg_3v3_red.yml": ("maddpg", "Defence-3v3-v0"), "mappo_3v3_blue.yml": ("mappo", "Defence-3v3-v0"),
+         "mappo_3v3_red.yml": ("mappo", "Defence-3v3-v0")}
 
 
-@pytest.mark.parametrize("file, algo, cls_name, env_id", [(f"{a}.yml", a, c, e) for a, c, e in CASES] + EXTRA)
-def test_config_trains(file, algo, cls_name, env_id):
-    cls = algo_class_or_skip(cls_name)
-    block = hp.prepare_block(hp.block_for_env(hp.load_config_file(CONFIGS / file), env_id), cls)
-    kwargs = {**hp.algorithm_kwargs(block), **FAST[algo]}
-    policy = kwargs.pop("policy")
-    env = make_env(env_id, n_envs=2, seed=0, **{**(block.get("env_kwargs") or {}), "max_cycles": 10})
-    model = cls(policy, env, seed=0, **kwargs)
-    before = {k: v.detach().clone() for k, v in model.policy.state_dict().items()}
-    model.learn(300)
-    assert model.num_timesteps >= 300
-    changed = [k for k, v in model.policy.state_dict().items() if not np.array_equal(v.numpy(), before[k].numpy())]
-    assert changed, "no weight changed: the config trained no gradient step"
+def _cases() -> list:
+    cases = []
+    for file, algo in MAIN.items():
+        for env_id in ("Defence-1v1-v0", "Defence-2v2-v0", "Defence-3v3-v0"):
+            marks = () if env_id == "Defence-1v1-v0" else (pytest.mark.slow,)
+            cases.append(pytest.param(file, algo, env_id, marks=marks, id=f"{file}-{env_id}"))
+    cases += [pytest.param(file, algo, env_id, id=file) for file, (algo, env_id) in EXTRA.items()]
+    return cases
 
+
+def test_every_shipped_file_is_covered():
+    assert sorted(p.name for p in CONFIGS.glob("*.yml")) == sorted([*MAIN, *EXTRA])
+
+
+def shrunk_timesteps(block: dict, algo: str, env_id: str) -> int:
+    """The fewest timesteps that include gradient steps with the block's own values.
+
+    MAPPO: one rollout (``n_steps`` x ``n_envs`` copies x drones); MADDPG(v2): ``learning_starts`` and two more
+    game steps of every row.
+    """
+    spec = parse_env_id(env_id)
+    rows = int(block["n_envs"]) * (spec.n_blue + spec.n_red)
+    if algo == "mappo":
+        return int(block["n_steps"]) * rows
+    return int(block["learning_starts"]) + 2 * rows
+
+
+@pytest.mark.parametrize("file, algo, env_id", _cases())
+def test_config_trains(file, algo, env_id, tmp_path):
+    cls = get_algo_class(algo)  # raises (fails the test) if the algorithm is missing
+    block = hp.block_for_env(hp.load_config_file(CONFIGS / file), env_id)
+    n_timesteps = shrunk_timesteps(block, algo, env_id)
+    assert n_timesteps < int(block["n_timesteps"])
+    summary = main(["train", "--algo", algo, "--env", env_id, "-conf", str(CONFIGS / file), "-n", str(n_timesteps),
+                    "-f", str(tmp_path), "--seed", "0", "--eval-freq", "-1", "--table-episodes", "0", "--no-plot",
+                    "--verbose", "0"])
+    model = summary["model"]
+    assert type(model) is cls and model.num_timesteps >= n_timesteps
+    assert model.n_envs == int(block["n_envs"]) * (parse_env_id(env_id).n_blue + parse_env_id(env_id).n_red)
+    for key in ("learning_starts", "batch_size", "n_steps", "gamma", "buffer_size"):
+        if key in block and hasattr(model, key):  # the shipped value reached the model
+            assert getattr(model, key) == block[key], key
+    assert model._n_updates > 0, "the config trained no gradient step"

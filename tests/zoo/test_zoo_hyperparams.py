@@ -6,7 +6,6 @@ import pathlib
 
 import pytest
 import yaml
-from conftest import algo_class_or_skip
 from stable_baselines3.common.utils import LinearSchedule
 
 from sb3_marl_gnn import MADDPG
@@ -14,7 +13,6 @@ from sb3_marl_gnn.zoo import hyperparams as hp
 from sb3_marl_gnn.zoo.registry import ALGOS, get_algo_class, make_env, parse_env_id
 
 CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs"
-CLASS_OF = {"maddpg": "MADDPG", "maddpgv2": "MADDPGv2", "mappo": "MAPPO"}
 
 
 #: Config files beyond one per algorithm (used with -conf), and the algorithm each is for.
@@ -28,7 +26,7 @@ def test_every_algorithm_ships_a_config():
 
 @pytest.mark.parametrize("stem", sorted(EXTRA_CONFIGS))
 def test_extra_config_keys_are_constructor_names(stem):
-    cls = algo_class_or_skip(CLASS_OF[EXTRA_CONFIGS[stem]])
+    cls = get_algo_class(EXTRA_CONFIGS[stem])
     names = set(hp.constructor_keys(cls)) | set(hp.ZOO_KEYS)
     for env_id, block in hp.load_config_file(CONFIGS / f"{stem}.yml").items():
         assert set(block) <= names, (env_id, set(block) - names)
@@ -38,7 +36,7 @@ def test_extra_config_keys_are_constructor_names(stem):
 @pytest.mark.parametrize("algo", sorted(ALGOS))
 def test_config_keys_are_constructor_names(algo):
     """Every key of every block is an argument of the algorithm's constructor or a zoo key."""
-    cls = algo_class_or_skip(CLASS_OF[algo])
+    cls = get_algo_class(algo)
     data = hp.load_config_file(CONFIGS / f"{algo}.yml")
     assert {"Defence-1v1-v0", "Defence-2v2-v0", "Defence-3v3-v0"} <= set(data)
     names = set(hp.constructor_keys(cls)) | set(hp.ZOO_KEYS)
