@@ -6,6 +6,7 @@ docs/installation.md, "Extras" and "Installing from a wheel".
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import os
 import pathlib
 import shutil
@@ -61,6 +62,17 @@ def test_installed_extras_match_the_guards():
     assert by_extra["render"] == {"pygame"} and by_extra["distributed"] == {"ray>=2.9"}
     core = {spec.split(">")[0].split("<")[0].split("=")[0] for spec in by_extra[""]}
     assert not core & {spec.split(">")[0].split("<")[0] for spec in by_extra["all"]}
+
+
+#: What the default and slow suites import or ``importorskip`` beyond the core (pip install -e ".[test]").
+TEST_SUITE_MODULES = (*OPTIONAL_MODULES, "pytest_timeout", "mpe2", "tqdm", "rich", "tensorboard", "psycopg2")
+
+
+def test_the_test_extra_installs_what_the_suite_needs():
+    # A test that importorskips ray, supersuit or pygame would silently skip where [test] missed one: the
+    # suite's CI install (the README's second command) must have them all.
+    missing = [name for name in TEST_SUITE_MODULES if importlib.util.find_spec(name) is None]
+    assert not missing, f'pip install -e ".[test]" should have installed {missing}; check setup.py\'s extras'
 
 
 def test_plots_name_the_zoo_extra(monkeypatch, tmp_path):
