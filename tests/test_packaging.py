@@ -90,6 +90,17 @@ def test_tune_names_the_zoo_extra(monkeypatch):
         importlib.import_module("sb3_marl_gnn.zoo.tune")
 
 
+def test_zoo_command_without_its_extra_exits_2_naming_it(monkeypatch, capsys):
+    from sb3_marl_gnn.zoo.cli import main
+
+    _block(monkeypatch, "optuna")
+    monkeypatch.delitem(sys.modules, "sb3_marl_gnn.zoo.tune", raising=False)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["tune", "--algo", "maddpg", "-n", "10"], exit_on_error=True)
+    assert exit_info.value.code == 2
+    assert 'error: zoo tune: optuna is not installed' in capsys.readouterr().err
+
+
 def test_record_video_names_the_zoo_extra(monkeypatch, tmp_path):
     from sb3_marl_gnn.zoo import enjoy
 

@@ -14,6 +14,7 @@ import sys
 import warnings
 from typing import Any
 
+from ..common.extras import MissingExtraError
 from .registry import ALGOS
 
 DESCRIPTION = """rl-zoo-style command line of sb3_marl_gnn (docs/zoo.md). Without a command: train.
@@ -301,7 +302,7 @@ def main(argv: list[str] | None = None, exit_on_error: bool = False) -> Any:
     args.argv = argv
     try:
         return _dispatch(args)
-    except ValueError as err:
+    except (ValueError, MissingExtraError) as err:  # a missing extra: its message says what to install
         if exit_on_error:
             parser.exit(2, f"error: {err}\n")
         raise
