@@ -14,8 +14,9 @@ extra                   packages
 ``all``                 all of the above
 ======================  =====================================================================
 
-A module that needs one calls :func:`require` at the point of use, never at import time, so a missing
-extra only breaks the feature that needs it, with a message saying what to install.
+A module that needs one calls :func:`require` at the point of use: inside the function, or at the top of a
+module that only the command needing it imports (``zoo/tune.py``). So a missing extra only breaks the
+feature that needs it, with a message saying what to install, and ``import sb3_marl_gnn`` never needs one.
 """
 
 from __future__ import annotations

@@ -75,7 +75,7 @@ class HumanWindow:
     """A pygame window that shows frames; created lazily so headless use never imports pygame."""
 
     def __init__(self, size: int, fps: int) -> None:
-        from ..common.extras import require  # at call time: envs/ imports nothing of common/ at import
+        from ..common.extras import require  # here, not at the top: envs/ does not import common/ at load
 
         pygame = require("pygame", "render", "render_mode='human'")  # only for the window
 
