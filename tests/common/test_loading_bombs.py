@@ -211,8 +211,8 @@ CHILD = textwrap.dedent(
 
 def run_loads(jobs: list[tuple[str, pathlib.Path, dict]]) -> list[dict]:
     """Run the loads in one fresh subprocess (one import of the library), each measured on its own."""
-    if not pathlib.Path("/proc/self/clear_refs").exists():
-        pytest.skip("needs /proc/self/status and clear_refs (Linux) to read the child's peak memory")
+    if not (pathlib.Path("/proc/self/clear_refs").exists() and pathlib.Path("/proc/self/io").exists()):
+        pytest.skip("needs /proc/self/status, clear_refs and io (Linux) to read the child's peak memory and reads")
     env = dict(os.environ, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1")
     payload = json.dumps([[kind, str(path), extra] for kind, path, extra in jobs])
     done = subprocess.run([sys.executable, "-c", CHILD, payload], capture_output=True, text=True, env=env,
