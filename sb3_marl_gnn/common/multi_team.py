@@ -24,7 +24,6 @@ Hooks an algorithm defines:
 
 from __future__ import annotations
 
-import dataclasses
 import warnings
 from collections import deque
 from typing import Any
@@ -34,6 +33,7 @@ import torch as th
 from stable_baselines3.common.utils import safe_mean
 
 from ..envs.config import DefenceConfig
+from .games import env_config, game_differences  # noqa: F401  (re-exported: importers use multi_team's)
 from .layout import TeamLayout
 from .opponents import TeamDriver, make_driver, register_algorithm, resolve_opponent
 from .persistence import SafeSaveMixin, load_state_dicts
@@ -41,24 +41,6 @@ from .save_util import load_zip
 from .threads import torch_threads
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
-
-
-def env_config(env: Any) -> DefenceConfig | None:
-    """The game of a VecEnv (``env.config`` or, through wrappers, ``get_attr("config")``), if it has one."""
-    config = getattr(env, "config", None)
-    if isinstance(config, DefenceConfig):
-        return config
-    try:
-        config = env.get_attr("config", indices=[0])[0]
-    except (AttributeError, TypeError, ValueError, IndexError):
-        return None
-    return config if isinstance(config, DefenceConfig) else None
-
-
-def game_differences(a: DefenceConfig, b: DefenceConfig) -> list[str]:
-    """Names of the fields where two games differ, as ``"field: a != b"``."""
-    return [f"{f.name}: {getattr(a, f.name)!r} != {getattr(b, f.name)!r}" for f in dataclasses.fields(a)
-            if getattr(a, f.name) != getattr(b, f.name)]
 
 
 def take_rows(obs: Any, rows: np.ndarray) -> Any:

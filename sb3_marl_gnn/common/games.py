@@ -1,0 +1,29 @@
+"""The game a VecEnv plays and how two games differ: what ``load`` (``common/persistence.py``) and the
+multi-team base (``common/multi_team.py``) both check, kept apart so that neither imports the other."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+from ..envs.config import DefenceConfig
+
+__all__ = ["env_config", "game_differences"]
+
+
+def env_config(env: Any) -> DefenceConfig | None:
+    """The game of a VecEnv (``env.config`` or, through wrappers, ``get_attr("config")``), if it has one."""
+    config = getattr(env, "config", None)
+    if isinstance(config, DefenceConfig):
+        return config
+    try:
+        config = env.get_attr("config", indices=[0])[0]
+    except (AttributeError, TypeError, ValueError, IndexError):
+        return None
+    return config if isinstance(config, DefenceConfig) else None
+
+
+def game_differences(a: DefenceConfig, b: DefenceConfig) -> list[str]:
+    """Names of the fields where two games differ, as ``"field: a != b"``."""
+    return [f"{f.name}: {getattr(a, f.name)!r} != {getattr(b, f.name)!r}" for f in dataclasses.fields(a)
+            if getattr(a, f.name) != getattr(b, f.name)]

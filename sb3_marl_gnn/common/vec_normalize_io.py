@@ -1,0 +1,237 @@
+"""VecNormalize statistics in their own pickle-free ``.npz`` file (``docs/zoo.md``, "normalize";
+``docs/safe_loading.md``): ``save_vec_normalize`` / ``load_vec_normalize`` and the companion file names."""
+
+from __future__ import annotations
+
+import json
+import math
+import pathlib
+import zipfile
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.vec_env import VecNormalize
+
+from .resume_state import _companion_path, _rms_arrays, _set_rms
+from .save_util import (
+    PathLike,
+    atomic_write,
+)
+
+# ----------------------------------------------------------------------------------------------------
+# VecNormalize statistics in their own file, without pickle (docs/zoo.md, "normalize")
+# ----------------------------------------------------------------------------------------------------
+
+#: ``format`` entry of a VecNormalize statistics file's metadata, and the version this library reads.
+VEC_NORMALIZE_FORMAT = "sb3_marl_gnn.VecNormalize"
+VEC_NORMALIZE_FORMAT_VERSION = 1
+#: The metadata member (a 0-d unicode array holding JSON: it loads without pickle).
+_VEC_NORMALIZE_META = "meta"
+#: Most bytes the members of a statistics file may inflate to (a few arrays of one observation's size).
+VEC_NORMALIZE_MAX_BYTES = 16 * 2**20
+
+
+def default_vec_normalize_path(model_path: PathLike) -> pathlib.Path:
+    """Where the VecNormalize statistics that go with the model file ``model_path`` are written.
+
+    SB3's ``CheckpointCallback`` names are kept with ``.npz`` for ``.pkl``:
+    ``rl_model_<steps>_steps.zip`` -> ``rl_model_vecnormalize_<steps>_steps.npz``; any other
+    ``<name>.zip`` -> ``<name>_vecnormalize.npz``.
+    """
+    return _companion_path(model_path, "vecnormalize")
+
+
+def save_vec_normalize(vec_normalize: VecNormalize, path: PathLike) -> pathlib.Path:
+    """Write a ``VecNormalize``'s statistics and settings as ``.npz``, without pickle (atomically).
+
+    SB3's ``VecNormalize.save`` pickles the wrapper, so loading its file can run code; this file holds
+    only numbers: ``obs_rms`` (one mean/var per normalised observation key) and ``ret_rms`` arrays, and
+    a JSON ``meta`` entry with their counts, ``norm_obs``, ``norm_reward``, ``clip_obs``,
+    ``clip_reward``, ``gamma``, ``epsilon`` and ``norm_obs_keys``. The running discounted returns of the
+    current episodes are not saved (SB3's pickle drops them too). Read it with :func:`load_vec_normalize`.
+
+    Args:
+        vec_normalize: the wrapper.
+        path: the file; ``.npz`` is appended when the suffix is not ``.npz``.
+
+    Returns:
+        The path written.
+
+    Raises:
+        TypeError: if ``vec_normalize`` is not a ``VecNormalize``.
+    """
+    if not isinstance(vec_normalize, VecNormalize):
+        raise TypeError(f"save_vec_normalize takes a VecNormalize, got {type(vec_normalize).__name__}")
+    path = pathlib.Path(path)
+    if path.suffix != ".npz":
+        path = path.with_name(path.name + ".npz")
+    meta: dict[str, Any] = {
+        "format": VEC_NORMALIZE_FORMAT, "version": VEC_NORMALIZE_FORMAT_VERSION,
+        "norm_obs": bool(vec_normalize.norm_obs), "norm_reward": bool(vec_normalize.norm_reward),
+        "clip_obs": float(vec_normalize.clip_obs), "clip_reward": float(vec_normalize.clip_reward),
+        "gamma": float(vec_normalize.gamma), "epsilon": float(vec_normalize.epsilon),
+        "norm_obs_keys": None if vec_normalize.norm_obs_keys is None else [str(k) for k in vec_normalize.norm_obs_keys],
+        "obs_rms": None,
+    }
+    arrays: dict[str, np.ndarray] = {}
+    if vec_normalize.norm_obs:  # without norm_obs the wrapper has no obs_rms at all
+        meta["obs_rms"], a = _rms_arrays("obs_rms", vec_normalize.obs_rms)
+        arrays.update(a)
+    meta["ret_rms"], a = _rms_arrays("ret_rms", vec_normalize.ret_rms)
+    arrays.update(a)
+    payload = {k: np.asarray(v, dtype=np.float64) for k, v in arrays.items()}
+    payload[_VEC_NORMALIZE_META] = np.array(json.dumps(meta))
+    atomic_write(path, lambda f: np.savez(f, **payload))
+    return path
+
+
+def _read_vec_normalize_file(path: pathlib.Path) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The metadata and arrays of a statistics file, read without pickle and bounded in size."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            infos = archive.infolist()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as err:
+        raise ValueError(f"{path}: not a VecNormalize statistics .npz file ({err})") from err
+    names = [info.filename for info in infos]
+    if not all(n.endswith(".npy") for n in names) or len(set(names)) != len(names):
+        raise ValueError(f"{path}: not a VecNormalize statistics .npz file (members {names[:10]})")
+    total = sum(info.file_size for info in infos)
+    if total > VEC_NORMALIZE_MAX_BYTES:
+        raise ValueError(f"{path}: its arrays inflate to {total:,} bytes, over the {VEC_NORMALIZE_MAX_BYTES:,} a "
+                         "statistics file needs; refused before reading")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: data[name] for name in data.files}
+    except (ValueError, OSError, EOFError, zipfile.BadZipFile) as err:
+        # numpy refuses object arrays without allow_pickle: such a file may carry code, never read it.
+        raise ValueError(f"{path}: cannot be read without unpickling, or is damaged ({err}); it is not a "
+                         "statistics file written by save_vec_normalize") from err
+    meta_array = arrays.pop(_VEC_NORMALIZE_META, None)
+    if meta_array is None or meta_array.shape != () or meta_array.dtype.kind != "U":
+        raise ValueError(f"{path}: no {_VEC_NORMALIZE_META!r} entry, so not a VecNormalize statistics file "
+                         "(SB3's vecnormalize.pkl is a pickle and is never read)")
+    try:
+        meta = json.loads(str(meta_array[()]))
+    except (json.JSONDecodeError, RecursionError) as err:
+        raise ValueError(f"{path}: its metadata is not valid JSON ({err})") from err
+    if not isinstance(meta, dict) or meta.get("format") != VEC_NORMALIZE_FORMAT:
+        raise ValueError(f"{path}: its metadata does not describe a {VEC_NORMALIZE_FORMAT} file")
+    if meta.get("version") != VEC_NORMALIZE_FORMAT_VERSION:
+        raise ValueError(f"{path}: format version {meta.get('version')!r}; this library reads "
+                         f"{VEC_NORMALIZE_FORMAT_VERSION} (upgrade sb3_marl_gnn)")
+    for name, value in arrays.items():
+        if value.dtype.kind != "f" or not np.all(np.isfinite(value)):
+            raise ValueError(f"{path}: array {name!r} must hold finite floats, got {value.dtype} {value.shape}")
+        if name.endswith("/var") and np.any(value < 0):
+            raise ValueError(f"{path}: variance {name!r} has negative entries")
+    return meta, arrays
+
+
+def _number(meta: dict[str, Any], key: str, path: pathlib.Path, low: float, high: float = math.inf,
+            low_open: bool = True) -> float:
+    value = meta.get(key)
+    ok = not isinstance(value, bool) and isinstance(value, (int, float)) and math.isfinite(value) \
+        and (value > low if low_open else value >= low) and value <= high
+    if not ok:
+        bound = (f"> {low}" if low_open else f">= {low}") + ("" if high == math.inf else f" and <= {high}")
+        raise ValueError(f"{path}: {key} must be a finite number {bound}, got {value!r}")
+    return float(value)
+
+
+def _check_rms_fit(desc: Any, arrays: dict[str, np.ndarray], prefix: str, shape: tuple[int, ...], label: str,
+                   path: pathlib.Path) -> None:
+    """One saved RunningMeanStd against the shape the env's observations (or returns) have."""
+    count = desc.get("count") if isinstance(desc, dict) else None
+    if isinstance(count, bool) or not isinstance(count, (int, float)) or not math.isfinite(count) or count <= 0:
+        raise ValueError(f"{path}: the count of {label} must be a finite number > 0, got {count!r}")
+    for part in ("mean", "var"):
+        value = arrays.get(f"{prefix}/{part}")
+        if value is None:
+            raise ValueError(f"{path}: the {part} of {label} is missing")
+        if value.shape != shape:
+            raise ValueError(f"{path}: the statistics of {label} have shape {value.shape}, the env's observations "
+                             f"{shape}: play the game the run was trained on (its env_kwargs, team sizes and "
+                             "goal mode), or train with this game")
+
+
+def load_vec_normalize(path: PathLike, venv: Any, training: bool = False, norm_reward: bool | None = None,
+                       ) -> VecNormalize:
+    """Wrap ``venv`` in a ``VecNormalize`` with the statistics and settings of a :func:`save_vec_normalize` file.
+
+    The file is read with ``np.load(allow_pickle=False)``: nothing in it can run code. Everything is
+    checked before the wrapper is built: the format, every setting's type and range, and that the
+    statistics fit ``venv``'s observations (shape; for a Dict observation space the keys).
+
+    Args:
+        path: the ``.npz`` file.
+        venv: the VecEnv to wrap (the game the statistics were gathered on).
+        training: update the statistics while stepping (``False`` to evaluate: frozen statistics).
+        norm_reward: override the file's ``norm_reward`` (``False`` to evaluate: raw rewards);
+            ``None`` keeps it.
+
+    Returns:
+        The wrapper, with the saved ``obs_rms`` / ``ret_rms``.
+
+    Raises:
+        TypeError: if ``training`` or ``norm_reward`` is not a bool.
+        FileNotFoundError: if ``path`` does not exist.
+        ValueError: naming the file, if it is not a statistics file, is damaged or needs unpickling, a
+            setting is malformed, or the statistics do not fit ``venv`` (the message names the fix).
+    """
+    if not isinstance(training, bool) or (norm_reward is not None and not isinstance(norm_reward, bool)):
+        raise TypeError(f"training and norm_reward must be bools (norm_reward may be None), got {training!r} and "
+                        f"{norm_reward!r}")
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no VecNormalize statistics file at {path}")
+    meta, arrays = _read_vec_normalize_file(path)
+    flags = {}
+    for key in ("norm_obs", "norm_reward"):
+        if not isinstance(meta.get(key), bool):
+            raise ValueError(f"{path}: {key} must be true or false, got {meta.get(key)!r}")
+        flags[key] = meta[key]
+    clip_obs = _number(meta, "clip_obs", path, 0.0)
+    clip_reward = _number(meta, "clip_reward", path, 0.0)
+    gamma = _number(meta, "gamma", path, 0.0, 1.0, low_open=False)
+    epsilon = _number(meta, "epsilon", path, 0.0)
+    keys = meta.get("norm_obs_keys")
+    space = venv.observation_space
+    is_dict = hasattr(space, "spaces") and isinstance(space.spaces, dict)
+    if keys is not None and (not isinstance(keys, list) or not all(isinstance(k, str) for k in keys)):
+        raise ValueError(f"{path}: norm_obs_keys must be a list of key names or null, got {keys!r}")
+    expected: set[str] = {"ret_rms/mean", "ret_rms/var"}
+    _check_rms_fit(meta.get("ret_rms"), arrays, "ret_rms", (), "the returns", path)
+    if flags["norm_obs"]:
+        obs_desc = meta.get("obs_rms")
+        if is_dict:
+            if keys is None:
+                raise ValueError(f"{path}: the statistics are for one observation array, the env's observations "
+                                 f"are a Dict with keys {sorted(space.spaces)}: play the game the run was trained "
+                                 "on (its goal mode)")
+            if not set(keys) <= set(space.spaces):
+                raise ValueError(f"{path}: the statistics are for the observation keys {keys}, the env's are "
+                                 f"{sorted(space.spaces)}: play the game the run was trained on (its goal mode)")
+            per_key = obs_desc.get("per_key") if isinstance(obs_desc, dict) else None
+            if not isinstance(per_key, dict) or sorted(per_key) != sorted(keys):
+                raise ValueError(f"{path}: obs_rms must hold one entry per key of norm_obs_keys {keys}")
+            for key in keys:
+                _check_rms_fit(per_key[key], arrays, f"obs_rms/{key}", tuple(space.spaces[key].shape),
+                               f"observation key {key!r}", path)
+                expected |= {f"obs_rms/{key}/mean", f"obs_rms/{key}/var"}
+        else:
+            if keys is not None:
+                raise ValueError(f"{path}: the statistics are for Dict observations (keys {keys}), the env's are "
+                                 f"one array {space}: play the game the run was trained on (its goal mode)")
+            _check_rms_fit(obs_desc, arrays, "obs_rms", tuple(space.shape), "the observations", path)
+            expected |= {"obs_rms/mean", "obs_rms/var"}
+    if set(arrays) != expected:
+        raise ValueError(f"{path}: arrays {sorted(arrays)} do not match its settings, which need {sorted(expected)}")
+    wrapper = VecNormalize(venv, training=training, norm_obs=flags["norm_obs"],
+                           norm_reward=flags["norm_reward"] if norm_reward is None else norm_reward,
+                           clip_obs=clip_obs, clip_reward=clip_reward, gamma=gamma, epsilon=epsilon,
+                           norm_obs_keys=keys if is_dict else None)
+    where = str(path)
+    if flags["norm_obs"]:
+        _set_rms(wrapper.obs_rms, "obs_rms", meta["obs_rms"], arrays, where)
+    _set_rms(wrapper.ret_rms, "ret_rms", meta["ret_rms"], arrays, where)
+    return wrapper
