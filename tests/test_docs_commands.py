@@ -2,9 +2,9 @@
 
 A documented command is a line of a ``bash`` (or unlabelled) code block, or an inline code span, that
 starts with ``python -m sb3_marl_gnn``, ``python benchmarks/`` or ``sb3-marl-gnn-zoo`` (after
-``VAR=value`` prefixes; ``a && b`` are two commands; ``\\`` continues a line). Synopses (``[--flag]``
-optional parts are dropped; ``{a,b}`` gives one command per alternative; ``...`` and capitalised
-placeholders such as ``STUDY.yml`` are skipped).
+``VAR=value`` prefixes; ``a && b`` are two commands; ``\\`` continues a line; redirections and pipes are
+cut off). Synopses (``[--flag]`` optional parts are dropped; ``{a,b}`` gives one command per alternative;
+``...`` and capitalised placeholders such as ``STUDY.yml`` are skipped).
 
 Default suite: every command is parsed by its own program's ``argparse`` parser (run as ``python``
 would, stopped right after parsing), every zoo ``train`` also builds its ``ExperimentManager`` (config
@@ -84,6 +84,8 @@ def documented_commands() -> list[tuple[str, list[str]]]:
                 if PLACEHOLDER.search(form):
                     continue
                 words = shlex.split(form, comments=True)
+                cut = [i for i, w in enumerate(words) if w[:1] in (">", "|", "<") or w[:2] in ("1>", "2>")]
+                words = words[:cut[0]] if cut else words  # the command, without its redirections / pipe
                 argv = words[2:] if words[:2] == ["python", "-m"] else ["sb3_marl_gnn.zoo", *words[1:]] \
                     if words[0] == "sb3-marl-gnn-zoo" else words[1:]
                 commands.append((f"{doc.name}:{line}", argv))
@@ -251,7 +253,7 @@ def _commands_of(doc: str, line_from: int = 0, line_to: int = 10**9) -> list[tup
 
 
 def test_readme_main_job_runs_quick(workdir):
-    (where, argv), = [(w, a) for w, a in _commands_of("README.md")]
+    (where, argv), = [(w, a) for w, a in _commands_of("README.md") if a[1:] == ["train"]]  # its first block
     summary = run_quick(argv)
     assert summary["status"] == "finished", where
     assert (workdir / "logs" / "maddpgv2" / "Defence-1v1-v0_1" / "Defence-1v1-v0.zip").is_file()
