@@ -140,23 +140,10 @@ def test_commands_are_found():
     assert len(zoo) >= 20 and any(a[1:2] == ["record-video"] for a in zoo)
 
 
-def _known_broken(argv: list[str]) -> str | None:
-    """Why a documented command is known not to parse yet (its page's owner is told), or None."""
-    if argv[0] == "benchmarks/learning_curve.py" and ("--chunk" in argv or "--chunks" in argv):
-        return ("maddpg.md / maddpgv2.md still show learning_curve.py's old --chunk/--chunks flags (the script now "
-                "takes --games/--points)")
-    return None
-
-
 @pytest.mark.parametrize("where,argv", COMMANDS, ids=[w for w, _ in COMMANDS])
 def test_documented_command_parses(where, argv, monkeypatch, capsys):
-    try:
-        namespace = parse_only(argv, monkeypatch)
-    except AssertionError:
-        reason = _known_broken(argv)
-        if reason is not None:
-            pytest.xfail(reason)  # passes again once the page is fixed
-        raise
+    # The earlier runner's commands are shown as `python learning_curve_v1.py` (docs/study.md): not collected.
+    namespace = parse_only(argv, monkeypatch)
     assert isinstance(namespace, argparse.Namespace) or "--help" in argv, where
 
 
