@@ -338,3 +338,17 @@ def test_maddpgv2_forwards_maddpg_arguments():
     assert {"policy_delay", "batch_size", "n_sampled_goal", "action_noise"} <= set(constructor_keys(MADDPGV2_CASE_.cls))
     with pytest.raises(ValueError, match="always MultiAgentHerReplayBuffer"):
         MADDPGV2_CASE_.model(replay_buffer_class=object)
+
+
+def test_the_persistence_layer_does_not_import_the_multi_team_base():
+    """persistence.py, resume_state.py and vec_normalize_io.py sit below multi_team.py: no import of it, at
+    module level or inside a function (the import circle the split removed)."""
+    import ast
+
+    import sb3_marl_gnn.common as common
+
+    folder = pathlib.Path(common.__file__).parent
+    for name in ("persistence.py", "resume_state.py", "vec_normalize_io.py", "games.py"):
+        tree = ast.parse((folder / name).read_text())
+        imported = [node.module for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)]
+        assert not [m for m in imported if m and "multi_team" in m], name

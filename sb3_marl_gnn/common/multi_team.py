@@ -96,6 +96,31 @@ class MultiTeamMixin(SafeSaveMixin):
         self._drivers: dict[str, TeamDriver] = {}
         self._config: DefenceConfig | None = env_config(env) if env is not None else None
 
+    def _setup_model(self) -> None:
+        """SB3's set-up, one body for every algorithm: teams checked, schedule, seed, the team policy (with
+        :meth:`_policy_extra_kwargs`), the algorithm's own parts (:meth:`_setup_algorithm`), the team
+        statistics and, with an env, the parts sized by its layout (``_on_env_layout``)."""
+        self._check_teams()
+        self._setup_lr_schedule()
+        self.set_random_seed(self.seed)
+        self.policy = self.policy_class(
+            self.observation_space, self.action_space, self.lr_schedule, team_sizes=self._team_sizes,
+            learning_teams=self.learning_teams, share_parameters=self.share_parameters,
+            **{**self.policy_kwargs, **self._policy_extra_kwargs()},
+        ).to(self.device)
+        self._setup_algorithm()
+        self._setup_teams()
+        self._last_losses: dict[str, float] = {}
+        if self.env is not None:
+            self._setup_env_parts(self.env)
+
+    def _policy_extra_kwargs(self) -> dict[str, Any]:
+        """Hook of :meth:`_setup_model`: policy arguments the algorithm adds to ``policy_kwargs``."""
+        return {}
+
+    def _setup_algorithm(self) -> None:
+        """Hook of :meth:`_setup_model`, after the policy is built: the algorithm's own set-up."""
+
     def _check_teams(self) -> None:
         unknown = [t for t in self.learning_teams if t not in self._team_sizes]
         if unknown:

@@ -233,25 +233,17 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             self._setup_model()
 
     # ------------------------------------------------------------------ setup
-    def _setup_model(self) -> None:
-        """SB3's off-policy set-up (schedule, seed, policy, train frequency, replay buffer through
-        ``replay_buffer_class``), with the buffer sized by the env's team layout."""
-        self._check_teams()
-        if isinstance(self.observation_space, spaces.Dict):
-            config = self._game()
-            # Blue's goal counts steps (up to max_cycles), red's is a radius: both enter the networks as O(1).
-            self.policy_kwargs = {**self.policy_kwargs, "goal_scales": {"blue": 1.0 / config.max_cycles, "red": 1.0}}
-        self._setup_lr_schedule()
-        self.set_random_seed(self.seed)
-        self.policy = self.policy_class(
-            self.observation_space, self.action_space, self.lr_schedule, team_sizes=self._team_sizes,
-            learning_teams=self.learning_teams, share_parameters=self.share_parameters, **self.policy_kwargs,
-        ).to(self.device)
+    def _policy_extra_kwargs(self) -> dict[str, Any]:
+        """The multi-team base's set-up hook: a goal-mode (Dict) policy's goal scales."""
+        if not isinstance(self.observation_space, spaces.Dict):
+            return {}
+        # Blue's goal counts steps (up to max_cycles), red's is a radius: both enter the networks as O(1).
+        return {"goal_scales": {"blue": 1.0 / self._game().max_cycles, "red": 1.0}}
+
+    def _setup_algorithm(self) -> None:
+        """The multi-team base's set-up hook: SB3's train frequency (the replay buffer is built per env
+        layout, :meth:`_on_env_layout`)."""
         self._convert_train_freq()
-        self._setup_teams()
-        self._last_losses: dict[str, float] = {}
-        if self.env is not None:
-            self._setup_env_parts(self.env)
 
     def _on_env_layout(self, layout: TeamLayout) -> None:
         """Build the replay buffer for ``layout`` (kept when the number of copies is unchanged)."""

@@ -225,26 +225,18 @@ class MAPPO(MultiTeamMixin, PPO):
             self._setup_model()
 
     # ------------------------------------------------------------------ setup
-    def _setup_model(self) -> None:
-        """PPO's set-up (schedules, seed, policy) with the team policy; the rollout buffer is sized by
-        the env's team layout (:meth:`_on_env_layout`)."""
-        self._check_teams()
-        self._setup_lr_schedule()
-        self.set_random_seed(self.seed)
-        self.policy = self.policy_class(
-            self.observation_space, self.action_space, self.lr_schedule, team_sizes=self._team_sizes,
-            learning_teams=self.learning_teams, share_parameters=self.share_parameters,
-            normalize_value=self.normalize_value, **self.policy_kwargs,
-        ).to(self.device)
+    def _policy_extra_kwargs(self) -> dict[str, Any]:
+        """The multi-team base's set-up hook: the value normalisation of the team policy."""
+        return {"normalize_value": self.normalize_value}
+
+    def _setup_algorithm(self) -> None:
+        """The multi-team base's set-up hook: PPO's clip schedules (the rollout buffer is sized by the env's
+        team layout, :meth:`_on_env_layout`)."""
         if not isinstance(self.clip_range, FloatSchedule):
             self.clip_range = FloatSchedule(self.clip_range)
         if self.clip_range_vf is not None and not isinstance(self.clip_range_vf, FloatSchedule):
             self.clip_range_vf = FloatSchedule(self.clip_range_vf)
-        self._setup_teams()
-        self._last_losses: dict[str, float] = {}
         self._last_saturation: dict[str, float] = {}  # per team, on the latest rollout (as MADDPG)
-        if self.env is not None:
-            self._setup_env_parts(self.env)
 
     def _on_env_layout(self, layout: TeamLayout) -> None:
         """The multi-team base's hook: the rollout buffer, sized by the env's copies (rebuilt by ``set_env``).
