@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..common.evaluation import evaluate_teams, format_table
+from ..common.extras import require
 from ..common.persistence import load_vec_normalize
 from .evaluation import play_as_trained
 from .exp_manager import read_run_config, run_folder, vecnormalize_path
@@ -268,8 +269,7 @@ def video_frames(games: list[list[np.ndarray]], outcomes: list[str], fps: int, p
 
 def write_video(frames: Iterable[np.ndarray], path: pathlib.Path, fps: int) -> pathlib.Path:
     """Write frames as MP4 (imageio + imageio-ffmpeg, streamed) or, for a ``.gif`` path or without ffmpeg, GIF."""
-    import imageio.v2 as imageio
-
+    imageio = require("imageio.v2", "zoo", "zoo record-video")
     if path.suffix == ".mp4":
         try:
             import imageio_ffmpeg  # noqa: F401  (the MP4 writer's backend)
