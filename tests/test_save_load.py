@@ -216,6 +216,9 @@ def test_custom_objects_override_constructor_arguments_and_kwargs_win(tmp_path):
     assert constant.lr_schedule(0.3) == 0.0 and constant.gamma == 0.9  # the file's gamma otherwise
     with pytest.warns(UserWarning, match="neither arguments"):
         MADDPG_CASE_.cls.load(tmp_path / "m", custom_objects={"no_such_thing": 1})
+    spaces_given = MADDPG_CASE_.cls.load(tmp_path / "m", custom_objects={
+        "observation_space": env.observation_space, "action_space": env.action_space})
+    assert spaces_given.observation_space == env.observation_space
 
 
 def test_mappo_custom_objects_replace_a_schedule(tmp_path):

@@ -17,6 +17,7 @@ import warnings
 from operator import attrgetter
 from typing import Any, ClassVar
 
+import gymnasium as gym
 import numpy as np
 import torch as th
 
@@ -271,8 +272,9 @@ class SafeSaveMixin(ResumeStateMixin):
             raise ValueError(f"{where} holds a {data['algorithm']} model; load it with {data['algorithm']}.load")
         if data["policy_alias"] not in cls.policy_aliases:
             raise ValueError(f"{where}: unknown policy alias {data['policy_alias']!r}")
-        obs_space = space_from_data(data["observation_space"], f"{where}: observation_space")
-        act_space = space_from_data(data["action_space"], f"{where}: action_space")
+        # A space given through custom_objects (SB3's idiom) is used as it is; the file's is rebuilt from data.
+        obs_space, act_space = (data[k] if isinstance(data[k], gym.Space) else space_from_data(data[k], f"{where}: {k}")
+                                for k in ("observation_space", "action_space"))
         team_sizes = {str(k): int(v) for k, v in dict(data["team_sizes"]).items()}
         if env is not None:
             layout = getattr(env, "team_layout", None)
