@@ -32,11 +32,11 @@ default: &default
 # The zoo's main job (python -m sb3_marl_gnn.zoo train): blue learns against the scripted red.
 # Lowe et al.'s actor regulariser (actor_reg 1e-3) keeps the actor off tanh's flat ends; without it the same
 # run saturates (train/blue/action_saturation 0.75) and ends lower (0.099 -> 0.46 at 80k, 0.946 at 120k).
-# Measured (seed 0, 1,000 evaluation games each, deterministic actions, true goals): blue's win rate against
-# the scripted red 0.099 +- 0.009 before training -> 0.973 +- 0.005 after 80,000 timesteps (no screen exits);
-# evaluations during the run (100 games): 0.23, 0.51, 0.80, 0.93 at 20k, 40k, 60k, 80k. 206 s wall on a
-# 2-core machine shared with other jobs (load average ~3), one torch thread; rerun idle: the same numbers,
-# 76 s of training:
+# Measured over seeds 0-4 with the main job's command (1,000 evaluation games each, deterministic actions, true
+# goals; one torch thread; 2-core AMD EPYC, 2026-12-21): blue's win rate against the scripted red 0.10-0.13
+# before training -> 0.890, 0.866, 0.993, 0.898, 0.897 after 80,000 timesteps (no screen exits), ~170 s of CPU
+# per run. Results move between CPU models at the same seed (other matmul kernels, other float rounding):
+# seed 0 gave 0.973 on an Intel Xeon. docs/zoo.md has the table and the reason.
 #   OMP_NUM_THREADS=1 python -m sb3_marl_gnn.zoo train --algo maddpgv2 --env Defence-1v1-v0 -f logs
 Defence-1v1-v0:
   <<: *default
