@@ -1,6 +1,6 @@
 """Study files: set-ups x crossed factors x seeds, and the evaluation protocol (docs/study.md, "Study files").
 
-A study file (``zoo_configs/studies/*.yml``, read with ``yaml.safe_load``) names its set-ups, the factors
+A study file (``zoo_configs/studies/*.yml``, read with the budgeted safe YAML loader) names its set-ups, the factors
 to cross (at least ``critic``), the seeds and the evaluation protocol::
 
     name: seed_study
@@ -33,6 +33,7 @@ from typing import Any
 
 import yaml
 
+from ..common.safe_yaml import load_yaml_file
 from .registry import ALGOS, parse_env_id
 
 #: Top-level keys of a study file.
@@ -294,12 +295,8 @@ def load_study(path: str | pathlib.Path) -> Study:
     path = pathlib.Path(path)
     if not path.is_file():
         raise ValueError(f"study file {str(path)!r} not found; see zoo_configs/studies/seed_study.yml")
-    with open(path, encoding="utf-8") as f:
-        try:
-            data = yaml.safe_load(f)
-        except yaml.YAMLError as err:
-            raise ValueError(f"{path}: not valid YAML: {err}") from err
-    return parse_study(data, path)
+    # The budgeted safe loader, as for config files: a study file may come from anyone (alias bombs refused).
+    return parse_study(load_yaml_file(path), path)
 
 
 def parse_study(data: Any, path: str | pathlib.Path = "<study>") -> Study:

@@ -229,6 +229,16 @@ def test_alias_bomb_in_a_run_folder_is_refused_by_enjoy(tmp_path, capsys):
     assert info.value.code == 2 and "once its aliases" in capsys.readouterr().err
 
 
+def test_alias_bomb_in_a_study_file_is_refused(tmp_path):
+    from sb3_marl_gnn.zoo.study import load_study
+
+    study = tmp_path / "bomb_study.yml"
+    study.write_text("name: bomb\ntemplates:\n" + "".join(f"  {line}\n" for line in bomb().splitlines()))
+    assert _peak_bytes(lambda: pytest.raises(ValueError, load_study, study)) < 2**20
+    with pytest.raises(ValueError, match="once its aliases"):
+        load_study(study)
+
+
 def test_yaml_shapes_that_are_refused(tmp_path):
     sentinel = tmp_path / "pwned"
     for text, message in [
