@@ -172,11 +172,10 @@ def test_console_script_prints_errors_and_exits_2(monkeypatch, capsys):
 
 
 def test_maddpg_and_maddpgv2_search_spaces_sample_n_steps():
-    import inspect
-
     import optuna
 
     from sb3_marl_gnn import MADDPGv2
+    from sb3_marl_gnn.zoo.hyperparams import constructor_keys
     from sb3_marl_gnn.zoo.tune import SAMPLERS
 
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
@@ -184,6 +183,7 @@ def test_maddpg_and_maddpgv2_search_spaces_sample_n_steps():
         seen = set()
         for _ in range(30):
             sampled = SAMPLERS[algo](study.ask(), 4)
-            assert set(sampled) <= set(inspect.signature(cls.__init__).parameters)
+            # constructor_keys follows MADDPGv2's **kwargs to MADDPG's arguments
+            assert set(sampled) <= set(constructor_keys(cls))
             seen.add(sampled["n_steps"])
         assert seen == {1, 3, 5}
