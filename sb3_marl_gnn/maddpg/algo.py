@@ -311,7 +311,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
                 force, comm = self.exploration_noise_stds
                 scale: float | np.ndarray = np.full(actions.shape[1], force)
                 scale[-1] = comm  # the comm action is the last value: (force_x, force_y, comm)
-            else:  # one float: the draw is exactly the one of earlier versions (same seed, same actions)
+            else:  # one float: a scalar scale, the draws the pinned runs of tests/maddpg/test_options.py use
                 scale = self.exploration_noise_std
             noise = np.random.normal(0.0, scale, size=(len(learn_rows), actions.shape[1]))
             actions[learn_rows] = np.clip(actions[learn_rows] + noise, -1.0, 1.0)

@@ -473,20 +473,11 @@ def run_study(study_file: str | pathlib.Path, log_folder: str | pathlib.Path = "
 
 
 def _report(folder: pathlib.Path, out: TextIO) -> Any:
-    """Call ``sb3_marl_gnn.zoo.study_report.write_report(study_dir)`` when that module exists."""
-    import importlib.util
-
-    if importlib.util.find_spec("sb3_marl_gnn.zoo.study_report") is None:
-        print("[study] no report module (sb3_marl_gnn.zoo.study_report) in this installation: results.csv only",
-              file=out)
-        return None
-    from . import study_report  # type: ignore[attr-defined]
-
-    write_report = getattr(study_report, "write_report", None)
-    if write_report is None:
-        print("[study] sb3_marl_gnn.zoo.study_report has no write_report: results.csv only", file=out)
-        return None
+    """Write the study's report (:func:`~sb3_marl_gnn.zoo.study_report.write_report`); without the report's
+    optional dependencies (the ``zoo`` extra: rliable, matplotlib) say so and keep ``results.csv``."""
     try:
+        from .study_report import write_report
+
         return write_report(folder)
     except ImportError as err:  # an optional dependency of the report (rliable, ...): results.csv stays
         print(f"[study] no report: {err} (install the report's dependencies, then run the command again)",
