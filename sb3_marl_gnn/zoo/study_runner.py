@@ -20,6 +20,7 @@ import argparse
 import concurrent.futures as cf
 import contextlib
 import dataclasses
+import fnmatch
 import math
 import multiprocessing
 import os
@@ -39,6 +40,9 @@ def add_study_flags(p: argparse.ArgumentParser) -> None:
     """The ``study`` sub-command's flags."""
     p.add_argument("study_file", help="study file (zoo_configs/studies/*.yml)")
     p.add_argument("--seeds", type=int, default=None, help="seeds 0..N-1 instead of the file's (none: the file's)")
+    p.add_argument("--setups", nargs="+", default=None, metavar="PATTERN",
+                   help="only the set-ups whose names match one of these shell patterns, e.g. '1v1_*' "
+                        "(none: all); results.csv and the report then cover those set-ups")
     p.add_argument("--jobs", type=int, default=None, help="runs at once (none: the machine's cores)")
     p.add_argument("--executor", default="local", choices=EXECUTORS, help="local process pool, or Ray tasks")
     p.add_argument("--address", default=None, help="Ray cluster address (none: start a local Ray instance)")
@@ -380,7 +384,8 @@ def merge(runs: list[RunSpec], rows_by_run: dict[str, list[list[Any]]], path: pa
 def run_study(study_file: str | pathlib.Path, log_folder: str | pathlib.Path = "logs", seeds: int | None = None,
               jobs: int | None = None, executor: str = "local", address: str | None = None, quick: bool = False,
               max_retries: int = 3, dry_run: bool = False, report: bool = True, stream: TextIO | None = None,
-              on_submit: Callable[[RunSpec], None] | None = None) -> dict[str, Any]:
+              on_submit: Callable[[RunSpec], None] | None = None,
+              setups: list[str] | None = None) -> dict[str, Any]:
     """Run (or finish) every run of a study and merge their results (the ``study`` command).
 
     Args:
@@ -395,6 +400,9 @@ def run_study(study_file: str | pathlib.Path, log_folder: str | pathlib.Path = "
         dry_run: list the runs; train nothing.
         report: write the report (``sb3_marl_gnn.zoo.study_report.write_report``) when it exists.
         stream: where the progress lines go (default stdout).
+        on_submit: called with each run as it is handed to the executor (the tests kill workers with it).
+        setups: ``--setups``: shell patterns (:func:`fnmatch.fnmatchcase`) of the set-ups to run; ``None``
+            runs all. A part of a study is the same runs, in the same folders, as in the whole study.
 
     Returns:
         ``{"study_dir", "runs", "results", "report", "failed"}``.
@@ -411,7 +419,7 @@ def run_study(study_file: str | pathlib.Path, log_folder: str | pathlib.Path = "
         raise ValueError(f"--jobs must be >= 1, got {jobs}")
     jobs = jobs or os.cpu_count() or 1
     write_inline_configs(study, log_folder)
-    runs = expand(study, log_folder, seeds=seeds)
+    runs = select_setups(expand(study, log_folder, seeds=seeds), setups, study)
     folder = study_dir(study, log_folder).resolve()
     for spec in runs:
         prepare(spec)  # every run's config checked before anything trains
@@ -472,6 +480,22 @@ def run_study(study_file: str | pathlib.Path, log_folder: str | pathlib.Path = "
     return {"study_dir": folder, "runs": runs, "results": results, "report": report_out, "failed": failed}
 
 
+def select_setups(runs: list[RunSpec], patterns: list[str] | None, study: Study) -> list[RunSpec]:
+    """The runs of the set-ups matching one of ``patterns`` (``--setups``); all runs for ``None``.
+
+    Raises:
+        ValueError: if a pattern matches no set-up (naming the study's set-ups).
+    """
+    if patterns is None:
+        return runs
+    names = list(study.setups)
+    for pattern in patterns:
+        if not any(fnmatch.fnmatchcase(name, pattern) for name in names):
+            raise ValueError(f"--setups {pattern!r} matches no set-up of {study.path}; its set-ups are: "
+                             f"{', '.join(names)}")
+    return [s for s in runs if any(fnmatch.fnmatchcase(s.setup, p) for p in patterns)]
+
+
 def _report(folder: pathlib.Path, out: TextIO) -> Any:
     """Write the study's report (:func:`~sb3_marl_gnn.zoo.study_report.write_report`); without the report's
     optional dependencies (the ``zoo`` extra: rliable, matplotlib) say so and keep ``results.csv``."""
@@ -489,4 +513,4 @@ def study_command(args: argparse.Namespace) -> dict[str, Any]:
     """The ``study`` sub-command (``python -m sb3_marl_gnn.zoo study STUDY.yml ...``)."""
     return run_study(args.study_file, log_folder=args.log_folder, seeds=args.seeds, jobs=args.jobs,
                      executor=args.executor, address=args.address, quick=args.quick, max_retries=args.max_retries,
-                     dry_run=args.dry_run, report=not args.no_report)
+                     dry_run=args.dry_run, report=not args.no_report, setups=args.setups)

@@ -138,6 +138,23 @@ def test_seed_study_holds_the_study_experiments(tmp_path):
         prepare(r)  # every set-up is a valid zoo train run
 
 
+def test_setups_runs_a_part_of_the_study(tmp_path, capsys):
+    """``--setups 1v1_*`` lists exactly the 1v1 runs, in the same folders as the whole study's."""
+    from sb3_marl_gnn.zoo.cli import main
+
+    logs = tmp_path / "logs"
+    main(["study", str(SEED_STUDY), "--setups", "1v1_*", "--dry-run", "-f", str(logs)])
+    listed = [line.split(":")[0] for line in capsys.readouterr().out.splitlines() if "[" in line]
+    whole = expand(load_study(SEED_STUDY), logs)
+    assert listed == [r.run_id for r in whole if r.setup.startswith("1v1_")]
+    assert len(listed) == 3 * 2 * 10  # three algorithms x two critics x the protocol's 10 seeds
+    main(["study", str(SEED_STUDY), "--setups", "3v3_*", "1v1_mappo", "--dry-run", "-f", str(logs)])
+    listed = {line.split("/")[0] for line in capsys.readouterr().out.splitlines() if "[" in line}
+    assert listed == {"3v3_maddpgv2", "1v1_mappo"}
+    with pytest.raises(ValueError, match="matches no set-up.*1v1_maddpg, 1v1_maddpgv2"):
+        run_study(SEED_STUDY, log_folder=logs, setups=["4v4_*"], dry_run=True)
+
+
 def test_eval_points_are_evenly_spaced_in_games():
     assert eval_points(5000, 20) == list(range(250, 5001, 250))
     assert eval_points(24, 3) == [8, 16, 24]
