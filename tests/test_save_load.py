@@ -117,8 +117,10 @@ def test_crafted_pickle_payload_is_refused(tmp_path, case):
     buf = io.BytesIO()
     torch.save({"x": Evil()}, buf)
     _rewrite(good, tmp_path / "evil.zip", "policy.pth", buf.getvalue())
-    with pytest.raises(ValueError, match="allow_pickle"):
+    with pytest.raises(ValueError, match="never unpickles"):
         case.cls.load(tmp_path / "evil.zip", env=env)
+    with pytest.raises(TypeError, match="nothing in a model file is ever unpickled"):
+        case.cls.load(tmp_path / "evil.zip", env=env, allow_pickle=True)
     with pytest.raises(ValueError):
         model.set_parameters(str(tmp_path / "evil.zip"))
     assert not target.exists()

@@ -195,17 +195,14 @@ class MultiTeamMixin(SafeSaveMixin):
             raise ValueError(f"the env's game differs from the model's in {'; '.join(diff)} (model != env); build "
                              "the env with the model's parameters, or pass allow_other_game=True")
 
-    def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: Any = "auto",
-                       allow_pickle: bool = False) -> None:
+    def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: Any = "auto") -> None:
         """Load weights from a dict of state dicts (as ``get_parameters`` returns) or a model file.
 
         Args:
-            load_path_or_dict: the dict, or a model file (read safely: nothing is unpickled unless
-                ``allow_pickle``).
+            load_path_or_dict: the dict, or a model file (read safely: nothing is unpickled).
             exact_match: require every module and optimiser of ``_get_torch_save_params``; each state
                 dict given must fit its module exactly either way.
             device: unused (the weights go to the model's device), as SB3's signature.
-            allow_pickle: read a file whose weights need unpickling (only for files you trust).
 
         Raises:
             ValueError: when weights are missing (with ``exact_match``) or do not fit the model.
@@ -213,7 +210,7 @@ class MultiTeamMixin(SafeSaveMixin):
         if isinstance(load_path_or_dict, dict):
             params, where = load_path_or_dict, "the given parameters"
         else:
-            _, params, _ = load_zip(load_path_or_dict, allow_pickle=allow_pickle, device="cpu")
+            _, params, _ = load_zip(load_path_or_dict, device="cpu")
             where = str(load_path_or_dict)
         load_state_dicts(self, params, where, exact_match=exact_match)
 

@@ -192,8 +192,7 @@ class SafeSaveMixin(ResumeStateMixin):
     @classmethod
     def load(cls, path: PathOrFile, env: Any = None, device: th.device | str = "auto",
              custom_objects: dict[str, Any] | None = None, print_system_info: bool = False,
-             force_reset: bool = True, allow_pickle: bool = False, allow_other_game: bool = False,
-             **kwargs: Any) -> Any:
+             force_reset: bool = True, allow_other_game: bool = False, **kwargs: Any) -> Any:
         """Load a model saved by :meth:`save`.
 
         The weights, optimisers, counters (``num_timesteps``, episodes, updates, so the exploration
@@ -219,8 +218,6 @@ class SafeSaveMixin(ResumeStateMixin):
             force_reset: reset the env before the next ``learn`` (SB3's meaning). ``False`` continues the
                 saved games when ``env`` is the library's env with the saved number of copies (else a
                 warning says why not, and ``learn`` resets it).
-            allow_pickle: read files whose data or weights need unpickling (only for files you trust:
-                unpickling can run arbitrary code).
             allow_other_game: accept an env whose game parameters differ from the saved game.
             kwargs: constructor arguments to override (e.g. ``opponent=...``, ``learning_starts=0``).
 
@@ -233,17 +230,19 @@ class SafeSaveMixin(ResumeStateMixin):
                 training state is malformed.
         """
         model, _, _ = cls._load_file(path, env, device, custom_objects, print_system_info, force_reset,
-                                     allow_pickle, allow_other_game, strict=False, kwargs=kwargs)
+                                     allow_other_game, strict=False, kwargs=kwargs)
         return model
 
     @classmethod
     def _load_file(cls, path: PathLike, env: Any, device: th.device | str, custom_objects: dict[str, Any] | None,
-                   print_system_info: bool, force_reset: bool, allow_pickle: bool, allow_other_game: bool,
+                   print_system_info: bool, force_reset: bool, allow_other_game: bool,
                    strict: bool, kwargs: dict[str, Any]) -> tuple[Any, dict[str, Any] | None, dict[str, np.ndarray]]:
         """:meth:`load`, returning the model, the file's training state and its arrays (``strict``: as
         :meth:`resume` needs them, raising instead of warning)."""
-        data, state_dicts, _ = load_zip(path, allow_pickle=allow_pickle, device="cpu",
-                                        custom_objects=custom_objects)
+        if "allow_pickle" in kwargs:
+            raise TypeError("allow_pickle is not an argument of load/resume: nothing in a model file is ever "
+                            "unpickled (docs/safe_loading.md, 'Files that need unpickling')")
+        data, state_dicts, _ = load_zip(path, device="cpu", custom_objects=custom_objects)
         where = file_label(path)
         # SB3's custom_objects replace constructor arguments too (they live under init_params here); the
         # caller's kwargs win over them, as a kwarg would over the file's value.

@@ -60,7 +60,7 @@ class ResumeStateMixin:
 
     @classmethod
     def resume(cls, path: PathLike, env: Any, replay_buffer: PathLike | bool | None = None,
-               device: th.device | str = "auto", allow_pickle: bool = False, allow_other_game: bool = False,
+               device: th.device | str = "auto", allow_other_game: bool = False,
                **kwargs: Any) -> Any:
         """Load a checkpoint to go on training exactly as if it had never stopped.
 
@@ -78,7 +78,7 @@ class ResumeStateMixin:
             env: the VecEnv to train on (the same game, copies and wrappers as when saved).
             replay_buffer: the buffer file; ``None``: :func:`default_replay_buffer_path` (it must exist for
                 an algorithm with a replay buffer); ``False``: start with an empty buffer.
-            device, allow_pickle, allow_other_game, kwargs: as :meth:`load`.
+            device, allow_other_game, kwargs: as :meth:`load`.
 
         Returns:
             The model, ready for ``learn(..., reset_num_timesteps=False)``.
@@ -90,8 +90,8 @@ class ResumeStateMixin:
         """
         if env is None:
             raise ValueError("resume needs the env to go on training on; use load(path) to only act")
-        model, training_state, arrays = cls._load_file(path, env, device, None, False, False, allow_pickle,
-                                                       allow_other_game, strict=True, kwargs=kwargs)
+        model, training_state, arrays = cls._load_file(path, env, device, None, False, False, allow_other_game,
+                                                       strict=True, kwargs=kwargs)
         if replay_buffer is not False and getattr(model, "replay_buffer", None) is not None \
                 and hasattr(model, "load_replay_buffer"):
             buffer_path = pathlib.Path(default_replay_buffer_path(path) if replay_buffer in (None, True)

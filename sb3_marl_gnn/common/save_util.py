@@ -12,8 +12,8 @@ member                          content
 ``system_info.txt``             human-readable system info (never parsed)
 ==============================  ===========================================================
 
-Unlike SB3, :func:`load_zip` never runs code from the file unless the caller opts in with
-``allow_pickle=True``:
+Unlike SB3, :func:`load_zip` never runs code from the file: nothing in it is unpickled, and there is no
+opt-in that would (a model file must not be able to run code when loaded):
 
 - ``data`` is parsed with :func:`json.loads` only. SB3 stores objects it cannot turn into JSON as
   cloudpickled base64 blobs (dicts with a ``":serialized:"`` key); those are refused.
@@ -45,7 +45,7 @@ import zipfile
 import zlib
 from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
-from pickle import UnpicklingError  # only the exception class: nothing here unpickles by default
+from pickle import UnpicklingError  # only the exception class: nothing here unpickles
 from typing import Any
 
 import gymnasium as gym
@@ -89,9 +89,9 @@ def file_label(path: Any) -> str:
 SERIALIZED_KEY = ":serialized:"
 
 _PICKLE_RISK = (
-    "Unpickling can execute arbitrary code, so a model file from an untrusted source could take over "
-    "this machine. If (and only if) you trust this file, pass allow_pickle=True to load it with "
-    "Stable-Baselines3's own loaders"
+    "Unpickling can execute arbitrary code, so sb3_marl_gnn never unpickles a model file. If you trust this "
+    "file, load it with the library that wrote it and save what you need again as plain data (see "
+    "docs/safe_loading.md, \"Files that need unpickling\")"
 )
 
 # Numeric dtypes a Box / Discrete / MultiDiscrete / MultiBinary may use. Object and string dtypes are
@@ -627,10 +627,9 @@ def _read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, path: pathlib.
     return raw
 
 
-def _load_data(raw: bytes, path: pathlib.Path, allow_pickle: bool, custom_objects: dict[str, Any]) -> dict:
+def _load_data(raw: bytes, path: pathlib.Path, custom_objects: dict[str, Any]) -> dict:
     try:
-        json_string = raw.decode("utf-8")
-        parsed = json.loads(json_string)
+        parsed = json.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as e:
         raise ValueError(f"{path}: member 'data' is not UTF-8 text ({e})") from e
     except json.JSONDecodeError as e:
@@ -648,18 +647,13 @@ def _load_data(raw: bytes, path: pathlib.Path, allow_pickle: bool, custom_object
         pickled = _find_serialized(plain, "data")
     except RecursionError as e:
         raise ValueError(f"{path}: member 'data' nests JSON too deeply to be model data") from e
-    if not pickled:
-        return data
-    if not allow_pickle:
+    if pickled:
         raise ValueError(
             f"{path}: refusing to unpickle the data entries {', '.join(pickled)} (SB3 stores objects it "
-            f"cannot write as JSON as pickled ':serialized:' blobs). {_PICKLE_RISK}, or pass "
-            "custom_objects={key: value} to replace those entries without unpickling them."
+            f"cannot write as JSON as pickled ':serialized:' blobs). Pass custom_objects={{key: value}} to "
+            f"replace those entries without unpickling them. {_PICKLE_RISK}."
         )
-    # Opted in: SB3's loader (cloudpickle) handles its own top-level ':serialized:' entries.
-    from stable_baselines3.common.save_util import json_to_data
-
-    return json_to_data(json_string, custom_objects=custom_objects or None)
+    return data
 
 
 def _pickle_globals(raw: bytes) -> list[str] | None:
@@ -701,7 +695,6 @@ def _load_pth(
     raw: bytes,
     name: str,
     path: pathlib.Path,
-    allow_pickle: bool,
     device: th.device | str,
     limits: LoadLimits,
     budget: list[int],
@@ -719,13 +712,11 @@ def _load_pth(
                 f"{path}: member {name!r} is damaged or not a torch file (neither torch's zip format nor a "
                 "well-formed pickle); the model file is corrupt"
             )
-        if not allow_pickle:
-            raise ValueError(
-                f"{path}: member {name!r} is a bare pickle or a legacy (torch < 1.6) checkpoint, which is "
-                "not read safely: its objects and tensor sizes are only known once unpickled. Re-save it "
-                f"with torch >= 1.6 (torch.save's default). {_PICKLE_RISK}."
-            )
-        return _load_pth_unsafe(raw, name, path, device)
+        raise ValueError(
+            f"{path}: member {name!r} is a bare pickle or a legacy (torch < 1.6) checkpoint, which is "
+            "not read safely: its objects and tensor sizes are only known once unpickled. Re-save it "
+            f"with torch >= 1.6 (torch.save's default). {_PICKLE_RISK}."
+        )
     with inner:
         if record_bytes > limits.max_member_bytes:
             raise ValueError(
@@ -753,28 +744,16 @@ def _load_pth(
             if wanted is None:
                 raise ValueError(
                     f"{path}: member {name!r} is damaged: its data.pkl is not a well-formed pickle; the "
-                    "model file is corrupt (allow_pickle would not help)"
+                    "model file is corrupt"
                 ) from e
-            if not allow_pickle:
-                shown = ", ".join(sorted(set(wanted))[:8]) or "none named"
-                raise ValueError(
-                    f"{path}: member {name!r} holds objects that torch.load(weights_only=True) refuses to "
-                    f"build (it names: {shown}). {_PICKLE_RISK}."
-                ) from e
+            shown = ", ".join(sorted(set(wanted))[:8]) or "none named"
+            raise ValueError(
+                f"{path}: member {name!r} holds objects that torch.load(weights_only=True) refuses to "
+                f"build (it names: {shown}). {_PICKLE_RISK}."
+            ) from e
         except Exception as e:
             # torch raises RuntimeError (and others) for truncated or garbled checkpoints.
             raise ValueError(f"{path}: member {name!r} is damaged, not a readable torch file ({e})") from e
-    # Opted in: the full unpickler, as SB3 < 2.x used to. Only reached with allow_pickle=True.
-    return _load_pth_unsafe(raw, name, path, device)
-
-
-def _load_pth_unsafe(raw: bytes, name: str, path: pathlib.Path, device: th.device | str) -> Any:
-    try:
-        return th.load(io.BytesIO(raw), map_location=device, weights_only=False)
-    except Exception as e:
-        raise ValueError(
-            f"{path}: member {name!r} could not be loaded even with allow_pickle=True ({e})"
-        ) from e
 
 
 def _members_to_read(
@@ -806,7 +785,6 @@ def _members_to_read(
 
 def load_zip(
     path: PathOrFile,
-    allow_pickle: bool = False,
     device: th.device | str = "cpu",
     custom_objects: dict[str, Any] | None = None,
     limits: LoadLimits | None = None,
@@ -822,10 +800,6 @@ def load_zip(
     Args:
         path: the file; if it does not exist, ``path + ".zip"`` is tried (as SB3 does). Or an open
             binary file object (``io.BytesIO``), read from its current position.
-        allow_pickle: opt-in for files **you trust**: unpickle SB3's ``':serialized:'`` data entries
-            (with SB3's ``json_to_data``) and load ``.pth`` members that ``weights_only`` loading
-            refuses with ``torch.load(weights_only=False)``. Default ``False``: nothing is unpickled.
-            The size limits apply either way.
         device: ``map_location`` for the tensors.
         custom_objects: ``{key: value}`` replacing top-level ``data`` entries without reading them
             (as SB3's ``custom_objects``), e.g. to load an SB3 file's pickled entries safely.
@@ -842,8 +816,8 @@ def load_zip(
         FileNotFoundError: if neither ``path`` nor ``path.zip`` exists.
         ValueError: naming the file: for a truncated, damaged or non-zip file, a missing or malformed
             ``data`` member, a member over a size limit (naming the limit), or content that would need
-            unpickling when ``allow_pickle`` is False. Damaged members and refused pickles have
-            different messages; only the latter mentions ``allow_pickle``.
+            unpickling. Damaged members and refused pickles have different messages; only the latter
+            says that nothing is unpickled.
     """
     if is_file_object(path):
         # zipfile reads the directory at the end first and checks every size below, as for a path.
@@ -893,13 +867,13 @@ def load_zip(
                 "limits=LoadLimits(max_total_bytes=...) to raise it"
             )
 
-        data = _load_data(_read_member(archive, data_info, path), path, allow_pickle, custom_objects)
+        data = _load_data(_read_member(archive, data_info, path), path, custom_objects)
         state_dicts: dict[str, dict[str, Any]] = {}
         pytorch_variables = None
         budget = [limits.max_total_bytes - data_info.file_size]
         for info in pth_infos:
             raw = _read_member(archive, info, path)
-            obj = _load_pth(raw, info.filename, path, allow_pickle, device, limits, budget)
+            obj = _load_pth(raw, info.filename, path, device, limits, budget)
             del raw
             if info.filename in ("pytorch_variables.pth", "tensors.pth"):
                 pytorch_variables = obj

@@ -118,12 +118,12 @@ def test_damaged_pickle_in_a_pth_is_not_reported_as_a_refused_pickle(tmp_path) -
     broken = rewrite(path, tmp_path / "broken.zip", truncate_pickle)
     with pytest.raises(ValueError, match=r"broken\.zip: member 'policy.pth' is damaged") as info:
         load_zip(broken)
-    assert "allow_pickle=True" not in str(info.value) and "arbitrary code" not in str(info.value)
+    assert "arbitrary code" not in str(info.value)  # damaged, not refused: no word about unpickling
 
     garbage = rewrite(path, tmp_path / "garbage.zip", lambda m: m.update({"policy.pth": b"\x00\xffjunk" * 20}))
     with pytest.raises(ValueError, match="is damaged or not a torch file") as info:
         load_zip(garbage)
-    assert "allow_pickle=True" not in str(info.value)
+    assert "arbitrary code" not in str(info.value)
 
 
 class Payload:
@@ -131,21 +131,20 @@ class Payload:
         return (print, ("unpickled",))
 
 
-def test_refused_pickles_still_point_to_the_opt_in(tmp_path) -> None:
+def test_refused_pickles_name_what_they_ask_for(tmp_path) -> None:
     path = model_file(tmp_path / "m.zip")
     evil = rewrite(path, tmp_path / "evil.zip", lambda m: m.update({"policy.pth": torch_bytes({"w": Payload()})}))
-    with pytest.raises(ValueError, match=r"(?s)refuses to build \(it names: .*print.*allow_pickle=True"):
+    with pytest.raises(ValueError, match=r"(?s)refuses to build \(it names: .*print.*never unpickles"):
         load_zip(evil)
 
 
-def test_legacy_torch_format_needs_the_opt_in(tmp_path) -> None:
+def test_legacy_torch_format_is_refused(tmp_path) -> None:
     legacy = io.BytesIO()
     th.save({"w": th.arange(3.0)}, legacy, _use_new_zipfile_serialization=False)
     path = model_file(tmp_path / "m.zip")
     old = rewrite(path, tmp_path / "old.zip", lambda m: m.update({"policy.pth": legacy.getvalue()}))
-    with pytest.raises(ValueError, match=r"(?s)legacy \(torch < 1.6\).*allow_pickle=True"):
+    with pytest.raises(ValueError, match=r"(?s)legacy \(torch < 1.6\).*Re-save it with torch >= 1.6"):
         load_zip(old)
-    assert th.equal(load_zip(old, allow_pickle=True)[1]["policy"]["w"], th.arange(3.0))
     raw = rewrite(path, tmp_path / "raw.zip", lambda m: m.update({"policy.pth": pickle.dumps({"w": [1]})}))
     with pytest.raises(ValueError, match="bare pickle"):
         load_zip(raw)

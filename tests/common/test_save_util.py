@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import inspect
 import io
 import json
 import pathlib
@@ -259,15 +260,15 @@ def test_pickled_pth_member_is_refused(tmp_path, payload_kind: str) -> None:
     evil = {"weight": TouchOnUnpickle(target)}
     payload = torch_bytes(evil) if payload_kind == "torch_save" else pickle.dumps(evil, protocol=2)
     path = write_zip(tmp_path / "evil.zip", {"data": b"{}", "policy.pth": payload})
-    with pytest.raises(ValueError, match=r"(?s)'policy.pth'.*arbitrary code.*allow_pickle=True"):
+    with pytest.raises(ValueError, match=r"(?s)'policy.pth'.*arbitrary code.*never unpickles"):
         load_zip(path)
     assert not target.exists()
-    # the explicit opt-in does unpickle (here: proving that the payload was live)
+    assert "allow_pickle" not in inspect.signature(load_zip).parameters  # no opt-in to unpickle
+    # the payload was live: unpickling it here (the test, not the library) touches the sentinel
     if payload_kind == "torch_save":
-        load_zip(path, allow_pickle=True)
-    else:  # torch's full loader runs the pickle, then rejects the non-checkpoint layout
-        with pytest.raises(ValueError, match="even with allow_pickle=True"):
-            load_zip(path, allow_pickle=True)
+        th.load(io.BytesIO(payload), weights_only=False)
+    else:
+        pickle.loads(payload)
     assert target.exists()
 
 
@@ -279,7 +280,7 @@ def test_serialized_data_entries_are_refused(tmp_path) -> None:
     target = tmp_path / "pwned"
     data = {"gamma": 0.99, "policy_class": serialized_entry(TouchOnUnpickle(target))}
     path = write_zip(tmp_path / "sb3_style.zip", {"data": json.dumps(data).encode()})
-    with pytest.raises(ValueError, match=r"(?s)data\['policy_class'\].*allow_pickle=True.*custom_objects"):
+    with pytest.raises(ValueError, match=r"(?s)data\['policy_class'\].*custom_objects.*never unpickles"):
         load_zip(path)
     assert not target.exists()
     # replacing the entry with custom_objects loads without unpickling anything
@@ -292,8 +293,10 @@ def test_serialized_data_entries_are_refused(tmp_path) -> None:
     with pytest.raises(ValueError, match="features_extractor_class"):
         load_zip(nested_path)
     assert not target.exists()
-    # opting in falls back to SB3's loader, which unpickles
-    load_zip(path, allow_pickle=True)
+    # SB3's own loader would unpickle it (the payload is live)
+    from stable_baselines3.common.save_util import json_to_data
+
+    json_to_data(json.dumps(data))
     assert target.exists()
 
 
