@@ -34,11 +34,12 @@ from stable_baselines3.common.utils import safe_mean
 
 from ..envs.config import DefenceConfig
 from .games import env_config, game_differences  # noqa: F401  (re-exported: importers use multi_team's)
+from .init_params import check_sb3_options
 from .layout import TeamLayout
 from .opponents import TeamDriver, make_driver, register_algorithm, resolve_opponent
 from .persistence import SafeSaveMixin, load_state_dicts
 from .save_util import load_zip
-from .threads import torch_threads
+from .threads import check_n_threads, torch_threads
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 
@@ -59,7 +60,7 @@ class MultiTeamMixin(SafeSaveMixin):
     """Teams of drones in one SB3 algorithm: put it before the SB3 base class,
     ``class MADDPG(MultiTeamMixin, OffPolicyAlgorithm)``.
 
-    The algorithm's ``__init__`` calls :meth:`_init_teams` before SB3's ``__init__`` and its
+    The algorithm's ``__init__`` calls :meth:`_init_multi_team` before SB3's ``__init__`` and its
     ``_setup_model`` calls :meth:`_setup_teams` (after building the policy) and, when it has an env,
     :meth:`_setup_env_parts`.
     """
@@ -73,6 +74,37 @@ class MultiTeamMixin(SafeSaveMixin):
         register_algorithm(cls)  # so a saved model of this class can be loaded as an opponent by path
 
     # ------------------------------------------------------------------ construction
+    def _init_multi_team(self, policy: Any, env: Any, learning_teams: tuple[str, ...] | list[str], opponent: Any,
+                         n_threads: int | None, init_setup_model: bool, train_freq: Any = 1,
+                         **unsupported: Any) -> Any:
+        """The opening every algorithm's constructor shares, before its own checks and SB3's ``__init__``.
+
+        The policy alias is checked, SB3 options the library does not support are refused
+        (:func:`~sb3_marl_gnn.common.init_params.check_sb3_options`), the teams are checked
+        (:meth:`_init_teams`) and ``n_threads`` is set.
+
+        Args:
+            policy: the constructor's ``policy`` (an alias or a class).
+            env, learning_teams, opponent, n_threads: the constructor's.
+            init_setup_model: the constructor's ``_init_setup_model``.
+            train_freq, unsupported: passed to ``check_sb3_options``.
+
+        Returns:
+            The policy to hand to SB3: for an alias and a goal-mode (``Dict``) env, the goal-conditioned
+            class (:meth:`_policy_class_for`); else ``policy`` as given.
+
+        Raises:
+            ValueError: for an unknown alias, an unsupported option, or bad teams.
+        """
+        if isinstance(policy, str) and policy not in self.policy_aliases:
+            raise ValueError(f"unknown policy {policy!r}; {type(self).__name__} offers {sorted(self.policy_aliases)}")
+        check_sb3_options(type(self).__name__, env, init_setup_model, train_freq, **unsupported)
+        if isinstance(policy, str) and env is not None and self.goal_policy_aliases:
+            policy = self._policy_class_for(policy, env.observation_space)
+        self._init_teams(env, learning_teams, opponent)
+        self.n_threads = check_n_threads(n_threads)
+        return policy
+
     def _init_teams(self, env: Any, learning_teams: tuple[str, ...] | list[str], opponent: Any) -> None:
         """Check the env and the team arguments; set ``learning_teams``, ``opponent`` and the team sizes.
 

@@ -24,12 +24,11 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, RolloutReturn, Schedule
 from stable_baselines3.common.utils import polyak_update
 
-from ..common.init_params import check_sb3_options
 from ..common.layout import TeamLayout
 from ..common.multi_team import MultiTeamMixin, warn_dropped_buffer
 from ..common.persistence import plain_init_params
 from ..common.team_buffer import TeamReplayBuffer, check_n_steps
-from ..common.threads import check_n_threads, torch_threads
+from ..common.threads import torch_threads
 from .policies import GnnCriticPolicy, MlpCriticPolicy, MultiTeamPolicy, map_obs
 
 
@@ -153,12 +152,8 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         use_sde: bool = False,
         _init_setup_model: bool = True,
     ) -> None:
-        if isinstance(policy, str) and policy not in self.policy_aliases:
-            raise ValueError(f"unknown policy {policy!r}; {type(self).__name__} offers {sorted(self.policy_aliases)}")
-        check_sb3_options(type(self).__name__, env, _init_setup_model, train_freq,
-                          optimize_memory_usage=optimize_memory_usage, use_sde=use_sde)
-        if isinstance(policy, str) and env is not None:  # a goal-mode (Dict) env gets the goal-conditioned class
-            policy = self._policy_class_for(policy, env.observation_space)
+        policy = self._init_multi_team(policy, env, learning_teams, opponent, n_threads, _init_setup_model, train_freq,
+                                       optimize_memory_usage=optimize_memory_usage, use_sde=use_sde)
         if isinstance(policy_delay, bool) or not isinstance(policy_delay, int) or policy_delay < 1:
             raise ValueError(f"policy_delay must be an int >= 1 (1: every update; TD3 uses 2), got {policy_delay!r}")
         if action_noise is not None and not isinstance(action_noise, ActionNoise):
@@ -187,8 +182,6 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             raise ValueError(f"n_steps={n_steps} needs a replay buffer with n-step returns; "
                              f"{replay_buffer_class.__name__} has none (its supports_n_steps is False): "
                              "use n_steps=1 or a buffer class that supports them")
-        self._init_teams(env, learning_teams, opponent)
-        self.n_threads = check_n_threads(n_threads)
         self.max_grad_norm = max_grad_norm
         self.exploration_std = exploration_std
         self.exploration_decay = exploration_decay

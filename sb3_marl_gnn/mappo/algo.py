@@ -22,12 +22,11 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import FloatSchedule, explained_variance
 from stable_baselines3.common.vec_env import VecEnv
 
-from ..common.init_params import check_sb3_options
 from ..common.layout import TeamLayout
 from ..common.multi_team import MultiTeamMixin
 from ..common.persistence import plain_init_params
 from ..common.team_rollout_buffer import TeamRolloutBuffer
-from ..common.threads import check_n_threads, torch_threads
+from ..common.threads import torch_threads
 from ..envs.core import ObservationLayout
 from .policies import GnnCriticPolicy, MAPPOPolicy, MlpCriticPolicy, rows_status
 
@@ -142,17 +141,14 @@ class MAPPO(MultiTeamMixin, PPO):
         use_sde: bool = False,
         _init_setup_model: bool = True,
     ) -> None:
-        if isinstance(policy, str) and policy not in self.policy_aliases:
-            raise ValueError(f"unknown policy {policy!r}; {type(self).__name__} offers {sorted(self.policy_aliases)}")
-        check_sb3_options(type(self).__name__, env, _init_setup_model, use_sde=use_sde)
+        policy = self._init_multi_team(policy, env, learning_teams, opponent, n_threads, _init_setup_model,
+                                       use_sde=use_sde)
         if rollout_buffer_class is not None and not (isinstance(rollout_buffer_class, type)
                                                      and issubclass(rollout_buffer_class, TeamRolloutBuffer)):
             raise TypeError(f"rollout_buffer_class must be a subclass of TeamRolloutBuffer (MAPPO's buffer stores "
                             f"team rows), got {rollout_buffer_class!r}")
         if rollout_buffer_kwargs is not None and not isinstance(rollout_buffer_kwargs, dict):
             raise TypeError(f"rollout_buffer_kwargs must be a dict, got {type(rollout_buffer_kwargs).__name__}")
-        self._init_teams(env, learning_teams, opponent)
-        self.n_threads = check_n_threads(n_threads)
         if env is not None:
             if not isinstance(env.action_space, spaces.Box):
                 raise ValueError(f"MAPPO needs a Box action space (continuous Gaussian actions), got "
