@@ -155,6 +155,15 @@ def test_setups_runs_a_part_of_the_study(tmp_path, capsys):
         run_study(SEED_STUDY, log_folder=logs, setups=["4v4_*"], dry_run=True)
 
 
+@pytest.mark.parametrize("name", sorted(p.name for p in SEED_STUDY.parent.glob("*.yml") if p != SEED_STUDY))
+def test_every_shipped_study_file_is_valid(name, tmp_path, capsys):
+    """The other shipped study files (the quick study, the speed-up study) parse and every run's config is
+    valid (a dry run checks each before listing it); the seed study has its own test above."""
+    out = run_study(SEED_STUDY.parent / name, log_folder=tmp_path, dry_run=True)
+    listed = [line for line in capsys.readouterr().out.splitlines() if line.endswith("[queued]")]
+    assert len(listed) == len(out["runs"]) > 0
+
+
 def test_eval_points_are_evenly_spaced_in_games():
     assert eval_points(5000, 20) == list(range(250, 5001, 250))
     assert eval_points(24, 3) == [8, 16, 24]
