@@ -39,6 +39,7 @@ from .layout import TeamLayout
 from .opponents import TeamDriver, make_driver, register_algorithm, resolve_opponent
 from .persistence import SafeSaveMixin, load_state_dicts
 from .save_util import load_zip
+from .shared_args import fill_shared_args
 from .threads import check_n_threads, torch_threads
 
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
@@ -74,36 +75,55 @@ class MultiTeamMixin(SafeSaveMixin):
         register_algorithm(cls)  # so a saved model of this class can be loaded as an opponent by path
 
     # ------------------------------------------------------------------ construction
-    def _init_multi_team(self, policy: Any, env: Any, learning_teams: tuple[str, ...] | list[str], opponent: Any,
-                         n_threads: int | None, init_setup_model: bool, train_freq: Any = 1,
-                         **unsupported: Any) -> Any:
+    def _init_multi_team(self, policy: Any, env: Any, shared: dict[str, Any], train_freq: Any = 1,
+                         **unsupported: Any) -> tuple[Any, dict[str, Any]]:
         """The opening every algorithm's constructor shares, before its own checks and SB3's ``__init__``.
 
-        The policy alias is checked, SB3 options the library does not support are refused
+        The shared keyword arguments (:class:`~sb3_marl_gnn.common.shared_args.MultiTeamKwargs`) get their
+        defaults, the policy alias is checked, SB3 options the library does not support are refused
         (:func:`~sb3_marl_gnn.common.init_params.check_sb3_options`), the teams are checked
-        (:meth:`_init_teams`) and ``n_threads`` is set.
+        (:meth:`_init_teams`), and ``n_threads`` and ``share_parameters`` are set.
 
         Args:
             policy: the constructor's ``policy`` (an alias or a class).
-            env, learning_teams, opponent, n_threads: the constructor's.
-            init_setup_model: the constructor's ``_init_setup_model``.
-            train_freq, unsupported: passed to ``check_sb3_options``.
+            env: the constructor's.
+            shared: the constructor's ``**kwargs`` (the shared arguments given).
+            train_freq, unsupported: passed to ``check_sb3_options`` (with the shared ``use_sde``).
 
         Returns:
-            The policy to hand to SB3: for an alias and a goal-mode (``Dict``) env, the goal-conditioned
-            class (:meth:`_policy_class_for`); else ``policy`` as given.
+            ``(policy, shared)``: the policy to hand to SB3 (for an alias and a goal-mode ``Dict`` env, the
+            goal-conditioned class of :meth:`_policy_class_for`; else ``policy`` as given) and the shared
+            arguments with their defaults.
 
         Raises:
+            TypeError: for an unknown keyword argument.
             ValueError: for an unknown alias, an unsupported option, or bad teams.
         """
+        shared = fill_shared_args(type(self).__name__, shared)
         if isinstance(policy, str) and policy not in self.policy_aliases:
             raise ValueError(f"unknown policy {policy!r}; {type(self).__name__} offers {sorted(self.policy_aliases)}")
-        check_sb3_options(type(self).__name__, env, init_setup_model, train_freq, **unsupported)
+        check_sb3_options(type(self).__name__, env, shared["_init_setup_model"], train_freq,
+                          use_sde=shared["use_sde"], **unsupported)
         if isinstance(policy, str) and env is not None and self.goal_policy_aliases:
             policy = self._policy_class_for(policy, env.observation_space)
-        self._init_teams(env, learning_teams, opponent)
-        self.n_threads = check_n_threads(n_threads)
-        return policy
+        self._init_teams(env, shared["learning_teams"], shared["opponent"])
+        self.n_threads = check_n_threads(shared["n_threads"])
+        self.share_parameters = shared["share_parameters"]
+        return policy, shared
+
+    def _shared_init_params(self, shared: dict[str, Any]) -> dict[str, Any]:
+        """The shared arguments a model file records (``_init_params``); the machine-specific ones
+        (``tensorboard_log``, ``verbose``, ``device``, ``n_threads``) and ``seed`` (its own entry) are not."""
+        return {"learning_teams": self.learning_teams,
+                "opponent": self.opponent if isinstance(self.opponent, str) else None,
+                "share_parameters": shared["share_parameters"], "policy_kwargs": shared["policy_kwargs"],
+                "stats_window_size": shared["stats_window_size"]}
+
+    @staticmethod
+    def _sb3_args(shared: dict[str, Any]) -> dict[str, Any]:
+        """The shared arguments SB3's constructor takes as they are."""
+        return {name: shared[name] for name in ("policy_kwargs", "stats_window_size", "tensorboard_log", "verbose",
+                                                "seed", "device")}
 
     def _init_teams(self, env: Any, learning_teams: tuple[str, ...] | list[str], opponent: Any) -> None:
         """Check the env and the team arguments; set ``learning_teams``, ``opponent`` and the team sizes.

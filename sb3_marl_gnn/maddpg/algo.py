@@ -27,6 +27,7 @@ from stable_baselines3.common.utils import polyak_update
 from ..common.layout import TeamLayout
 from ..common.multi_team import MultiTeamMixin, warn_dropped_buffer
 from ..common.persistence import plain_init_params
+from ..common.shared_args import MultiTeamKwargs, Unpack, shared_signature
 from ..common.team_buffer import TeamReplayBuffer, check_n_steps
 from ..common.threads import torch_threads
 from .policies import GnnCriticPolicy, MlpCriticPolicy, MultiTeamPolicy, map_obs
@@ -86,7 +87,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             ``exploration_std`` Gaussian (which is then unused), clipped to ``[-1, 1]``. SB3 vectorises it
             over the VecEnv rows and resets a row's noise when its episode ends. It is not saved in the
             model file (pass it to ``load`` again).
-        optimize_memory_usage, use_sde: SB3 options without a multi-team counterpart: only ``False``.
+        optimize_memory_usage: SB3's option without a multi-team counterpart: only ``False`` (as ``use_sde``).
         actor_gradient: ``"per_drone"`` (Lowe et al.: the policy gradient of drone ``i`` replaces only its
             own action by its actor's, the others are replayed; ``n`` critic calls, batched) or ``"joint"``
             (every drone's action from the current actors in one critic call, FACMAC's centralised
@@ -94,15 +95,10 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         critic_dtype: ``"float32"`` or ``"bfloat16"``: run the critic forward passes (and so their
             backward passes) under ``torch.autocast`` in bfloat16 on the model's device (CPU or CUDA).
             Weights, optimiser states, losses and actors stay float32.
-        learning_teams: the teams that learn, ``("blue", "red")`` by default.
-        opponent: drives every team that does not learn: ``"heuristic"`` (the scripted policies),
-            ``"passive"`` (a team that does nothing), a saved model's path (``str`` or ``pathlib.Path``,
-            stored resolved), a loaded model holding actors for that team, or an object with
-            ``act(obs, drone)``.
-        share_parameters: one actor per team (True) or one per drone (False).
-        policy_kwargs: extra policy arguments (``net_arch``, ``critic_kwargs``, ...).
-        stats_window_size: episodes averaged in the team statistics that are logged.
-        tensorboard_log, verbose, seed, device: as in SB3.
+        kwargs: the arguments every algorithm of the library takes (``learning_teams``, ``opponent``,
+            ``share_parameters``, ``policy_kwargs``, ``stats_window_size``, ``tensorboard_log``, ``verbose``,
+            ``seed``, ``device``, ``n_threads``), described in
+            :class:`~sb3_marl_gnn.common.shared_args.MultiTeamKwargs`.
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -112,6 +108,7 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
     policy: MultiTeamPolicy
     replay_buffer: TeamReplayBuffer
 
+    @shared_signature
     def __init__(
         self,
         policy: str | type[MultiTeamPolicy],
@@ -138,22 +135,11 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         action_noise: ActionNoise | None = None,
         actor_gradient: Literal["per_drone", "joint"] = "per_drone",
         critic_dtype: Literal["float32", "bfloat16"] = "float32",
-        learning_teams: tuple[str, ...] | list[str] = ("blue", "red"),
-        opponent: Any = "heuristic",
-        share_parameters: bool = True,
-        policy_kwargs: dict[str, Any] | None = None,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
-        n_threads: int | None = 1,
         optimize_memory_usage: bool = False,
-        use_sde: bool = False,
-        _init_setup_model: bool = True,
+        **kwargs: Unpack[MultiTeamKwargs],
     ) -> None:
-        policy = self._init_multi_team(policy, env, learning_teams, opponent, n_threads, _init_setup_model, train_freq,
-                                       optimize_memory_usage=optimize_memory_usage, use_sde=use_sde)
+        policy, shared = self._init_multi_team(policy, env, dict(kwargs), train_freq,
+                                               optimize_memory_usage=optimize_memory_usage)
         if isinstance(policy_delay, bool) or not isinstance(policy_delay, int) or policy_delay < 1:
             raise ValueError(f"policy_delay must be an int >= 1 (1: every update; TD3 uses 2), got {policy_delay!r}")
         if action_noise is not None and not isinstance(action_noise, ActionNoise):
@@ -198,7 +184,6 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
         self._last_saturation: dict[str, float] = {}  # per team, mean over the latest training round
         self._step_q: dict[str, float] = {}  # per team, mean Q(s, a) of the latest critic batch
         self._last_q_mean: dict[str, float] = {}  # per team, mean over the latest training round
-        self.share_parameters = share_parameters
         self._init_params = plain_init_params({
             "buffer_size": buffer_size, "replay_buffer_class": replay_buffer_class,
             "replay_buffer_kwargs": replay_buffer_kwargs, "learning_starts": learning_starts, "batch_size": batch_size,
@@ -207,22 +192,18 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
             "exploration_decay": exploration_decay, "updates_per_game_step": self.updates_per_game_step,
             "actor_reg": self.actor_reg, "target_policy_noise": self.target_policy_noise,
             "target_noise_clip": self.target_noise_clip, "policy_delay": policy_delay, "actor_gradient": actor_gradient,
-            "critic_dtype": critic_dtype, "learning_teams": self.learning_teams,
-            "opponent": self.opponent if isinstance(self.opponent, str) else None, "share_parameters": share_parameters,
-            "policy_kwargs": policy_kwargs, "stats_window_size": stats_window_size,
+            "critic_dtype": critic_dtype, **self._shared_init_params(shared),
         })
         super().__init__(
             policy, env, learning_rate, buffer_size=buffer_size, replay_buffer_class=replay_buffer_class,
             replay_buffer_kwargs=replay_buffer_kwargs, learning_starts=learning_starts,
             batch_size=batch_size, tau=tau, gamma=gamma, train_freq=train_freq, gradient_steps=gradient_steps,
-            action_noise=action_noise, policy_kwargs=policy_kwargs, stats_window_size=stats_window_size,
-            tensorboard_log=tensorboard_log,
-            verbose=verbose, device=device, seed=seed, support_multi_env=True, sde_support=False,
-            supported_action_spaces=(spaces.Box,),
+            action_noise=action_noise, support_multi_env=True, sde_support=False,
+            supported_action_spaces=(spaces.Box,), **self._sb3_args(shared),
         )
         # After SB3's constructor, which (from SB3 2.7) sets its own n_steps; ours builds the buffer.
         self.n_steps = n_steps
-        if _init_setup_model:
+        if shared["_init_setup_model"]:
             self._setup_model()
 
     # ------------------------------------------------------------------ setup

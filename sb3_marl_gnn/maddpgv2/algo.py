@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 
 from ..common.curriculum import HARDER_IS_LARGER, EloCurriculum, check_elo_params, goal_lists
 from ..common.her_buffer import GOAL_SELECTION_STRATEGIES, MultiAgentHerReplayBuffer
@@ -25,6 +25,7 @@ from ..common.init_params import check_sb3_options
 from ..common.multi_team import env_config
 from ..common.persistence import plain_init_params
 from ..common.save_util import PathLike
+from ..common.shared_args import SHARED_DEFAULTS
 from ..maddpg import MADDPG
 from .policies import GoalGnnCriticPolicy, GoalMlpCriticPolicy
 
@@ -68,10 +69,8 @@ class MADDPGv2(MADDPG):
         self,
         policy: str | type[GoalGnnCriticPolicy],
         env: GymEnv | None,
-        learning_rate: float | Schedule = 5e-4,
         buffer_size: int = 100_000,
         replay_buffer_kwargs: dict[str, Any] | None = None,
-        learning_teams: tuple[str, ...] | list[str] = ("blue", "red"),
         n_sampled_goal: int = 4,
         goal_selection_strategy: str | dict[str, str] = "goal_distribution_v2",
         her_teams: tuple[str, ...] | list[str] = ("blue", "red"),
@@ -79,11 +78,12 @@ class MADDPGv2(MADDPG):
         elo_start: float = 1000.0,
         elo_k: float = 32.0,
         elo_d: float = 400.0,
-        _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
         # Every other argument is MADDPG's, forwarded as is (a new MADDPG option needs no change here).
-        check_sb3_options(type(self).__name__, env, _init_setup_model)  # MADDPG's check sees _init_setup_model=False
+        init_setup_model = kwargs.pop("_init_setup_model", SHARED_DEFAULTS["_init_setup_model"])
+        learning_teams = kwargs.get("learning_teams", SHARED_DEFAULTS["learning_teams"])
+        check_sb3_options(type(self).__name__, env, init_setup_model)  # MADDPG's check sees _init_setup_model=False
         if "replay_buffer_class" in kwargs:
             raise ValueError("MADDPGv2's replay buffer is always MultiAgentHerReplayBuffer; pass its options "
                              "(n_sampled_goal, goal_selection_strategy, her_teams, replay_buffer_kwargs) instead "
@@ -113,9 +113,8 @@ class MADDPGv2(MADDPG):
         buffer_kwargs = {**dict(replay_buffer_kwargs or {}), "n_sampled_goal": n_sampled_goal,
                          "goal_selection_strategy": strategy, "her_teams": relabel}
         super().__init__(
-            policy, env, learning_rate=learning_rate, buffer_size=buffer_size,
-            replay_buffer_class=MultiAgentHerReplayBuffer, replay_buffer_kwargs=buffer_kwargs,
-            learning_teams=learning_teams, _init_setup_model=False, **kwargs,
+            policy, env, buffer_size=buffer_size, replay_buffer_class=MultiAgentHerReplayBuffer,
+            replay_buffer_kwargs=buffer_kwargs, _init_setup_model=False, **kwargs,
         )
         # Saved arguments are MADDPGv2's own (the buffer class is fixed, its kwargs are the user's).
         params = dict(self._init_params)
@@ -126,7 +125,7 @@ class MADDPGv2(MADDPG):
             "curriculum": curriculum, "elo_start": self.elo_start, "elo_k": self.elo_k, "elo_d": self.elo_d,
         }))
         self._init_params = params
-        if _init_setup_model:
+        if init_setup_model:
             self._setup_model()
 
     @staticmethod

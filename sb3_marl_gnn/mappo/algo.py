@@ -25,6 +25,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from ..common.layout import TeamLayout
 from ..common.multi_team import MultiTeamMixin
 from ..common.persistence import plain_init_params
+from ..common.shared_args import MultiTeamKwargs, Unpack, shared_signature
 from ..common.team_rollout_buffer import TeamRolloutBuffer
 from ..common.threads import torch_threads
 from ..envs.core import ObservationLayout
@@ -81,15 +82,11 @@ class MAPPO(MultiTeamMixin, PPO):
             ``cls(n_steps, observation_space, action_space, team_layout, learning_teams, gamma=...,
             gae_lambda=..., device=..., **rollout_buffer_kwargs)``.
         rollout_buffer_kwargs: extra arguments of the rollout buffer.
-        use_sde: SB3's option without a multi-team counterpart: only ``False``.
-        learning_teams: the teams that learn, ``("blue", "red")`` by default.
-        opponent: drives every team that does not learn: ``"heuristic"``, ``"passive"``, a saved MADDPG
-            or MAPPO model's path, or a loaded model holding actors for that team.
-        share_parameters: one actor per team (True) or one per drone (False).
-        policy_kwargs: extra policy arguments (``net_arch``, ``critic_kwargs``, ``log_std_init``,
-            ``value_norm_beta``, ...; see :class:`~sb3_marl_gnn.mappo.policies.MAPPOPolicy`).
-        stats_window_size: episodes averaged in the logged team statistics.
-        tensorboard_log, verbose, seed, device: as in SB3.
+        kwargs: the arguments every algorithm of the library takes (``learning_teams``, ``opponent``,
+            ``share_parameters``, ``policy_kwargs`` (here also ``log_std_init``, ``value_norm_beta``, see
+            :class:`~sb3_marl_gnn.mappo.policies.MAPPOPolicy`), ``stats_window_size``, ``tensorboard_log``,
+            ``verbose``, ``seed``, ``device``, ``n_threads``), described in
+            :class:`~sb3_marl_gnn.common.shared_args.MultiTeamKwargs`.
 
     Raises:
         ValueError: for an unknown policy, an env without ``team_layout``, a non-``Box`` action space,
@@ -105,6 +102,7 @@ class MAPPO(MultiTeamMixin, PPO):
     # Saved as top-level schedule entries of the file (as learning_rate), not as init_params.
     _schedule_params: ClassVar[tuple[str, ...]] = ("clip_range", "clip_range_vf")
 
+    @shared_signature
     def __init__(
         self,
         policy: str | type[MAPPOPolicy],
@@ -128,21 +126,9 @@ class MAPPO(MultiTeamMixin, PPO):
         death_masking: bool = True,
         rollout_buffer_class: type[TeamRolloutBuffer] | None = None,
         rollout_buffer_kwargs: dict[str, Any] | None = None,
-        learning_teams: tuple[str, ...] | list[str] = ("blue", "red"),
-        opponent: Any = "heuristic",
-        share_parameters: bool = True,
-        policy_kwargs: dict[str, Any] | None = None,
-        stats_window_size: int = 100,
-        tensorboard_log: str | None = None,
-        verbose: int = 0,
-        seed: int | None = None,
-        device: th.device | str = "auto",
-        n_threads: int | None = 1,
-        use_sde: bool = False,
-        _init_setup_model: bool = True,
+        **kwargs: Unpack[MultiTeamKwargs],
     ) -> None:
-        policy = self._init_multi_team(policy, env, learning_teams, opponent, n_threads, _init_setup_model,
-                                       use_sde=use_sde)
+        policy, shared = self._init_multi_team(policy, env, dict(kwargs))
         if rollout_buffer_class is not None and not (isinstance(rollout_buffer_class, type)
                                                      and issubclass(rollout_buffer_class, TeamRolloutBuffer)):
             raise TypeError(f"rollout_buffer_class must be a subclass of TeamRolloutBuffer (MAPPO's buffer stores "
@@ -187,7 +173,6 @@ class MAPPO(MultiTeamMixin, PPO):
             if isinstance(value, (int, float)) and not 0 < value < np.inf:
                 raise ValueError(f"{name} must be a finite number > 0 or a schedule (pass clip_range_vf=None for no "
                                  f"value clipping), got {value}")
-        self.share_parameters = share_parameters
         self.normalize_value = normalize_value
         self.value_loss = value_loss
         self.huber_delta = float(huber_delta)
@@ -198,10 +183,7 @@ class MAPPO(MultiTeamMixin, PPO):
             "value_loss": value_loss, "huber_delta": huber_delta, "ent_coef": ent_coef, "vf_coef": vf_coef,
             "max_grad_norm": max_grad_norm, "target_kl": target_kl, "death_masking": death_masking,
             "rollout_buffer_class": rollout_buffer_class, "rollout_buffer_kwargs": rollout_buffer_kwargs,
-            "learning_teams": self.learning_teams,
-            "opponent": self.opponent if isinstance(self.opponent, str) else None,
-            "share_parameters": share_parameters, "policy_kwargs": policy_kwargs,
-            "stats_window_size": stats_window_size,
+            **self._shared_init_params(shared),
         })
         rows = env.num_envs * n_steps if env is not None else 2
         with warnings.catch_warnings():
@@ -211,13 +193,11 @@ class MAPPO(MultiTeamMixin, PPO):
                 policy, env, learning_rate=learning_rate, n_steps=n_steps, batch_size=rows, n_epochs=n_epochs,
                 gamma=gamma, gae_lambda=gae_lambda, clip_range=clip_range, clip_range_vf=clip_range_vf,
                 normalize_advantage=normalize_advantage, ent_coef=ent_coef, vf_coef=vf_coef,
-                max_grad_norm=max_grad_norm, target_kl=target_kl, stats_window_size=stats_window_size,
-                tensorboard_log=tensorboard_log, policy_kwargs=policy_kwargs, verbose=verbose, seed=seed,
-                device=device, rollout_buffer_class=rollout_buffer_class, rollout_buffer_kwargs=rollout_buffer_kwargs,
-                _init_setup_model=False,
+                max_grad_norm=max_grad_norm, target_kl=target_kl, rollout_buffer_class=rollout_buffer_class,
+                rollout_buffer_kwargs=rollout_buffer_kwargs, _init_setup_model=False, **self._sb3_args(shared),
             )
         self.batch_size = batch_size
-        if _init_setup_model:
+        if shared["_init_setup_model"]:
             self._setup_model()
 
     # ------------------------------------------------------------------ setup
