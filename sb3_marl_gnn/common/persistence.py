@@ -47,6 +47,7 @@ from .save_util import (
     schedule_to_data,
     space_from_data,
     space_to_data,
+    to_plain_data,
 )
 from .vec_normalize_io import (  # noqa: F401  (re-exported)
     VEC_NORMALIZE_FORMAT,
@@ -167,10 +168,7 @@ class SafeSaveMixin(ResumeStateMixin):
         config = getattr(self, "_config", None)
         if isinstance(config, DefenceConfig):
             data["game"] = config.to_dict()
-        extra = {}
-        for name in include or ():
-            value = plain_init_params({name: getattr(self, name)}, strict=True)[name]
-            extra[name] = value
+        extra = plain_init_params({name: getattr(self, name) for name in include or ()}, strict=True)
         not_restored = sorted(set(extra) - set(self._restorable_attributes))
         if not_restored:
             warnings.warn(f"the included attributes {not_restored} are saved, but {type(self).__name__}.load does not "
@@ -392,25 +390,6 @@ def load_state_dicts(model: Any, state_dicts: dict[str, Any], where: str, exact_
                              "for other team sizes, observation sizes or network sizes.") from err
 
 
-def _to_plain(value: Any) -> Any:
-    """``value`` as JSON data (classes by import path); ``TypeError``/``ValueError`` if it is not data."""
-    if isinstance(value, pathlib.Path):
-        return str(value)
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, type):
-        return encode_classes(value)
-    if isinstance(value, (list, tuple)):
-        return [_to_plain(v) for v in value]
-    if isinstance(value, dict):
-        if not all(isinstance(k, str) for k in value):
-            raise TypeError(f"dict keys must be strings, got {list(value)}")
-        return {k: _to_plain(v) for k, v in value.items()}
-    if value is None or isinstance(value, (bool, int, float, str)):
-        return value
-    raise TypeError(f"{type(value).__name__} is not plain data")
-
-
 def plain_init_params(params: dict[str, Any], strict: bool = False) -> dict[str, Any]:
     """The constructor arguments worth saving, as plain data.
 
@@ -431,7 +410,7 @@ def plain_init_params(params: dict[str, Any], strict: bool = False) -> dict[str,
     out = {}
     for key, value in params.items():
         try:
-            out[key] = _to_plain(value)
+            out[key] = to_plain_data(encode_classes(value), key)
         except (TypeError, ValueError) as err:
             if strict:
                 raise ValueError(f"{key}={value!r} cannot be saved as plain data ({err})") from err

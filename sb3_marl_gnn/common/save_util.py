@@ -167,7 +167,7 @@ def _shape_from_data(shape: Any, where: str) -> tuple[int, ...]:
 def to_plain_data(obj: Any, where: str = "data") -> Any:
     """Convert ``obj`` to JSON-safe plain data, or raise.
 
-    numpy scalars become Python numbers, numpy arrays nested lists, tuples lists; dicts must have
+    numpy scalars become Python numbers, numpy arrays nested lists, tuples lists, paths strings; dicts must have
     string keys (JSON would silently turn ``1`` into ``"1"``). Floats keep Python's JSON handling of
     inf/nan (written as ``Infinity``/``NaN``, which :func:`json.loads` reads back).
 
@@ -180,6 +180,8 @@ def to_plain_data(obj: Any, where: str = "data") -> Any:
     """
     if obj is None or isinstance(obj, (bool, int, float, str)):
         return obj
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
     if isinstance(obj, np.generic):
         if obj.dtype.kind in _NUMERIC_KINDS:
             return obj.item()
@@ -609,6 +611,18 @@ def _mib(n: int) -> str:
     return f"{n / 2**20:,.1f} MiB"
 
 
+_LIMIT_NAMES = {"max_data_bytes": "limit for model data", "max_member_bytes": "per-member limit",
+                "max_total_bytes": "total limit"}
+
+
+def _check_limit(path: pathlib.Path, what: str, size: int, field: str, limit: int, before: str = "reading") -> None:
+    """``ValueError`` if ``size`` bytes pass ``limit`` (the ``LoadLimits`` field ``field``, or what is left
+    of it): the message says what was refused before what, and which field raises the cap."""
+    if size > limit:
+        raise ValueError(f"{path}: {what} {_mib(size)}, over the {_LIMIT_NAMES[field]} of {_mib(limit)}; refused "
+                         f"before {before}. If you trust the file, pass limits=LoadLimits({field}=...) to raise it")
+
+
 def _read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, path: pathlib.Path) -> bytes:
     """The member's bytes; never more than the size its directory entry declares (already capped)."""
     try:
@@ -682,15 +696,6 @@ def _pickle_globals(raw: bytes) -> list[str] | None:
     return names if last == "STOP" else None
 
 
-def _torch_records(raw: bytes) -> tuple[zipfile.ZipFile | None, int]:
-    """``(archive, uncompressed bytes of its records)`` of a torch zip checkpoint, or ``(None, 0)``."""
-    try:
-        inner = zipfile.ZipFile(io.BytesIO(raw))
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError):
-        return None, 0
-    return inner, sum(info.file_size for info in inner.infolist())
-
-
 def _load_pth(
     raw: bytes,
     name: str,
@@ -703,33 +708,26 @@ def _load_pth(
 
     ``budget`` is a one-element list holding the bytes still allowed by ``limits.max_total_bytes``.
     """
-    inner, record_bytes = _torch_records(raw)
-    if inner is None:
+    try:
+        inner = zipfile.ZipFile(io.BytesIO(raw))
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError):
         # Not torch's zip format: torch's legacy (< 1.6) format or a bare pickle. Their tensor sizes
         # are read from the pickle and allocated before the data, so they cannot be bounded first.
         if _pickle_globals(raw) is None:
             raise ValueError(
                 f"{path}: member {name!r} is damaged or not a torch file (neither torch's zip format nor a "
                 "well-formed pickle); the model file is corrupt"
-            )
+            ) from None
         raise ValueError(
             f"{path}: member {name!r} is a bare pickle or a legacy (torch < 1.6) checkpoint, which is "
             "not read safely: its objects and tensor sizes are only known once unpickled. Re-save it "
             f"with torch >= 1.6 (torch.save's default). {_PICKLE_RISK}."
-        )
+        ) from None
     with inner:
-        if record_bytes > limits.max_member_bytes:
-            raise ValueError(
-                f"{path}: member {name!r} holds {_mib(record_bytes)} of tensor records, over the "
-                f"per-member limit of {_mib(limits.max_member_bytes)}; refused before decoding. If you "
-                "trust the file, pass limits=LoadLimits(max_member_bytes=...) to raise it"
-            )
-        if record_bytes > budget[0]:
-            raise ValueError(
-                f"{path}: member {name!r} holds {_mib(record_bytes)} of tensor records, which passes the "
-                f"total limit of {_mib(limits.max_total_bytes)} for the whole file; refused before "
-                "decoding. If you trust the file, pass limits=LoadLimits(max_total_bytes=...) to raise it"
-            )
+        record_bytes = sum(info.file_size for info in inner.infolist())
+        what = f"member {name!r} holds tensor records of"
+        _check_limit(path, what, record_bytes, "max_member_bytes", limits.max_member_bytes, "decoding")
+        _check_limit(path, what, record_bytes, "max_total_bytes", budget[0], "decoding")
         budget[0] -= record_bytes
         pickles = [info for info in inner.infolist() if info.filename.endswith("data.pkl")]
         try:
@@ -846,26 +844,12 @@ def load_zip(
         data_info, pth_infos = _members_to_read(archive, path, state_dict_names)
 
         # Every size check happens here, from the directory, before any member is decompressed.
-        if data_info.file_size > limits.max_data_bytes:
-            raise ValueError(
-                f"{path}: member 'data' inflates to {_mib(data_info.file_size)}, over the limit of "
-                f"{_mib(limits.max_data_bytes)} for model data; refused before reading. If you trust the "
-                "file, pass limits=LoadLimits(max_data_bytes=...) to raise it"
-            )
+        _check_limit(path, "member 'data' inflates to", data_info.file_size, "max_data_bytes", limits.max_data_bytes)
         for info in pth_infos:
-            if info.file_size > limits.max_member_bytes:
-                raise ValueError(
-                    f"{path}: member {info.filename!r} inflates to {_mib(info.file_size)}, over the per-member "
-                    f"limit of {_mib(limits.max_member_bytes)}; refused before reading. If you trust the "
-                    "file, pass limits=LoadLimits(max_member_bytes=...) to raise it"
-                )
+            _check_limit(path, f"member {info.filename!r} inflates to", info.file_size, "max_member_bytes",
+                         limits.max_member_bytes)
         total = data_info.file_size + sum(info.file_size for info in pth_infos)
-        if total > limits.max_total_bytes:
-            raise ValueError(
-                f"{path}: the members to read inflate to {_mib(total)}, over the total limit of "
-                f"{_mib(limits.max_total_bytes)}; refused before reading. If you trust the file, pass "
-                "limits=LoadLimits(max_total_bytes=...) to raise it"
-            )
+        _check_limit(path, "the members to read inflate to", total, "max_total_bytes", limits.max_total_bytes)
 
         data = _load_data(_read_member(archive, data_info, path), path, custom_objects)
         state_dicts: dict[str, dict[str, Any]] = {}

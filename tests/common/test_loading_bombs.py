@@ -385,7 +385,7 @@ def test_unread_pth_member_is_never_decompressed(results) -> None:
 
 def test_pth_whose_own_zip_directory_claims_huge_records_is_refused(results) -> None:
     error = refused(results["inner"])
-    assert "'policy.optimizer.pth' holds 1,024.0 MiB of tensor records" in error
+    assert "'policy.optimizer.pth' holds tensor records of 1,024.0 MiB" in error
 
 
 def test_buffer_array_header_claiming_a_huge_array_is_refused(results) -> None:

@@ -71,9 +71,9 @@ def test_tensor_records_inside_a_pth_count_against_the_limits(tmp_path) -> None:
         archive.writestr("data", "{}")
         archive.writestr("policy.pth", checkpoint.getvalue())
     assert path.stat().st_size < 50_000
-    with pytest.raises(ValueError, match=r"'policy.pth' holds 1\.0 MiB of tensor records.*per-member limit"):
+    with pytest.raises(ValueError, match=r"'policy.pth' holds tensor records of 1\.0 MiB.*per-member limit"):
         load_zip(path, limits=LoadLimits(max_member_bytes=2**20))
-    with pytest.raises(ValueError, match=r"'policy.pth' holds 1\.0 MiB of tensor records.*total limit"):
+    with pytest.raises(ValueError, match=r"'policy.pth' holds tensor records of 1\.0 MiB.*total limit"):
         load_zip(path, limits=LoadLimits(max_total_bytes=2**20))
 
 
