@@ -353,21 +353,40 @@ def _rms_arrays(prefix: str, rms: Any) -> tuple[dict[str, Any], dict[str, np.nda
     return {"count": float(rms.count)}, {f"{prefix}/mean": np.asarray(rms.mean), f"{prefix}/var": np.asarray(rms.var)}
 
 
-def _set_rms(rms: Any, prefix: str, desc: Any, arrays: dict[str, np.ndarray], where: str) -> None:
+def _set_rms(rms: Any, prefix: str, desc: Any, arrays: dict[str, np.ndarray], where: str,
+             label: str | None = None) -> None:
+    """Set a ``RunningMeanStd`` (or a dict of them, per observation key) from :func:`_rms_arrays`' output,
+    all checked first: the keys, a finite count > 0, finite float means and variances >= 0 of the env's
+    shapes (``label`` names the statistics in messages; default ``prefix``).
+
+    Raises:
+        ValueError: naming ``where``, for statistics that are malformed or do not fit ``rms``.
+    """
+    label = label or prefix
     if isinstance(rms, dict):
         per_key = desc.get("per_key") if isinstance(desc, dict) else None
         if not isinstance(per_key, dict) or sorted(per_key) != sorted(rms):
-            raise ValueError(f"{where}: the saved VecNormalize statistics are for other observation keys")
+            raise ValueError(f"{where}: {prefix} must hold one entry per normalised observation key {sorted(rms)}")
         for key, sub in rms.items():
-            _set_rms(sub, f"{prefix}/{key}", per_key[key], arrays, where)
+            _set_rms(sub, f"{prefix}/{key}", per_key[key], arrays, where, f"observation key {key!r}")
         return
-    mean, var = arrays.get(f"{prefix}/mean"), arrays.get(f"{prefix}/var")
-    if mean is None or var is None or mean.shape != rms.mean.shape or var.shape != rms.var.shape:
-        raise ValueError(f"{where}: the saved VecNormalize statistics {prefix!r} do not fit the env's")
     count = desc.get("count") if isinstance(desc, dict) else None
-    if isinstance(count, bool) or not isinstance(count, (int, float)):
-        raise ValueError(f"{where}: VecNormalize count {prefix!r} must be a number, got {count!r}")
-    rms.mean, rms.var, rms.count = mean.astype(np.float64), var.astype(np.float64), float(count)
+    if isinstance(count, bool) or not isinstance(count, (int, float)) or not np.isfinite(count) or count <= 0:
+        raise ValueError(f"{where}: the count of {label} must be a finite number > 0, got {count!r}")
+    values = []
+    for part in ("mean", "var"):
+        value = arrays.get(f"{prefix}/{part}")
+        if value is None:
+            raise ValueError(f"{where}: the {part} of {label} is missing")
+        if value.dtype.kind != "f" or not np.all(np.isfinite(value)) or (part == "var" and np.any(value < 0)):
+            raise ValueError(f"{where}: the {part} of {label} must hold finite floats (a variance no negative "
+                             f"entries), got {value.dtype} {value.shape}")
+        if value.shape != rms.mean.shape:
+            raise ValueError(f"{where}: the statistics of {label} have shape {value.shape}, the env's "
+                             f"{rms.mean.shape}: play the game the run was trained on (its env_kwargs, team sizes "
+                             "and goal mode), or train with this game")
+        values.append(value.astype(np.float64))
+    rms.mean, rms.var, rms.count = values[0], values[1], float(count)
 
 
 def env_chain(env: Any) -> tuple[list[Any], Any]:

@@ -119,11 +119,6 @@ def _read_vec_normalize_file(path: pathlib.Path) -> tuple[dict[str, Any], dict[s
     if meta.get("version") != VEC_NORMALIZE_FORMAT_VERSION:
         raise ValueError(f"{path}: format version {meta.get('version')!r}; this library reads "
                          f"{VEC_NORMALIZE_FORMAT_VERSION} (upgrade sb3_marl_gnn)")
-    for name, value in arrays.items():
-        if value.dtype.kind != "f" or not np.all(np.isfinite(value)):
-            raise ValueError(f"{path}: array {name!r} must hold finite floats, got {value.dtype} {value.shape}")
-        if name.endswith("/var") and np.any(value < 0):
-            raise ValueError(f"{path}: variance {name!r} has negative entries")
     return meta, arrays
 
 
@@ -138,29 +133,14 @@ def _number(meta: dict[str, Any], key: str, path: pathlib.Path, low: float, high
     return float(value)
 
 
-def _check_rms_fit(desc: Any, arrays: dict[str, np.ndarray], prefix: str, shape: tuple[int, ...], label: str,
-                   path: pathlib.Path) -> None:
-    """One saved RunningMeanStd against the shape the env's observations (or returns) have."""
-    count = desc.get("count") if isinstance(desc, dict) else None
-    if isinstance(count, bool) or not isinstance(count, (int, float)) or not math.isfinite(count) or count <= 0:
-        raise ValueError(f"{path}: the count of {label} must be a finite number > 0, got {count!r}")
-    for part in ("mean", "var"):
-        value = arrays.get(f"{prefix}/{part}")
-        if value is None:
-            raise ValueError(f"{path}: the {part} of {label} is missing")
-        if value.shape != shape:
-            raise ValueError(f"{path}: the statistics of {label} have shape {value.shape}, the env's observations "
-                             f"{shape}: play the game the run was trained on (its env_kwargs, team sizes and "
-                             "goal mode), or train with this game")
-
-
 def load_vec_normalize(path: PathLike, venv: Any, training: bool = False, norm_reward: bool | None = None,
                        ) -> VecNormalize:
     """Wrap ``venv`` in a ``VecNormalize`` with the statistics and settings of a :func:`save_vec_normalize` file.
 
     The file is read with ``np.load(allow_pickle=False)``: nothing in it can run code. Everything is
-    checked before the wrapper is built: the format, every setting's type and range, and that the
-    statistics fit ``venv``'s observations (shape; for a Dict observation space the keys).
+    checked before the wrapper is returned: the format, every setting's type and range, finite
+    statistics, and that they fit ``venv``'s observations (shape; for a Dict observation space the
+    keys).
 
     Args:
         path: the ``.npz`` file.
@@ -196,42 +176,26 @@ def load_vec_normalize(path: PathLike, venv: Any, training: bool = False, norm_r
     epsilon = _number(meta, "epsilon", path, 0.0)
     keys = meta.get("norm_obs_keys")
     space = venv.observation_space
-    is_dict = hasattr(space, "spaces") and isinstance(space.spaces, dict)
+    is_dict = isinstance(getattr(space, "spaces", None), dict)
     if keys is not None and (not isinstance(keys, list) or not all(isinstance(k, str) for k in keys)):
         raise ValueError(f"{path}: norm_obs_keys must be a list of key names or null, got {keys!r}")
-    expected: set[str] = {"ret_rms/mean", "ret_rms/var"}
-    _check_rms_fit(meta.get("ret_rms"), arrays, "ret_rms", (), "the returns", path)
     if flags["norm_obs"]:
-        obs_desc = meta.get("obs_rms")
-        if is_dict:
-            if keys is None:
-                raise ValueError(f"{path}: the statistics are for one observation array, the env's observations "
-                                 f"are a Dict with keys {sorted(space.spaces)}: play the game the run was trained "
-                                 "on (its goal mode)")
-            if not set(keys) <= set(space.spaces):
-                raise ValueError(f"{path}: the statistics are for the observation keys {keys}, the env's are "
-                                 f"{sorted(space.spaces)}: play the game the run was trained on (its goal mode)")
-            per_key = obs_desc.get("per_key") if isinstance(obs_desc, dict) else None
-            if not isinstance(per_key, dict) or sorted(per_key) != sorted(keys):
-                raise ValueError(f"{path}: obs_rms must hold one entry per key of norm_obs_keys {keys}")
-            for key in keys:
-                _check_rms_fit(per_key[key], arrays, f"obs_rms/{key}", tuple(space.spaces[key].shape),
-                               f"observation key {key!r}", path)
-                expected |= {f"obs_rms/{key}/mean", f"obs_rms/{key}/var"}
-        else:
-            if keys is not None:
-                raise ValueError(f"{path}: the statistics are for Dict observations (keys {keys}), the env's are "
-                                 f"one array {space}: play the game the run was trained on (its goal mode)")
-            _check_rms_fit(obs_desc, arrays, "obs_rms", tuple(space.shape), "the observations", path)
-            expected |= {"obs_rms/mean", "obs_rms/var"}
-    if set(arrays) != expected:
-        raise ValueError(f"{path}: arrays {sorted(arrays)} do not match its settings, which need {sorted(expected)}")
+        # Checked before VecNormalize is built: it cannot take keys the env lacks.
+        env_has = f"a Dict with keys {sorted(space.spaces)}" if is_dict else f"one array {space}"
+        if (keys is None) == is_dict or (is_dict and not set(keys) <= set(space.spaces)):
+            saved = "one observation array" if keys is None else f"Dict observations (keys {keys})"
+            raise ValueError(f"{path}: the statistics are for {saved}, the env's observations are {env_has}: play "
+                             "the game the run was trained on (its goal mode)")
     wrapper = VecNormalize(venv, training=training, norm_obs=flags["norm_obs"],
                            norm_reward=flags["norm_reward"] if norm_reward is None else norm_reward,
                            clip_obs=clip_obs, clip_reward=clip_reward, gamma=gamma, epsilon=epsilon,
                            norm_obs_keys=keys if is_dict else None)
-    where = str(path)
+    rms = {"ret_rms": (wrapper.ret_rms, "the returns")}
     if flags["norm_obs"]:
-        _set_rms(wrapper.obs_rms, "obs_rms", meta["obs_rms"], arrays, where)
-    _set_rms(wrapper.ret_rms, "ret_rms", meta["ret_rms"], arrays, where)
+        rms["obs_rms"] = (wrapper.obs_rms, "the observations")
+    for prefix, (r, label) in rms.items():  # the wrapper is new: what fails leaves nothing behind
+        _set_rms(r, prefix, meta.get(prefix), arrays, str(path), label)
+    expected = {name for prefix, (r, _) in rms.items() for name in _rms_arrays(prefix, r)[1]}
+    if set(arrays) != expected:
+        raise ValueError(f"{path}: arrays {sorted(arrays)} do not match its settings, which need {sorted(expected)}")
     return wrapper
