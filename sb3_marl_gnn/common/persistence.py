@@ -97,11 +97,8 @@ class SafeSaveMixin(ResumeStateMixin):
 
     def _policy_alias(self) -> str | None:
         """The alias name of the model's policy class (either alias table), ``None`` for another class."""
-        for table in (self.policy_aliases, self.goal_policy_aliases):
-            alias = next((name for name, klass in table.items() if klass is self.policy_class), None)
-            if alias is not None:
-                return alias
-        return None
+        tables = (self.policy_aliases, self.goal_policy_aliases)
+        return next((name for table in tables for name, klass in table.items() if klass is self.policy_class), None)
 
     def _check_save_names(self, exclude: set[str], include: list[str]) -> None:
         """``ValueError`` for a name of ``save(exclude=..., include=...)`` that the model does not have
@@ -152,7 +149,6 @@ class SafeSaveMixin(ResumeStateMixin):
             "sb3_marl_gnn_version": __version__,
             "policy_alias": alias,
             "init_params": {k: v for k, v in self._init_params.items() if k not in excluded},
-            "learning_rate": schedule_to_data(self.learning_rate),
             "observation_space": space_to_data(self.observation_space),
             "action_space": space_to_data(self.action_space),
             "team_sizes": dict(self._team_sizes),
@@ -161,7 +157,7 @@ class SafeSaveMixin(ResumeStateMixin):
             "n_updates": int(self._n_updates),
             "seed": self.seed,
         }
-        for name in self._schedule_params:
+        for name in ("learning_rate", *self._schedule_params):
             if name not in excluded:
                 value = getattr(self, name)
                 data[name] = None if value is None else schedule_to_data(value)
@@ -291,14 +287,11 @@ class SafeSaveMixin(ResumeStateMixin):
         params = decode_classes(dict(data["init_params"]), f"{where}: init_params")
         # Names, types and sizes checked before anything is built; machine paths never come from a file.
         params = validate_init_params(cls, params, where, overrides=kwargs)
-        if "learning_rate" not in kwargs and "learning_rate" in data:  # else the constructor's default
-            params["learning_rate"] = schedule_from_data(data["learning_rate"], f"{where}: learning_rate")
-        for name in cls._schedule_params:
-            if name in data and name not in kwargs:
-                value = data[name]  # a callable only when given through custom_objects
-                if value is not None and not callable(value):
-                    value = schedule_from_data(value, f"{where}: {name}")
-                params[name] = value
+        for name in ("learning_rate", *cls._schedule_params):
+            if name in data and name not in kwargs:  # else the constructor's default
+                value = data[name]  # a callable only when given through custom_objects; None: no clip_range_vf
+                keep = callable(value) or (value is None and name != "learning_rate")
+                params[name] = value if keep else schedule_from_data(value, f"{where}: {name}")
         if params.get("opponent", "heuristic") is None:
             raise ValueError(f"{where} was trained against an opponent model that was not saved with it; pass "
                              "opponent=<model or path> (or 'heuristic') to load()")

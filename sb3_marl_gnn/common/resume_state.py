@@ -125,15 +125,11 @@ class ResumeStateMixin:
                                  "progress_remaining": float(getattr(self, "_current_progress_remaining", 1.0))}
         arrays: dict[str, np.ndarray] = {}
         numbers = (int, float, np.integer, np.floating)
-        for name in ("ep_info_buffer", "ep_success_buffer"):
-            buffer = getattr(self, name, None)
-            if buffer is None:
-                state[name] = None
-            elif name == "ep_info_buffer":  # Monitor / VecMonitor dicts: keep their numbers
-                state[name] = [{k: to_plain_data(v) for k, v in info.items()
-                                if isinstance(v, numbers) and not isinstance(v, bool)} for info in buffer]
-            else:
-                state[name] = [float(v) for v in buffer]
+        infos, successes = getattr(self, "ep_info_buffer", None), getattr(self, "ep_success_buffer", None)
+        state["ep_info_buffer"] = None if infos is None else [  # Monitor / VecMonitor dicts: keep their numbers
+            {k: to_plain_data(v) for k, v in info.items() if isinstance(v, numbers) and not isinstance(v, bool)}
+            for info in infos]
+        state["ep_success_buffer"] = None if successes is None else [float(v) for v in successes]
         team_stats = getattr(self, "_team_stats", None)
         state["team_stats"] = None if team_stats is None else {
             team: [to_plain_data(dict(r), "team statistics") for r in records] for team, records in team_stats.items()}
@@ -287,16 +283,8 @@ _SIGNED_VIEW = {np.dtype(np.uint16): np.int16, np.dtype(np.uint32): np.int32, np
 _ARRAY_KINDS = "biuf"
 
 
-def _plain_big_ints(value: Any) -> Any:
-    """A bit generator's state with every int as a decimal string (128-bit PCG64 words stay exact)."""
-    if isinstance(value, dict):
-        return {str(k): _plain_big_ints(v) for k, v in value.items()}
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        return value
-    return str(int(value))
-
-
 def _from_big_ints(value: Any, where: str) -> Any:
+    """A bit generator's state as read from JSON (files of format 1 wrote its ints as decimal strings)."""
     if isinstance(value, dict):
         return {k: v if k == "bit_generator" else _from_big_ints(v, where) for k, v in value.items()}
     if isinstance(value, str):
@@ -528,7 +516,8 @@ def set_global_rng_state(desc: Any, arrays: dict[str, np.ndarray], where: str) -
 
 def _space_rng(space: Any) -> Any:
     generator = getattr(space, "_np_random", None)
-    return None if generator is None else _plain_big_ints(generator.bit_generator.state)
+    # JSON keeps Python ints exact at any size (PCG64's 128-bit words).
+    return None if generator is None else to_plain_data(generator.bit_generator.state)
 
 
 def _set_space_rng(space: Any, state: Any, where: str) -> None:

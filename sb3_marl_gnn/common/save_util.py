@@ -313,6 +313,13 @@ def space_from_data(d: Any, where: str = "space") -> gym.Space:
 # ----------------------------------------------------------------------------------------------------
 
 
+#: SB3's schedule classes saved by their parameters: ``{type name: (class, constructor arguments in order)}``.
+_SCHEDULE_CLASSES: dict[str, tuple[type, tuple[str, ...]]] = {
+    "ConstantSchedule": (ConstantSchedule, ("val",)),
+    "LinearSchedule": (LinearSchedule, ("start", "end", "end_fraction")),
+}
+
+
 def schedule_to_data(x: float | Callable[[float], float]) -> dict[str, Any]:
     """Plain-data form of a learning-rate / clip-range value or schedule.
 
@@ -333,15 +340,9 @@ def schedule_to_data(x: float | Callable[[float], float]) -> dict[str, Any]:
         return {"type": "float", "value": _float_to_data(float(x))}
     if isinstance(x, FloatSchedule):
         return {"type": "FloatSchedule", "schedule": schedule_to_data(x.value_schedule)}
-    if isinstance(x, ConstantSchedule):
-        return {"type": "ConstantSchedule", "val": _float_to_data(float(x.val))}
-    if isinstance(x, LinearSchedule):
-        return {
-            "type": "LinearSchedule",
-            "start": _float_to_data(float(x.start)),
-            "end": _float_to_data(float(x.end)),
-            "end_fraction": float(x.end_fraction),
-        }
+    for kind, (klass, fields) in _SCHEDULE_CLASSES.items():
+        if isinstance(x, klass):
+            return {"type": kind, **{name: _float_to_data(float(getattr(x, name))) for name in fields}}
     if callable(x):
         try:
             value = float(x(1.0))
@@ -373,14 +374,9 @@ def schedule_from_data(d: Any, where: str = "schedule") -> float | Callable[[flo
             return _float_from_data(d["value"], where)
         if kind == "constant":
             return ConstantSchedule(_float_from_data(d["value"], where))
-        if kind == "ConstantSchedule":
-            return ConstantSchedule(_float_from_data(d["val"], where))
-        if kind == "LinearSchedule":
-            return LinearSchedule(
-                _float_from_data(d["start"], where),
-                _float_from_data(d["end"], where),
-                _float_from_data(d["end_fraction"], where),
-            )
+        if kind in _SCHEDULE_CLASSES:
+            klass, fields = _SCHEDULE_CLASSES[kind]
+            return klass(*(_float_from_data(d[name], where) for name in fields))
         if kind == "FloatSchedule":
             return FloatSchedule(schedule_from_data(d["schedule"], f"{where}.schedule"))
     except KeyError as e:
@@ -644,30 +640,25 @@ def _read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, path: pathlib.
 def _load_data(raw: bytes, path: pathlib.Path, custom_objects: dict[str, Any]) -> dict:
     try:
         parsed = json.loads(raw.decode("utf-8"))
+        # custom_objects replace entries without looking at them, as in SB3's json_to_data: this is the
+        # safe way to load an SB3 file whose pickled entries you can supply yourself.
+        pickled = _find_serialized({k: v for k, v in parsed.items() if k not in custom_objects}, "data") \
+            if isinstance(parsed, dict) else []
     except UnicodeDecodeError as e:
         raise ValueError(f"{path}: member 'data' is not UTF-8 text ({e})") from e
-    except json.JSONDecodeError as e:
+    except ValueError as e:  # JSONDecodeError, or an integer of more digits than Python converts
         raise ValueError(f"{path}: member 'data' is not valid JSON ({e})") from e
     except RecursionError as e:
         raise ValueError(f"{path}: member 'data' nests JSON too deeply to be model data") from e
     if not isinstance(parsed, dict):
         raise ValueError(f"{path}: member 'data' must hold a JSON object, got {type(parsed).__name__}")
-
-    # custom_objects replace entries without looking at them, as in SB3's json_to_data: this is the
-    # safe way to load an SB3 file whose pickled entries you can supply yourself.
-    data = {key: custom_objects.get(key, value) for key, value in parsed.items()}
-    plain = {key: value for key, value in data.items() if key not in custom_objects}
-    try:
-        pickled = _find_serialized(plain, "data")
-    except RecursionError as e:
-        raise ValueError(f"{path}: member 'data' nests JSON too deeply to be model data") from e
     if pickled:
         raise ValueError(
             f"{path}: refusing to unpickle the data entries {', '.join(pickled)} (SB3 stores objects it "
             f"cannot write as JSON as pickled ':serialized:' blobs). Pass custom_objects={{key: value}} to "
             f"replace those entries without unpickling them. {_PICKLE_RISK}."
         )
-    return data
+    return {key: custom_objects.get(key, value) for key, value in parsed.items()}
 
 
 def _pickle_globals(raw: bytes) -> list[str] | None:
