@@ -2,7 +2,7 @@
 
 A model file is SB3's zip layout written by :mod:`sb3_marl_gnn.common.save_util`: the constructor's
 plain-data arguments, the policy's alias, the spaces and schedules as JSON; weights as state dicts
-read back with ``weights_only=True``. Nothing is unpickled unless the caller opts in. The file also
+read back with ``weights_only=True``. Nothing in a file is ever unpickled. The file also
 holds the game (every ``DefenceConfig`` field), the seed and the library and format versions, so a
 model loaded without an env plays exactly the game it was trained on.
 
@@ -32,9 +32,6 @@ from .resume_state import (  # noqa: F401  (re-exported: callers import them fro
     ResumeStateMixin,
     arrays_to_tensors,
     default_replay_buffer_path,
-    env_chain,
-    global_rng_state,
-    set_global_rng_state,
     tensors_to_arrays,
 )
 from .save_util import (
@@ -50,9 +47,6 @@ from .save_util import (
     to_plain_data,
 )
 from .vec_normalize_io import (  # noqa: F401  (re-exported)
-    VEC_NORMALIZE_FORMAT,
-    VEC_NORMALIZE_FORMAT_VERSION,
-    VEC_NORMALIZE_MAX_BYTES,
     default_vec_normalize_path,
     load_vec_normalize,
     save_vec_normalize,

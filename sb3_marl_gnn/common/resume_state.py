@@ -172,34 +172,29 @@ class ResumeStateMixin:
         # Finite: a NaN progress would make every schedule (the learning rate) NaN at the next update.
         if isinstance(progress, bool) or not isinstance(progress, (int, float)) or not -1.0 <= progress <= 1.0:
             raise ValueError(f"{where}: progress_remaining must be a number in [-1, 1], got {progress!r}")
-        window = getattr(self, "_stats_window_size", 100)
-        infos = state.get("ep_info_buffer")
-        successes = state.get("ep_success_buffer")
-        team_stats = state.get("team_stats")
+        infos, successes, team_stats = (state.get(k) for k in ("ep_info_buffer", "ep_success_buffer", "team_stats"))
         if infos is not None:
-            infos = _check_records(infos, (), "ep_info_buffer", where)
+            _check_records(infos, (), "ep_info_buffer", where)
         if successes is not None and (not isinstance(successes, list)
                                       or not all(isinstance(v, (int, float)) for v in successes)):
             raise ValueError(f"{where}: saved ep_success_buffer must be a list of numbers")
-        if team_stats is not None:
-            if not isinstance(team_stats, dict):
-                raise ValueError(f"{where}: saved team statistics must be a dict of lists")
-            team_stats = {t: _check_records(r, ("win", "exit", "collisions_opponents"), f"team_stats[{t!r}]", where)
-                          for t, r in team_stats.items()}
-        algorithm = state.get("algorithm") or {}
-        if not isinstance(algorithm, dict):
+        if team_stats is not None and not isinstance(team_stats, dict):
+            raise ValueError(f"{where}: saved team statistics must be a dict of lists")
+        for team, records in (team_stats or {}).items():
+            _check_records(records, ("win", "exit", "collisions_opponents"), f"team_stats[{team!r}]", where)
+        if not isinstance(state.get("algorithm") or {}, dict):
             raise ValueError(f"{where}: the algorithm's saved state must be a dict")
         self._current_progress_remaining = float(progress)
+        window = getattr(self, "_stats_window_size", 100)
         if infos is not None:
             self.ep_info_buffer = deque(infos, maxlen=window)
         if successes is not None:
             self.ep_success_buffer = deque(successes, maxlen=window)
-        live = getattr(self, "_team_stats", None)
-        if team_stats is not None and live is not None:
-            for team, records in team_stats.items():
-                if team in live:
-                    live[team].clear()
-                    live[team].extend(records)
+        live = getattr(self, "_team_stats", None) or {}
+        for team, records in (team_stats or {}).items():
+            if team in live:
+                live[team].clear()
+                live[team].extend(records)
 
     def _set_env_state(self, state: dict[str, Any], arrays: dict[str, np.ndarray], where: str, strict: bool) -> None:
         """Continue the saved games in ``self.env``: its state, wrappers' statistics and ``_last_obs``.
@@ -223,28 +218,23 @@ class ResumeStateMixin:
                                  f"({type(self.env).__name__}) is not the library's own")
             saved_classes = [w.get("class") if isinstance(w, dict) else None for w in saved_wrappers]
             if not isinstance(saved_wrappers, list) or saved_classes != [type(w).__name__ for w in wrappers]:
-                raise ValueError(f"the env was wrapped in {[w.get('class') for w in saved_wrappers]}, this env "
-                                 f"in {[type(w).__name__ for w in wrappers]}")
+                raise ValueError(f"the env was wrapped in {saved_classes}, this env in "
+                                 f"{[type(w).__name__ for w in wrappers]}")
             saved_copies = env_desc["state"].get("n_copies") if isinstance(env_desc["state"], dict) else None
             if saved_copies != getattr(base, "n_copies", None):
                 raise ValueError(f"the games were saved with {saved_copies} copies, this env has "
                                  f"{getattr(base, 'n_copies', None)}; build it with n_envs={saved_copies}")
-            inner = "the file"  # the caller's message names the file
-            last_obs = _obs_from_arrays("last_obs", env_desc.get("last_obs"), arrays, inner)
-            original = _obs_from_arrays("last_original_obs", env_desc.get("last_original_obs"), arrays, inner)
+            inner, n_rows = "the file", self.env.num_envs  # the caller's message names the file
+            last_obs = _obs_from_arrays("last_obs", env_desc.get("last_obs"), arrays, inner,
+                                        self.env.observation_space, n_rows, "_last_obs")
+            original = _obs_from_arrays("last_original_obs", env_desc.get("last_original_obs"), arrays, inner,
+                                        (wrappers[0].venv if wrappers else self.env).observation_space, n_rows,
+                                        "_last_original_obs")
             starts = arrays.get("last_episode_starts")
-            n_rows = self.env.num_envs
-            if last_obs is not None:
-                _check_obs_like(last_obs, self.env.observation_space, n_rows, "_last_obs", inner)
-            if original is not None:
-                _check_obs_like(original, wrappers[0].venv.observation_space if wrappers else
-                                self.env.observation_space, n_rows, "_last_original_obs", inner)
             if starts is not None and starts.shape != (n_rows,):
                 raise ValueError(f"saved _last_episode_starts has shape {starts.shape}, need ({n_rows},)")
-            env_state = dict(env_desc["state"])
-            prefix = "env/"
-            env_state["arrays"] = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
-            base.set_state(env_state)  # validated completely before it changes anything
+            env_arrays = {k.removeprefix("env/"): v for k, v in arrays.items() if k.startswith("env/")}
+            base.set_state({**env_desc["state"], "arrays": env_arrays})  # checked whole before it changes anything
         except ValueError as err:
             if strict:
                 raise ValueError(f"{where}: cannot continue the saved games in this env: {err}") from err
@@ -303,7 +293,10 @@ def _obs_arrays(prefix: str, obs: Any) -> tuple[Any, dict[str, np.ndarray]]:
     return {"keys": None}, {prefix: np.asarray(obs)}
 
 
-def _obs_from_arrays(prefix: str, desc: Any, arrays: dict[str, np.ndarray], where: str) -> Any:
+def _obs_from_arrays(prefix: str, desc: Any, arrays: dict[str, np.ndarray], where: str, space: Any, n_rows: int,
+                     label: str) -> Any:
+    """The observation :func:`_obs_arrays` described (``None`` for none), checked to be ``n_rows`` rows of
+    ``space``."""
     if desc is None:
         return None
     keys = desc.get("keys") if isinstance(desc, dict) else None
@@ -311,9 +304,9 @@ def _obs_from_arrays(prefix: str, desc: Any, arrays: dict[str, np.ndarray], wher
     missing = [n for n in names if n not in arrays]
     if missing:
         raise ValueError(f"{where}: the training state lacks the arrays {missing}")
-    if keys is None:
-        return arrays[prefix].copy()
-    return {k: arrays[f"{prefix}/{k}"].copy() for k in keys}
+    obs = arrays[prefix].copy() if keys is None else {k: arrays[f"{prefix}/{k}"].copy() for k in keys}
+    _check_obs_like(obs, space, n_rows, label, where)
+    return obs
 
 
 def _check_obs_like(obs: Any, space: Any, n_rows: int, label: str, where: str) -> None:
@@ -436,12 +429,11 @@ def _set_wrapper_state(wrapper: Any, index: int, desc: dict[str, Any], arrays: d
 
     if isinstance(wrapper, VecNormalize):
         returns = arr("returns", wrapper.returns)
-        old_obs = _obs_from_arrays(f"{prefix}/old_obs", desc.get("old_obs"), arrays, where)
+        old_obs = _obs_from_arrays(f"{prefix}/old_obs", desc.get("old_obs"), arrays, where,
+                                   wrapper.venv.observation_space, wrapper.num_envs, "VecNormalize.old_obs")
         old_reward = arrays.get(f"{prefix}/old_reward")
         if old_reward is None or old_reward.ndim != 1:
             raise ValueError(f"{where}: saved VecNormalize.old_reward is missing or not 1-D")
-        if old_obs is not None:
-            _check_obs_like(old_obs, wrapper.venv.observation_space, wrapper.num_envs, "VecNormalize.old_obs", where)
         if wrapper.norm_obs:
             _set_rms(wrapper.obs_rms, f"{prefix}/obs_rms", desc.get("obs_rms"), arrays, where)
         _set_rms(wrapper.ret_rms, f"{prefix}/ret_rms", desc.get("ret_rms"), arrays, where)
@@ -569,13 +561,12 @@ def tensors_to_arrays(dtypes: Any, tensors: Any, where: str) -> dict[str, np.nda
     return out
 
 
-def _check_records(records: Any, keys: tuple[str, ...], label: str, where: str) -> list[dict[str, Any]]:
+def _check_records(records: Any, keys: tuple[str, ...], label: str, where: str) -> None:
     if not isinstance(records, list) or not all(isinstance(r, dict) for r in records):
         raise ValueError(f"{where}: saved {label} must be a list of dicts")
     for r in records:
         if not all(isinstance(r.get(k), (int, float)) for k in keys):
             raise ValueError(f"{where}: every record of {label} needs numbers under {list(keys)}, got {r}")
-    return records
 
 
 def default_replay_buffer_path(model_path: PathLike) -> pathlib.Path:

@@ -214,6 +214,9 @@ def to_plain_data(obj: Any, where: str = "data") -> Any:
 # ----------------------------------------------------------------------------------------------------
 
 
+_SPACE_KINDS = "Box, Discrete, MultiDiscrete, MultiBinary, Dict, Tuple"
+
+
 def space_to_data(space: gym.Space) -> dict[str, Any]:
     """Plain-data (JSON-safe) description of a gymnasium space.
 
@@ -225,22 +228,13 @@ def space_to_data(space: gym.Space) -> dict[str, Any]:
         ValueError: for any other kind of space.
     """
     if isinstance(space, spaces.Box):
-        return {
-            "type": "Box",
-            "shape": list(space.shape),
-            "dtype": str(space.dtype),
-            "low": _array_to_data(space.low),
-            "high": _array_to_data(space.high),
-        }
+        return {"type": "Box", "shape": list(space.shape), "dtype": str(space.dtype),
+                "low": _array_to_data(space.low), "high": _array_to_data(space.high)}
     if isinstance(space, spaces.Discrete):
         return {"type": "Discrete", "n": int(space.n), "start": int(space.start), "dtype": str(space.dtype)}
     if isinstance(space, spaces.MultiDiscrete):
-        return {
-            "type": "MultiDiscrete",
-            "nvec": space.nvec.tolist(),
-            "start": space.start.tolist(),
-            "dtype": str(space.dtype),
-        }
+        return {"type": "MultiDiscrete", "nvec": space.nvec.tolist(), "start": space.start.tolist(),
+                "dtype": str(space.dtype)}
     if isinstance(space, spaces.MultiBinary):
         n = space.n
         return {"type": "MultiBinary", "n": int(n) if np.isscalar(n) else [int(v) for v in n]}
@@ -249,10 +243,7 @@ def space_to_data(space: gym.Space) -> dict[str, Any]:
         return {"type": "Dict", "spaces": [[key, space_to_data(sub)] for key, sub in space.spaces.items()]}
     if isinstance(space, spaces.Tuple):
         return {"type": "Tuple", "spaces": [space_to_data(sub) for sub in space.spaces]}
-    raise ValueError(
-        f"cannot save a space of type {type(space).__name__}; supported: Box, Discrete, MultiDiscrete, "
-        "MultiBinary, Dict, Tuple"
-    )
+    raise ValueError(f"cannot save a space of type {type(space).__name__}; supported: {_SPACE_KINDS}")
 
 
 def space_from_data(d: Any, where: str = "space") -> gym.Space:
@@ -302,10 +293,7 @@ def space_from_data(d: Any, where: str = "space") -> gym.Space:
     except (TypeError, AssertionError) as e:
         # gymnasium validates its arguments with assert / TypeError; turn them into a clear error.
         raise ValueError(f"{where}: invalid {kind} space description: {e}") from e
-    raise ValueError(
-        f"{where}: unknown space type {kind!r}; "
-        "supported: Box, Discrete, MultiDiscrete, MultiBinary, Dict, Tuple"
-    )
+    raise ValueError(f"{where}: unknown space type {kind!r}; supported: {_SPACE_KINDS}")
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -497,12 +485,8 @@ def atomic_write(path: pathlib.Path, write: Callable[[io.BufferedWriter], None])
         raise
 
 
-def save_zip(
-    path: PathOrFile,
-    data: dict[str, Any],
-    state_dicts: dict[str, dict[str, Any]],
-    pytorch_variables: dict[str, Any] | None = None,
-) -> pathlib.Path | io.BufferedIOBase:
+def save_zip(path: PathOrFile, data: dict[str, Any], state_dicts: dict[str, dict[str, Any]],
+             pytorch_variables: dict[str, Any] | None = None) -> pathlib.Path | io.BufferedIOBase:
     """Save a model in SB3's zip layout, with plain-JSON ``data`` only.
 
     Args:
@@ -630,10 +614,8 @@ def _read_member(archive: zipfile.ZipFile, info: zipfile.ZipInfo, path: pathlib.
         # NotImplementedError / RuntimeError from unsupported compression or encryption.
         raise ValueError(f"{path}: member {info.filename!r} is corrupt or truncated ({e})") from e
     if len(raw) != info.file_size:
-        raise ValueError(
-            f"{path}: member {info.filename!r} is corrupt or truncated (the zip directory declares "
-            f"{info.file_size} bytes, it holds {len(raw)})"
-        )
+        raise ValueError(f"{path}: member {info.filename!r} is corrupt or truncated (the zip directory declares "
+                         f"{info.file_size} bytes, it holds {len(raw)})")
     return raw
 
 
@@ -653,11 +635,9 @@ def _load_data(raw: bytes, path: pathlib.Path, custom_objects: dict[str, Any]) -
     if not isinstance(parsed, dict):
         raise ValueError(f"{path}: member 'data' must hold a JSON object, got {type(parsed).__name__}")
     if pickled:
-        raise ValueError(
-            f"{path}: refusing to unpickle the data entries {', '.join(pickled)} (SB3 stores objects it "
-            f"cannot write as JSON as pickled ':serialized:' blobs). Pass custom_objects={{key: value}} to "
-            f"replace those entries without unpickling them. {_PICKLE_RISK}."
-        )
+        raise ValueError(f"{path}: refusing to unpickle the data entries {', '.join(pickled)} (SB3 stores objects "
+                         "it cannot write as JSON as pickled ':serialized:' blobs). Pass custom_objects={key: value} "
+                         f"to replace those entries without unpickling them. {_PICKLE_RISK}.")
     return {key: custom_objects.get(key, value) for key, value in parsed.items()}
 
 
@@ -687,14 +667,8 @@ def _pickle_globals(raw: bytes) -> list[str] | None:
     return names if last == "STOP" else None
 
 
-def _load_pth(
-    raw: bytes,
-    name: str,
-    path: pathlib.Path,
-    device: th.device | str,
-    limits: LoadLimits,
-    budget: list[int],
-) -> Any:
+def _load_pth(raw: bytes, name: str, path: pathlib.Path, device: th.device | str, limits: LoadLimits,
+              budget: list[int]) -> Any:
     """One ``.pth`` member, checked from its own zip directory before torch decodes it.
 
     ``budget`` is a one-element list holding the bytes still allowed by ``limits.max_total_bytes``.
@@ -705,15 +679,11 @@ def _load_pth(
         # Not torch's zip format: torch's legacy (< 1.6) format or a bare pickle. Their tensor sizes
         # are read from the pickle and allocated before the data, so they cannot be bounded first.
         if _pickle_globals(raw) is None:
-            raise ValueError(
-                f"{path}: member {name!r} is damaged or not a torch file (neither torch's zip format nor a "
-                "well-formed pickle); the model file is corrupt"
-            ) from None
-        raise ValueError(
-            f"{path}: member {name!r} is a bare pickle or a legacy (torch < 1.6) checkpoint, which is "
-            "not read safely: its objects and tensor sizes are only known once unpickled. Re-save it "
-            f"with torch >= 1.6 (torch.save's default). {_PICKLE_RISK}."
-        ) from None
+            raise ValueError(f"{path}: member {name!r} is damaged or not a torch file (neither torch's zip format "
+                             "nor a well-formed pickle); the model file is corrupt") from None
+        raise ValueError(f"{path}: member {name!r} is a bare pickle or a legacy (torch < 1.6) checkpoint, which is "
+                         "not read safely: its objects and tensor sizes are only known once unpickled. Re-save it "
+                         f"with torch >= 1.6 (torch.save's default). {_PICKLE_RISK}.") from None
     with inner:
         record_bytes = sum(info.file_size for info in inner.infolist())
         what = f"member {name!r} holds tensor records of"
@@ -731,23 +701,18 @@ def _load_pth(
             except (zipfile.BadZipFile, zlib.error, EOFError, OSError):
                 wanted = None
             if wanted is None:
-                raise ValueError(
-                    f"{path}: member {name!r} is damaged: its data.pkl is not a well-formed pickle; the "
-                    "model file is corrupt"
-                ) from e
+                raise ValueError(f"{path}: member {name!r} is damaged: its data.pkl is not a well-formed pickle; "
+                                 "the model file is corrupt") from e
             shown = ", ".join(sorted(set(wanted))[:8]) or "none named"
-            raise ValueError(
-                f"{path}: member {name!r} holds objects that torch.load(weights_only=True) refuses to "
-                f"build (it names: {shown}). {_PICKLE_RISK}."
-            ) from e
+            raise ValueError(f"{path}: member {name!r} holds objects that torch.load(weights_only=True) refuses to "
+                             f"build (it names: {shown}). {_PICKLE_RISK}.") from e
         except Exception as e:
             # torch raises RuntimeError (and others) for truncated or garbled checkpoints.
             raise ValueError(f"{path}: member {name!r} is damaged, not a readable torch file ({e})") from e
 
 
-def _members_to_read(
-    archive: zipfile.ZipFile, path: pathlib.Path, state_dict_names: Collection[str] | None
-) -> tuple[zipfile.ZipInfo, list[zipfile.ZipInfo]]:
+def _members_to_read(archive: zipfile.ZipFile, path: pathlib.Path, state_dict_names: Collection[str] | None,
+                     ) -> tuple[zipfile.ZipInfo, list[zipfile.ZipInfo]]:
     """The ``data`` entry and the ``.pth`` entries to read; every other member is never read."""
     infos = archive.infolist()
     names = [info.filename for info in infos]
@@ -756,29 +721,18 @@ def _members_to_read(
         raise ValueError(f"{path}: the zip archive is damaged or forged: members {duplicated[:5]} appear twice")
     by_name = {info.filename: info for info in infos}
     if "data" not in by_name:
-        raise ValueError(
-            f"{path}: zip archive has no 'data' member, so it is not an SB3 / sb3_marl_gnn model file "
-            f"(members: {names[:10]})"
-        )
+        raise ValueError(f"{path}: zip archive has no 'data' member, so it is not an SB3 / sb3_marl_gnn model file "
+                         f"(members: {names[:10]})")
     wanted = None if state_dict_names is None else {f"{n}.pth" for n in state_dict_names}
     wanted_vars = {"pytorch_variables.pth", "tensors.pth"}  # "tensors.pth": pre-0.9 SB3's name
-    pth = [
-        info
-        for info in infos
-        if info.filename.endswith(".pth")
-        and "/" not in info.filename
-        and (wanted is None or info.filename in wanted or info.filename in wanted_vars)
-    ]
+    pth = [info for info in infos if info.filename.endswith(".pth") and "/" not in info.filename
+           and (wanted is None or info.filename in wanted or info.filename in wanted_vars)]
     return by_name["data"], pth
 
 
-def load_zip(
-    path: PathOrFile,
-    device: th.device | str = "cpu",
-    custom_objects: dict[str, Any] | None = None,
-    limits: LoadLimits | None = None,
-    state_dict_names: Collection[str] | None = None,
-) -> tuple[dict[str, Any], dict[str, dict[str, Any]], dict[str, Any] | None]:
+def load_zip(path: PathOrFile, device: th.device | str = "cpu", custom_objects: dict[str, Any] | None = None,
+             limits: LoadLimits | None = None, state_dict_names: Collection[str] | None = None,
+             ) -> tuple[dict[str, Any], dict[str, dict[str, Any]], dict[str, Any] | None]:
     """Load a model file written by :func:`save_zip` (or by SB3) without executing code from it.
 
     Reading is bounded: the uncompressed sizes in the zip directory (and in each ``.pth`` member's own
@@ -828,10 +782,8 @@ def load_zip(
         # file's first member starts at offset 0.
         first_offset = min((info.header_offset for info in archive.infolist()), default=0)
         if first_offset != 0:
-            raise ValueError(
-                f"{path}: not a valid zip archive (truncated, or not a model file): the only zip directory "
-                f"found describes an archive starting at byte {first_offset}"
-            )
+            raise ValueError(f"{path}: not a valid zip archive (truncated, or not a model file): the only zip "
+                             f"directory found describes an archive starting at byte {first_offset}")
         data_info, pth_infos = _members_to_read(archive, path, state_dict_names)
 
         # Every size check happens here, from the directory, before any member is decompressed.
@@ -846,10 +798,8 @@ def load_zip(
         state_dicts: dict[str, dict[str, Any]] = {}
         pytorch_variables = None
         budget = [limits.max_total_bytes - data_info.file_size]
-        for info in pth_infos:
-            raw = _read_member(archive, info, path)
-            obj = _load_pth(raw, info.filename, path, device, limits, budget)
-            del raw
+        for info in pth_infos:  # one member's bytes at a time: each is freed once decoded
+            obj = _load_pth(_read_member(archive, info, path), info.filename, path, device, limits, budget)
             if info.filename in ("pytorch_variables.pth", "tensors.pth"):
                 pytorch_variables = obj
             else:
