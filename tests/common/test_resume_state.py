@@ -189,3 +189,28 @@ def test_fractional_update_ratio_resumes_exactly(tmp_path):
     resumed.learn(8 * ROWS, reset_num_timesteps=False)
     assert resumed._n_updates == straight._n_updates
     assert _same(_weights(resumed), _weights(straight))
+
+
+def test_checkpoint_statistics_are_checked_like_a_statistics_file(tmp_path):
+    """The VecNormalize statistics inside a checkpoint go through the same checks as a statistics file
+    (common/resume_state._set_rms): a count of 0 is refused and the env is left as it was."""
+    model = _model(_env(wrap=True))
+    model.learn(4 * ROWS)
+    path, buffer = model.checkpoint(tmp_path / "ckpt")
+    with zipfile.ZipFile(path) as src:
+        members = {n: src.read(n) for n in src.namelist()}
+    data = json.loads(members["data"])
+    # The action space's 128-bit PCG64 words are JSON integers, exact at any size.
+    assert isinstance(data["training_state"]["space_rng"]["action_space"]["state"]["state"], int)
+    wrapper = data["training_state"]["env"]["wrappers"][0]
+    assert wrapper["class"] == "VecNormalize" and wrapper["obs_rms"]["count"] > 0
+    wrapper["obs_rms"]["count"] = 0.0
+    bad = tmp_path / "bad.zip"
+    with zipfile.ZipFile(bad, "w") as dst:
+        for name, raw in members.items():
+            dst.writestr(name, json.dumps(data) if name == "data" else raw)
+    env = _env(wrap=True)
+    fresh_mean = env.obs_rms.mean.copy()
+    with pytest.raises(ValueError, match=r"bad\.zip.*count of wrapper0/obs_rms must be a finite number > 0"):
+        MADDPG.resume(bad, env, replay_buffer=buffer)
+    np.testing.assert_array_equal(env.obs_rms.mean, fresh_mean)
