@@ -14,6 +14,7 @@ SCRIPTS = sorted(p.name for p in (ROOT / "benchmarks").glob("*.py") if not p.nam
 # A line every script's table has: its markdown header row.
 TABLE_HEADER = {
     "blue_lead_sweep.py": "| blue `lead_steps` |",
+    "code_size.py": "| revision | file |",
     "critic_probe.py": "| gradient steps |",
     "critic_throughput.py": "| n | batch | model |",
     "env_throughput.py": "| config | n_envs | env-steps/s |",

@@ -32,6 +32,7 @@ learning-rate schedules with :func:`schedule_to_data`.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import math
@@ -420,27 +421,21 @@ def _remove_stale_temporaries(path: pathlib.Path) -> None:
     """
     prefix = f".{path.name}."
     try:
-        candidates = [p for p in path.parent.iterdir() if p.name.startswith(prefix) and p.name.endswith(".tmp")]
+        names = [p.name for p in path.parent.iterdir() if p.name.startswith(prefix) and p.name.endswith(".tmp")]
     except OSError:
         return
-    for candidate in candidates:
-        middle = candidate.name[len(prefix) : -len(".tmp")].split(".")
-        if len(middle) != 2 or not middle[0].isdigit():
-            continue  # not one of ours
-        pid = int(middle[0])
-        if pid == os.getpid():
-            continue  # a save of this process (another thread) may be running
+    for name in names:
+        middle = name[len(prefix):-len(".tmp")].split(".")
+        # Ours are "<pid>.<random>"; skip another name, and this process's own (another thread may be saving).
+        if len(middle) != 2 or not middle[0].isdigit() or int(middle[0]) == os.getpid():
+            continue
         try:
-            os.kill(pid, 0)
-            continue  # that process is alive
+            os.kill(int(middle[0]), 0)  # the process still runs: leave its file
         except ProcessLookupError:
-            pass
+            with contextlib.suppress(OSError):  # gone already, or not this user's to remove
+                (path.parent / name).unlink()
         except (PermissionError, OverflowError, OSError):
-            continue  # alive under another user, or an impossible pid: leave it
-        try:
-            candidate.unlink()
-        except OSError:
-            pass
+            pass  # alive under another user, or an impossible pid: leave it
 
 
 def atomic_write(path: pathlib.Path, write: Callable[[io.BufferedWriter], None]) -> None:
