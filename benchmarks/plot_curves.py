@@ -26,7 +26,7 @@ from collections import defaultdict
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 import numpy as np  # noqa: E402
 
-from sb3_marl_gnn.zoo.plots import mean_band  # noqa: E402
+from sb3_marl_gnn.zoo.plots import METRIC_RANGES, band, mean_band  # noqa: E402
 
 AXES = {"timesteps": "timesteps (drone steps)", "games": "training games", "train_s": "training seconds (wall)",
         "train_cpu_s": "training CPU seconds"}
@@ -77,7 +77,8 @@ def plot(groups: dict[str, dict[int, list[dict]]], out: pathlib.Path, title: str
                 xs, ys = zip(*(series(rows, x, y) for rows in runs.values()))
                 grid, mean, half = mean_band(list(xs), list(ys))
                 line, = axes[row][col].plot(grid, mean, label=f"{label} ({len(runs)} seeds)")
-                axes[row][col].fill_between(grid, mean - half, mean + half, color=line.get_color(), alpha=0.2)
+                axes[row][col].fill_between(grid, *band(mean, half, METRIC_RANGES[y]), color=line.get_color(),
+                                            alpha=0.2)
     for col, x in enumerate(axes_x):
         for row, y in enumerate(("win rate", "screen-exit rate")):
             if x in x_max:

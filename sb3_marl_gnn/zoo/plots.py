@@ -96,6 +96,18 @@ def mean_band(xs: Sequence[np.ndarray], ys: Sequence[np.ndarray], n_points: int 
     return grid, mean, high - mean
 
 
+#: What a curve metric can take; a band is cut to it (None: unbounded).
+METRIC_RANGES: dict[str, tuple[float, float] | None] = {"win_rate": (0.0, 1.0), "exit_rate": (0.0, 1.0),
+                                                        "return": None}
+
+
+def band(mean: np.ndarray, half: np.ndarray, limits: tuple[float, float] | None) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)`` of the band ``mean +- half``, cut to ``limits``: a t interval over a few seeds can
+    reach past what the metric can take (a win rate below 0). Shapes: all ``(n,)``."""
+    low, high = mean - half, mean + half
+    return (low, high) if limits is None else (np.clip(low, *limits), np.clip(high, *limits))
+
+
 def _save(fig: Any, out: pathlib.Path) -> list[pathlib.Path]:
     out.parent.mkdir(parents=True, exist_ok=True)
     paths = [out.with_name(out.name + ".png"), out.with_name(out.name + ".svg")]
@@ -149,7 +161,7 @@ def plot_training_curves(runs: Sequence[str | pathlib.Path] | dict[str, Sequence
                 colour = TEAM_COLOURS.get(team)
                 ax.plot(grid, mean, styles[g % len(styles)], color=colour, label=name)
                 if len(games) > 1:
-                    ax.fill_between(grid, mean - half, mean + half, color=colour, alpha=0.2)
+                    ax.fill_between(grid, *band(mean, half, METRIC_RANGES[metric]), color=colour, alpha=0.2)
     from matplotlib.ticker import EngFormatter
 
     for ax, metric in zip(axes[0], metrics):

@@ -135,6 +135,18 @@ def test_mean_band_across_runs():
     assert half[0] == pytest.approx(12.7062047 * np.std([0.0, 1.0], ddof=1) / np.sqrt(2)) and half[-1] == 0.0
 
 
+def test_rate_bands_stay_within_what_a_rate_can_take():
+    from sb3_marl_gnn.zoo.plots import METRIC_RANGES, band, mean_band
+
+    x = np.array([0.0, 10.0])
+    grid, mean, half = mean_band([x, x, x], [np.array([0.0, 1.0]), np.array([0.1, 0.9]), np.array([0.0, 1.0])])
+    low, high = band(mean, half, METRIC_RANGES["win_rate"])
+    assert (mean - half).min() < 0 and (mean + half).max() > 1  # the raw t band passes both ends
+    assert low.min() == 0.0 and high.max() == 1.0 and np.all(low <= mean) and np.all(mean <= high)
+    raw = band(mean, half, METRIC_RANGES["return"])  # a return is not cut
+    np.testing.assert_array_equal(raw[0], mean - half)
+
+
 def test_errors_are_value_errors(tmp_path):
     with pytest.raises(ValueError, match="did you mean 'gamma'"):
         train(tmp_path, "gama:0.9")
