@@ -29,7 +29,8 @@ try:  # Python >= 3.11
 except ImportError:  # pragma: no cover - Python 3.10
     from typing_extensions import Unpack
 
-__all__ = ["SHARED_DEFAULTS", "MultiTeamKwargs", "Unpack", "fill_shared_args", "shared_signature"]
+__all__ = ["SHARED_DEFAULTS", "MultiTeamKwargs", "Unpack", "fill_shared_args", "forwarded_signature",
+           "shared_signature"]
 
 
 class MultiTeamKwargs(TypedDict, total=False):
@@ -93,6 +94,26 @@ def shared_signature(init: _Init) -> _Init:
               for name, default in SHARED_DEFAULTS.items() if name not in signature.parameters]
     init.__signature__ = signature.replace(parameters=own + shared)  # type: ignore[attr-defined]
     return init
+
+
+def forwarded_signature(parent: type, refused: tuple[str, ...] = ()) -> Callable[[_Init], _Init]:
+    """For a subclass constructor that forwards its ``**kwargs`` to ``parent``'s (MADDPGv2 to MADDPG): replace
+    the ``**kwargs`` in its signature by the parent's parameters it does not name itself, less ``refused``,
+    as keyword-only parameters with the parent's defaults and resolved types, so ``help()`` and the
+    signature readers see every argument the subclass takes."""
+    from .init_params import _type_hints  # the same resolution the signature readers use
+
+    def decorate(init: _Init) -> _Init:
+        signature = inspect.signature(init)
+        own = [p for p in signature.parameters.values() if p.kind is not inspect.Parameter.VAR_KEYWORD]
+        hints = _type_hints(parent.__init__)
+        forwarded = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY, annotation=hints.get(name, p.annotation))
+                     for name, p in inspect.signature(parent.__init__).parameters.items()
+                     if name not in signature.parameters and name not in refused]
+        init.__signature__ = signature.replace(parameters=own + forwarded)  # type: ignore[attr-defined]
+        return init
+
+    return decorate
 
 
 def fill_shared_args(owner: str, kwargs: dict[str, Any]) -> dict[str, Any]:

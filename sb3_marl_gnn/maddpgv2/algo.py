@@ -25,7 +25,7 @@ from ..common.init_params import check_sb3_options
 from ..common.multi_team import env_config
 from ..common.persistence import plain_init_params
 from ..common.save_util import PathLike
-from ..common.shared_args import SHARED_DEFAULTS
+from ..common.shared_args import SHARED_DEFAULTS, forwarded_signature
 from ..maddpg import MADDPG
 from .policies import GoalGnnCriticPolicy, GoalMlpCriticPolicy
 
@@ -65,6 +65,7 @@ class MADDPGv2(MADDPG):
     # What a model file may set back from its "included" entry (docs/safe_loading.md): only what save() adds.
     _restorable_attributes: ClassVar[dict[str, str]] = {_CURRICULUM_ATTR: "_restore_curriculum_state"}
 
+    @forwarded_signature(MADDPG, refused=("replay_buffer_class",))
     def __init__(
         self,
         policy: str | type[GoalGnnCriticPolicy],

@@ -16,7 +16,7 @@ def test_the_typed_dict_and_the_defaults_name_the_same_arguments():
     assert list(typing.get_type_hints(MultiTeamKwargs)) == list(SHARED_DEFAULTS)
 
 
-@pytest.mark.parametrize("cls", [MADDPG, MAPPO])
+@pytest.mark.parametrize("cls", [MADDPG, MAPPO, MADDPGv2])
 def test_signature_spells_out_every_shared_argument_with_its_default(cls):
     params = inspect.signature(cls.__init__).parameters
     assert not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())

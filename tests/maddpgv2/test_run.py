@@ -3,6 +3,8 @@ copy's auto-reset, true goals in evaluation, logging, and clear errors for bad i
 
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 import pytest
 import torch
@@ -213,10 +215,16 @@ def test_every_maddpg_argument_is_a_maddpgv2_argument():
     from sb3_marl_gnn.common.init_params import _signature_params
 
     parent, child = _signature_params(MADDPG), _signature_params(MADDPGv2)
+    # The buffer class is always MultiAgentHerReplayBuffer: MADDPGv2 refuses replay_buffer_class, and its
+    # signature does not offer it.
     missing = [k for k in parent if k not in child]
-    assert not missing
+    assert missing == ["replay_buffer_class"]
+    # help() spells every forwarded argument out: no **kwargs left in the signature.
+    params = inspect.signature(MADDPGv2).parameters
+    assert not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    assert params["policy_delay"].default == 1 and params["learning_rate"].kind is inspect.Parameter.KEYWORD_ONLY
     for name in parent:
-        if name not in ("self", "buffer_size", "policy"):
+        if name not in ("self", "buffer_size", "policy", "replay_buffer_class"):
             assert child[name][0].default == parent[name][0].default, name
     model, _ = small_model(policy_delay=2)  # an option MADDPGv2 does not name
     assert model.policy_delay == 2
