@@ -24,6 +24,8 @@ from typing import Any, TypedDict, TypeVar
 
 import torch as th
 
+from .init_params import _type_hints
+
 try:  # Python >= 3.11
     from typing import Unpack
 except ImportError:  # pragma: no cover - Python 3.10
@@ -83,17 +85,23 @@ SHARED_DEFAULTS: dict[str, Any] = {
 _Init = TypeVar("_Init", bound=Callable[..., None])
 
 
+def _spell_out(init: _Init, parameters: list[inspect.Parameter]) -> _Init:
+    """Set ``init``'s signature to its own with its ``**kwargs`` replaced by those of ``parameters`` (made
+    keyword-only) that it does not name itself."""
+    signature = inspect.signature(init)
+    own = [p for p in signature.parameters.values() if p.kind is not inspect.Parameter.VAR_KEYWORD]
+    added = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in parameters if p.name not in signature.parameters]
+    init.__signature__ = signature.replace(parameters=own + added)  # type: ignore[attr-defined]
+    return init
+
+
 def shared_signature(init: _Init) -> _Init:
     """Give ``init`` (a constructor ending in ``**kwargs: Unpack[MultiTeamKwargs]``) the signature that
     spells the shared arguments out: its ``**kwargs`` is replaced by one keyword-only parameter per
     :class:`MultiTeamKwargs` key, with its default and (resolved) type."""
     hints = typing.get_type_hints(MultiTeamKwargs)
-    signature = inspect.signature(init)
-    own = [p for p in signature.parameters.values() if p.kind is not inspect.Parameter.VAR_KEYWORD]
-    shared = [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=hints[name])
-              for name, default in SHARED_DEFAULTS.items() if name not in signature.parameters]
-    init.__signature__ = signature.replace(parameters=own + shared)  # type: ignore[attr-defined]
-    return init
+    return _spell_out(init, [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default,
+                                               annotation=hints[name]) for name, default in SHARED_DEFAULTS.items()])
 
 
 def forwarded_signature(parent: type, refused: tuple[str, ...] = ()) -> Callable[[_Init], _Init]:
@@ -101,19 +109,10 @@ def forwarded_signature(parent: type, refused: tuple[str, ...] = ()) -> Callable
     the ``**kwargs`` in its signature by the parent's parameters it does not name itself, less ``refused``,
     as keyword-only parameters with the parent's defaults and resolved types, so ``help()`` and the
     signature readers see every argument the subclass takes."""
-    from .init_params import _type_hints  # the same resolution the signature readers use
-
-    def decorate(init: _Init) -> _Init:
-        signature = inspect.signature(init)
-        own = [p for p in signature.parameters.values() if p.kind is not inspect.Parameter.VAR_KEYWORD]
-        hints = _type_hints(parent.__init__)
-        forwarded = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY, annotation=hints.get(name, p.annotation))
-                     for name, p in inspect.signature(parent.__init__).parameters.items()
-                     if name not in signature.parameters and name not in refused]
-        init.__signature__ = signature.replace(parameters=own + forwarded)  # type: ignore[attr-defined]
-        return init
-
-    return decorate
+    hints = _type_hints(parent.__init__)  # the same resolution the signature readers use
+    parameters = [p.replace(annotation=hints.get(name, p.annotation))
+                  for name, p in inspect.signature(parent.__init__).parameters.items() if name not in refused]
+    return lambda init: _spell_out(init, parameters)
 
 
 def fill_shared_args(owner: str, kwargs: dict[str, Any]) -> dict[str, Any]:
