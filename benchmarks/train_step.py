@@ -1,5 +1,7 @@
-"""CPU time of one gradient step (``model.train``) of the study's 3v3 MADDPGv2, both teams learning, both
-critics, against the per-team step it replaces, in one process.
+"""CPU time of one gradient step (``model.train``) of the study's MADDPGv2 (2v2 and 3v3), both teams learning,
+both critics: the earlier per-team step, today's per-team step and the batched step of every team at once
+(``batch_teams=True``, sb3_marl_gnn/maddpg/team_step.py), in one process, with each step's aten calls, FLOPs
+and the matmul floor they imply.
 
 Today's step: the optimiser's bookkeeping in few passes (``sb3_marl_gnn.common.optim``: ``_foreach``
 gradient clipping and Polyak updates, one host sync per ``train`` call) and the actor loss's n per-drone
@@ -11,9 +13,16 @@ the same model and replay buffer; the table gives the median ms per gradient ste
 give the same parameters to 1e-5 of each tensor's scale after a few steps from the same state (checked first; the
 bookkeeping alone is bit for bit, the shared variants are the same maths summed in another order).
 
+The batched step (every learning team's networks stacked, one batched matmul per layer) is timed beside
+them, as ``batched``; its parameters are checked against the per-team step's too. The floor is the step's
+FLOPs (``torch.utils.flop_counter``) at the single-thread matmul rate measured in the same run (a
+``(1152, 128) @ (128, 128)`` product, the graph critic's most common shape), and aten calls per step come
+from ``torch.profiler``.
+
 Usage::
 
-    python benchmarks/train_step.py                # 3v3, batch 128, both critics (a few minutes)
+    python benchmarks/train_step.py                # 2v2 and 3v3, batch 128, both critics (a few minutes)
+    python benchmarks/train_step.py --device cuda  # the same on a GPU (wall time, synchronised)
     python benchmarks/train_step.py --quick        # 1v1, tiny networks, seconds (smoke test)
 """
 
@@ -29,6 +38,7 @@ os.environ["MKL_NUM_THREADS"] = "1"
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
 import copy  # noqa: E402
+import math  # noqa: E402
 import platform  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
@@ -99,7 +109,7 @@ def _reference() -> Iterator[None]:
          TeamPolicy.q_per_drone) = saved
 
 
-def build(policy: str, n: int, batch_size: int, quick: bool) -> MADDPGv2:
+def build(policy: str, n: int, batch_size: int, quick: bool, device: str = "cpu") -> MADDPGv2:
     """A MADDPGv2 model of the study's n-v-n set-up (both teams learning) with a filled replay buffer."""
     env = make_defence_vec_env(n_envs=8, n_blue=n, n_red=n, seed=0, goal_conditioned=True)
     kwargs: dict[str, Any] = {}
@@ -109,26 +119,53 @@ def build(policy: str, n: int, batch_size: int, quick: bool) -> MADDPGv2:
                                    if policy == "GnnCriticPolicy" else {"hidden": 8, "action_hidden": 8,
                                                                         "head_hidden": 8}}
     model = MADDPGv2(policy, env, learning_teams=["blue", "red"], batch_size=batch_size, seed=0,
-                     learning_starts=10_000_000, n_threads=1, **kwargs)  # collect only: no training in learn
+                     learning_starts=10_000_000, n_threads=1, device=device, **kwargs)  # collect only
     model.learn(8 * 30 * 2 * n * 4)  # ~4 games per copy: enough finished episodes for HER sampling
     return model
 
 
+def _sync(model: MADDPGv2) -> None:
+    if model.device.type == "cuda":
+        torch.cuda.synchronize(model.device)
+
+
 def time_steps(model: MADDPGv2, steps: int) -> float:
-    """CPU ms per gradient step of ``model.train(steps)``."""
-    start = time.process_time()
+    """ms per gradient step of ``model.train(steps)``: CPU time on a CPU, synchronised wall time on a GPU."""
+    cuda = model.device.type == "cuda"
+    clock = time.perf_counter if cuda else time.process_time
+    _sync(model)
+    start = clock()
     model.train(gradient_steps=steps, batch_size=model.batch_size)
-    return (time.process_time() - start) * 1000 / steps
+    _sync(model)
+    return (clock() - start) * 1000 / steps
 
 
-def check_equal(model: MADDPGv2, steps: int) -> None:
-    """Both steps give the same parameters (to 1e-5 of each tensor's largest value) after ``steps`` gradient
-    steps from one state."""
+@contextlib.contextmanager
+def _variant(model: MADDPGv2, name: str) -> Iterator[None]:
+    """The step ``name`` (one of :data:`VARIANTS`) for the ``with`` block."""
+    saved = model.batch_teams, model._stack_dtype
+    model.batch_teams = name.startswith("batched")
+    model._stack_dtype = torch.bfloat16 if name == "batched-bf16" else None
+    try:
+        with _reference() if name == "reference" else contextlib.nullcontext():
+            yield
+    finally:
+        model.batch_teams, model._stack_dtype = saved
+
+
+#: The earlier per-team step, today's (the CPU default), the batched step of every team (the CUDA default), and
+#: the batched step with bfloat16 weights and activations on float32 master parameters (not an option).
+VARIANTS = ("reference", "per-team", "batched", "batched-bf16")
+
+
+def check_equal(model: MADDPGv2, steps: int, variant: str = "reference", tol: float = 1e-5) -> None:
+    """``variant``'s step and today's per-team step give the same parameters (to ``tol`` of each tensor's
+    largest value) after ``steps`` gradient steps from one state."""
     a, b = copy.deepcopy(model), copy.deepcopy(model)
-    for m, ref in ((a, False), (b, True)):
+    for m, name in ((a, "per-team"), (b, variant)):
         torch.manual_seed(1)
         np.random.seed(1)  # the buffers' sampling (their own generators are copied with the model)
-        with _reference() if ref else contextlib.nullcontext():
+        with _variant(m, name):
             m.train(gradient_steps=steps, batch_size=m.batch_size)
     before = model.policy.state_dict()
     after_a, after_b = a.policy.state_dict(), b.policy.state_dict()
@@ -140,37 +177,92 @@ def check_equal(model: MADDPGv2, steps: int) -> None:
         # that gradient are; elementwise rtol would flag such a weight for summation-order noise.
         diff = float((after_a[name] - after_b[name]).abs().max()) if after_a[name].numel() else 0.0
         scale = float(after_b[name].abs().max()) if after_b[name].numel() else 0.0
-        if diff > 1e-5 * max(scale, 1e-2):
-            raise SystemExit(f"today's step and the reference differ in {name} (max {diff:.2e}, "
+        if diff > tol * max(scale, 1e-2):
+            raise SystemExit(f"the {variant} step and today's per-team step differ in {name} (max {diff:.2e}, "
                              f"tensor scale {scale:.2e})")
+
+
+def aten_calls(model: MADDPGv2, steps: int) -> float:
+    """aten operator calls per gradient step (torch.profiler)."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        model.train(gradient_steps=steps, batch_size=model.batch_size)
+    return sum(e.count for e in prof.key_averages() if e.key.startswith("aten::")) / steps
+
+
+def flops(model: MADDPGv2, steps: int) -> float:
+    """FLOPs per gradient step (``torch.utils.flop_counter``: matmuls and convolutions)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        model.train(gradient_steps=steps, batch_size=model.batch_size)
+    return counter.get_total_flops() / steps
+
+
+def matmul_rate(device: str, quick: bool) -> float:
+    """FLOP/s of a ``(1152, 128) @ (128, 128)`` matmul (one thread on a CPU), the best of a few timings."""
+    x, w = torch.randn(1152, 128, device=device), torch.randn(128, 128, device=device)
+    reps = 20 if quick else 400
+    best = math.inf
+    for _ in range(3 if quick else 5):
+        if device != "cpu":
+            torch.cuda.synchronize()
+        start = time.perf_counter() if device != "cpu" else time.process_time()
+        for _ in range(reps):
+            torch.mm(x, w)
+        if device != "cpu":
+            torch.cuda.synchronize()
+        best = min(best, (time.perf_counter() if device != "cpu" else time.process_time()) - start)
+    return 2 * 1152 * 128 * 128 * reps / best
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, default=3, help="drones per team (default: %(default)s)")
+    parser.add_argument("--n", type=int, nargs="+", default=[2, 3], help="drones per team (default: %(default)s)")
     parser.add_argument("--batch-size", type=int, default=128)
     parser.add_argument("--steps", type=int, default=20, help="gradient steps per timing")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--device", default="cpu", help="cpu or cuda (default: %(default)s)")
     parser.add_argument("--quick", action="store_true", help="1v1, tiny networks, few steps (a smoke test)")
     args = parser.parse_args(argv)
     if args.quick:
-        args.n, args.batch_size, args.steps, args.repeats = 1, 16, 3, 2
+        args.n, args.batch_size, args.steps, args.repeats = [1], 16, 3, 2
+    if args.device.startswith("cuda") and not torch.cuda.is_available():
+        raise SystemExit("--device cuda: no CUDA device here (torch.cuda.is_available() is False)")
     torch.set_num_threads(1)
-    print(f"machine: {cpu_model()}, {platform.python_version()}, torch {torch.__version__}, 1 thread")
-    print(f"MADDPGv2 {args.n}v{args.n}, both teams learning, batch {args.batch_size}, {args.steps} gradient steps "
-          f"per timing, median of {args.repeats}\n")
-    print("| critic | reference ms/step | today's ms/step | speed-up |")
-    print("|---|---|---|---|")
-    for policy in ("MlpCriticPolicy", "GnnCriticPolicy"):
-        model = build(policy, args.n, args.batch_size, args.quick)
-        check_equal(model, 2)
-        ref, new = [], []
-        for _ in range(args.repeats):
-            with _reference():
-                ref.append(time_steps(model, args.steps))
-            new.append(time_steps(model, args.steps))
-        r, b = statistics.median(ref), statistics.median(new)
-        print(f"| {policy} | {r:.1f} | {b:.1f} | {r / b:.2f}x |")
+    rate = matmul_rate(args.device, args.quick)
+    print(f"machine: {cpu_model()}, {platform.python_version()}, torch {torch.__version__}, 1 thread, "
+          f"device {args.device}; matmul rate {rate / 1e9:.1f} GFLOP/s")
+    print(f"MADDPGv2, both teams learning, batch {args.batch_size}, {args.steps} gradient steps per timing, median "
+          f"of {args.repeats}, the variants in turn inside each repetition\n")
+    print("| set-up | critic | reference ms | per-team ms | batched ms | batched / per-team | batched bf16 ms | "
+          "bf16 / per-team | aten calls (per-team / batched) | MFLOP per step | floor ms | floor share (per-team) |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for n in args.n:
+        for policy in ("MlpCriticPolicy", "GnnCriticPolicy"):
+            model = build(policy, n, args.batch_size, args.quick, args.device)
+            check_equal(model, 2, "reference")
+            # Looser in float32: the graph critic's training turns summation-order noise into ~1e-5 within a
+            # few steps (tests/maddpg/test_team_step.py holds the batched step to 1e-5 over 100 steps in float64).
+            check_equal(model, 2, "batched", tol=1e-4)
+            times: dict[str, list[float]] = {v: [] for v in VARIANTS}
+            for _ in range(args.repeats):
+                for variant in VARIANTS:
+                    with _variant(model, variant):
+                        times[variant].append(time_steps(model, args.steps))
+            ms = {v: statistics.median(t) for v, t in times.items()}
+            calls = {}
+            for variant in ("per-team", "batched"):
+                with _variant(model, variant):
+                    calls[variant] = aten_calls(model, max(2, args.steps // 4))
+            with _variant(model, "per-team"):
+                work = flops(model, max(2, args.steps // 4))
+            floor = work / rate * 1000
+            print(f"| {n}v{n} | {policy} | {ms['reference']:.1f} | {ms['per-team']:.1f} | {ms['batched']:.1f} | "
+                  f"{ms['per-team'] / ms['batched']:.2f}x | {ms['batched-bf16']:.1f} | "
+                  f"{ms['per-team'] / ms['batched-bf16']:.2f}x | {calls['per-team']:,.0f} / {calls['batched']:,.0f} | "
+                  f"{work / 1e6:,.1f} | {floor:.1f} | {floor / ms['per-team']:.0%} |")
 
 
 if __name__ == "__main__":

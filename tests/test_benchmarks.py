@@ -30,6 +30,7 @@ TABLE_HEADER = {
     "code_size.py": "| revision | file |",
     "critic_probe.py": "| gradient steps |",
     "critic_throughput.py": "| n | batch | model |",
+    "cross_play.py": "| blue group | blue trained at |",
     "entity_actor.py": "| actor | CPU s per rollout (median) |",
     "env_throughput.py": "| config | n_envs | env-steps/s |",
     "learning_curve.py": "| timesteps |",
@@ -38,7 +39,7 @@ TABLE_HEADER = {
     "plot_curves.py": "| timesteps |",
     "pettingzoo_games.py": "| policy | mean episode return |",
     "scripted_outcomes.py": "| blue | red | size |",
-    "train_step.py": "| critic | reference ms/step |",
+    "train_step.py": "| set-up | critic | reference ms |",
     "transfer_matrix.py": "| group | trained at | runs |",
     "train_throughput.py": "| algorithm | env-steps/s |",
     "thread_defaults.py": "| setting |",
@@ -281,12 +282,18 @@ def check_train_throughput(out: str) -> None:
 
 
 def check_train_step(out: str) -> None:
-    # the script exits non-zero when today's step and the reference give different parameters
+    # the script exits non-zero when a step's parameters differ from today's per-team step's
     rows = by_label(table(out, TABLE_HEADER["train_step.py"]), "critic")
     assert set(rows) == {"MlpCriticPolicy", "GnnCriticPolicy"}, rows
     for row in rows.values():
-        ref, new, ratio = num(row["reference ms/step"]), num(row["today's ms/step"]), num(row["speed-up"])
-        assert ref > 0 and new > 0 and ratio == pytest.approx(ref / new, rel=0.05), row
+        ref, per_team, batched = (num(row[k]) for k in ("reference ms", "per-team ms", "batched ms"))
+        assert ref > 0 and per_team > 0 and batched > 0, row
+        assert num(row["batched / per-team"]) == pytest.approx(per_team / batched, rel=0.05), row
+        assert num(row["bf16 / per-team"]) == pytest.approx(per_team / num(row["batched bf16 ms"]), rel=0.05), row
+        calls = [num(x) for x in row["aten calls (per-team / batched)"].split("/")]
+        assert calls[0] > calls[1] > 0, row  # the batched step runs each layer once for both teams
+        assert num(row["MFLOP per step"]) > 0 and num(row["floor ms"]) >= 0, row
+    assert num(rows["GnnCriticPolicy"]["MFLOP per step"]) > num(rows["MlpCriticPolicy"]["MFLOP per step"]), rows
 
 
 def check_entity_actor(out: str) -> None:
@@ -310,6 +317,19 @@ def check_transfer_matrix(out: str) -> None:
             assert 0 <= low <= point <= high <= 1, row
 
 
+def check_cross_play(out: str) -> None:
+    rows = table(out, TABLE_HEADER["cross_play.py"])
+    labels = [(row["blue group"], row["blue trained at"]) for row in rows]
+    assert labels == [("tiny entity", "1v1"), ("tiny entity", "2v2"), ("untrained", "-")], labels
+    for row in rows:  # an IQM in [0, 1] with its interval around it; red's IQM in [0, 1]
+        point, low, high = (float(x) for x in row["blue win rate"].replace("[", "").replace("]", "").replace(
+            ",", "").split())
+        assert 0 <= low <= point <= high <= 1 and 0 <= num(row["red win rate (IQM)"]) <= 1, row
+    poi = by_label(rows, "blue trained at")
+    assert poi["2v2"]["P(blue run beats a from-scratch blue run)"] == "-", rows  # the from-scratch row itself
+    assert 0 <= num(poi["1v1"]["P(blue run beats a from-scratch blue run)"]) <= 1, rows
+
+
 def check_pettingzoo_games(out: str) -> None:
     rows = table(out, TABLE_HEADER["pettingzoo_games.py"])
     assert [r["policy"] for r in rows] == ["random", "GnnCriticPolicy", "MlpCriticPolicy"], rows
@@ -325,6 +345,7 @@ CHECKS: dict[str, Callable[[str], None]] = {
     "code_size.py": check_code_size,
     "critic_probe.py": check_critic_probe,
     "critic_throughput.py": check_critic_throughput,
+    "cross_play.py": check_cross_play,
     "entity_actor.py": check_entity_actor,
     "env_throughput.py": check_env_throughput,
     "learning_curve.py": check_learning_curve,

@@ -9,12 +9,12 @@ Each gives the same numbers as SB3's per-tensor loops (``clip_grad_norm_`` witho
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import torch as th
 
-__all__ = ["clip_grad_norms", "means_in_one_sync", "polyak_update_all"]
+__all__ = ["clip_grad_norms", "clip_grad_norms_grouped", "means_in_one_sync", "polyak_update_all"]
 
 
 def clip_grad_norms(parameters: Iterable[th.Tensor], max_norm: float) -> th.Tensor:
@@ -25,6 +25,32 @@ def clip_grad_norms(parameters: Iterable[th.Tensor], max_norm: float) -> th.Tens
         The total norm before clipping (a 0-dim tensor; reading it is the caller's sync).
     """
     return th.nn.utils.clip_grad_norm_(list(parameters), max_norm, foreach=True)
+
+
+def clip_grad_norms_grouped(groups: Sequence[Iterable[th.Tensor]], max_norm: float) -> list[th.Tensor]:
+    """:func:`clip_grad_norms` of each group of parameters (each network to its own total norm), with one
+    ``_foreach_norm`` for every group's gradients.
+
+    The same operations per group as ``clip_grad_norm_(foreach=True)`` (the per-tensor norms, their norm,
+    the clamped factor, one ``_foreach_mul_``), so each group's gradients come out bit for bit the same.
+
+    Returns:
+        Each group's total norm before clipping (0-dim tensors; reading them is the caller's sync).
+    """
+    with_grad = [[p for p in group if p.grad is not None] for group in groups]
+    grads = [p.grad for group in with_grad for p in group]
+    norms = list(th._foreach_norm(grads, 2.0)) if grads else []
+    totals, start = [], 0
+    for group in with_grad:
+        if not group:
+            totals.append(th.tensor(0.0))
+            continue
+        own = norms[start:start + len(group)]
+        start += len(group)
+        total = th.linalg.vector_norm(th.stack(own), 2.0)
+        th._foreach_mul_([p.grad for p in group], th.clamp(max_norm / (total + 1e-6), max=1.0))
+        totals.append(total)
+    return totals
 
 
 def polyak_update_all(pairs: Iterable[tuple[Iterable[th.Tensor], Iterable[th.Tensor]]], tau: float) -> None:

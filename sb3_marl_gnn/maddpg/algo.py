@@ -33,6 +33,8 @@ from sb3_marl_gnn.common.shared_args import MultiTeamKwargs, Unpack, shared_sign
 from sb3_marl_gnn.common.threads import torch_threads
 from sb3_marl_gnn.envs.games import plays_defence
 from sb3_marl_gnn.maddpg.policies import GnnCriticPolicy, MlpCriticPolicy, MultiTeamPolicy
+from sb3_marl_gnn.maddpg.team_step import build_stacks, train_teams_together
+from sb3_marl_gnn.nn.teams import StackedNetwork
 from sb3_marl_gnn.vec.env_ids import env_of
 
 
@@ -110,6 +112,18 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
     }
     policy: MultiTeamPolicy
     replay_buffer: TeamReplayBuffer
+    #: Train the learning teams in one batched step when their networks have one architecture (docs/design.md,
+    #: "One step for all teams"; the same maths as one step per team, to float32 rounding). ``None`` (the
+    #: default): on a CUDA device only, where a step's cost is its kernel launches; on a CPU the batched step
+    #: measured no faster (docs/benchmarks.md, "The training step against the per-team reference"), so the
+    #: per-team step, bit for bit today's numbers, stays. ``True`` / ``False`` (on the class or a model) force
+    #: it on or off; it is a setting of the process, not saved with the model.
+    batch_teams: bool | None = None
+    _stacks_cache: tuple[list[Any], dict[str, StackedNetwork] | None] | None = None
+    #: The batched step's network dtype: ``None`` (float32), or ``torch.bfloat16`` for low-precision weights on
+    #: float32 master copies. Measured by ``benchmarks/train_step.py`` and not an option (docs/benchmarks.md:
+    #: below the 1.5x that would make it one).
+    _stack_dtype: th.dtype | None = None
 
     @shared_signature
     def __init__(
@@ -361,12 +375,18 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
                                               for k in ("critic_loss", "actor_loss")}
         saturation: dict[str, list[Any]] = {t: [] for t in self.learning_teams}
         q_means: dict[str, list[Any]] = {t: [] for t in self.learning_teams}
+        stacks = self._team_stacks()
         for step in range(gradient_steps):
             samples = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             # TD3's delayed policy update: the actors and targets once per policy_delay critic updates.
             update_actor = (self._n_updates + step + 1) % self.policy_delay == 0
-            for team in self.learning_teams:
-                critic_loss, actor_loss = self._train_team(team, samples[team], update_actor=update_actor)
+            if stacks is not None:  # every learning team in one batched step
+                step_losses = self._train_teams_together(stacks, [samples[t] for t in self.learning_teams],
+                                                         update_actor=update_actor)
+            else:
+                step_losses = [self._train_team(team, samples[team], update_actor=update_actor)
+                               for team in self.learning_teams]
+            for team, (critic_loss, actor_loss) in zip(self.learning_teams, step_losses):
                 losses[f"{team}/critic_loss"].append(critic_loss)
                 if actor_loss is not None:
                     losses[f"{team}/actor_loss"].append(actor_loss)
@@ -395,6 +415,27 @@ class MADDPG(MultiTeamMixin, OffPolicyAlgorithm):
                 # that diverged (overestimation), which the actor then chases into saturation (docs/learning.md).
                 self._last_q_mean[key] = value
                 self.logger.record(f"train/{key}/q_mean", value)
+
+    def _team_stacks(self) -> dict[str, StackedNetwork] | None:
+        """The learning teams' networks stacked for one batched step (:mod:`sb3_marl_gnn.maddpg.team_step`), or
+        ``None``: one step per team (``batch_teams = False``, one learning team, teams of other shapes, or a
+        subclass that overrides the per-team step's hooks)."""
+        per_team_hooks = ("_train_team", "_actor_loss", "_target_actions")
+        batch = self.device.type == "cuda" if self.batch_teams is None else bool(self.batch_teams)
+        if not batch or any(getattr(type(self), h) is not getattr(MADDPG, h) for h in per_team_hooks):
+            return None
+        tps = [self.policy.teams[t] for t in self.learning_teams]
+        cached = self._stacks_cache
+        if cached is None or len(cached[0]) != len(tps) or any(a is not b for a, b in zip(cached[0], tps)):
+            # Built once per set of team policies (a new policy after load or a size change gets its own).
+            self._stacks_cache = cached = (tps, build_stacks(tps, self.actor_gradient == "joint"))
+        return cached[1]
+
+    def _train_teams_together(self, stacks: dict[str, StackedNetwork], batches: list[Any],
+                              update_actor: bool = True) -> list[tuple[th.Tensor, th.Tensor | None]]:
+        """:meth:`_train_team` of every learning team as one batched step (:func:`~sb3_marl_gnn.maddpg.team_step.
+        train_teams_together`); the losses per team, in ``learning_teams`` order."""
+        return train_teams_together(self, stacks, batches, update_actor=update_actor)
 
     def _critic_autocast(self) -> contextlib.AbstractContextManager:
         """The context of every critic forward pass: bfloat16 autocast on the model's device with

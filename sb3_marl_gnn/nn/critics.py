@@ -34,7 +34,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from sb3_marl_gnn.checks import check_int
@@ -42,6 +41,7 @@ from sb3_marl_gnn.nn._checks import check_goal, check_same_batch, check_team_ten
 from sb3_marl_gnn.nn.gatv2 import GATv2Stack, check_impl
 from sb3_marl_gnn.nn.gmt import GraphMultisetTransformer
 from sb3_marl_gnn.nn.mlp import MLP
+from sb3_marl_gnn.nn.teams import team_linear, teams_of
 
 
 def _node_inputs(obs: Tensor, actions: Tensor | None, goal: Tensor | None) -> Tensor:
@@ -455,27 +455,36 @@ class QCritic(_TeamCritic):
         n_batch = flat_obs.shape[0]
         flat_act = actions.reshape(n_batch, n, n_act)
         flat_own = own_actions.reshape(n_batch, n, n_act)
-        replace = torch.eye(n, dtype=torch.bool, device=obs.device)[:, None, :, None]  # (n, 1, n, 1)
         first = self.encoder.gnn.convs[0]
+        # With stacked team parameters (nn/teams.py) the B samples are T blocks, team by team, and the
+        # variants stay inside their team's block: every tensor below is ordered (T, n, B / T, ...).
+        n_teams = teams_of(first.lin_l.weight, 2) or 1
+        replace = torch.eye(n, dtype=torch.bool, device=obs.device)[None, :, None, :, None]  # (1, n, 1, n, 1)
+
+        def variants(own: Tensor, replayed: Tensor) -> Tensor:
+            """``(B, n, F)`` each -> ``(T, n, B / T, n, F)``: variant i takes drone i's row from ``own``."""
+            return torch.where(replace, own.reshape(n_teams, 1, -1, *own.shape[1:]),
+                               replayed.reshape(n_teams, 1, -1, *replayed.shape[1:]))
+
         with no_param_grad(self, not critic_grad):
 
             def project(lin: nn.Linear) -> Tensor:
                 # Θ [o ‖ a ‖ g] + b for the n variants, shape (n * B, n, C).
                 weight = lin.weight
-                shared = F.linear(flat_obs, weight[:, :n_obs], lin.bias)  # (B, n, C), once per drone
+                shared = team_linear(flat_obs, weight[..., :n_obs], lin.bias)  # (B, n, C), once per drone
                 if goal is not None:
-                    goal_part = F.linear(goal.reshape(n_batch, self.goal_dim), weight[:, n_obs + n_act :])
+                    goal_part = team_linear(goal.reshape(n_batch, self.goal_dim), weight[..., n_obs + n_act :])
                     shared = shared + goal_part.unsqueeze(1)
-                w_act = weight[:, n_obs : n_obs + n_act]
-                act_part = torch.where(
-                    replace, F.linear(flat_own, w_act).unsqueeze(0), F.linear(flat_act, w_act).unsqueeze(0)
-                )  # (n, B, n, C)
-                return (act_part + shared.unsqueeze(0)).reshape(n * n_batch, n, -1)
+                w_act = weight[..., n_obs : n_obs + n_act]
+                act_part = variants(team_linear(flat_own, w_act), team_linear(flat_act, w_act))  # (T, n, B/T, n, C)
+                shared = shared.reshape(n_teams, 1, -1, *shared.shape[1:])
+                return (act_part + shared).reshape(n * n_batch, n, -1)
 
             h = first.attend(project(first.lin_l), project(first.lin_r))  # (n * B, n, C)
             state = self.encoder.pool(self.encoder.gnn.forward_after_first(h))  # (n * B, pool)
-            joint = torch.where(replace, flat_own.unsqueeze(0), flat_act.unsqueeze(0))  # (n, B, n, A)
+            joint = variants(flat_own, flat_act)  # (T, n, B / T, n, A)
             q = self.q_head(state, joint.reshape(n * n_batch, n, n_act))
+        q = q.reshape(n_teams, n, -1).transpose(0, 1)  # (n, T, B / T): each team's variants, team by team
         return q.reshape(n, *batch, 1)
 
 
@@ -627,18 +636,30 @@ class MlpQCritic(_TeamCritic):
         n_batch = flat_act.shape[0]
         flat_own = own_actions.reshape(n_batch, n, n_act)
         first, rest = self.encoder.net[0], self.encoder.net[1:]
+        n_teams = teams_of(first.weight, 2)
         with no_param_grad(self, not critic_grad):
             parts = [torch.cat([obs.reshape(n_batch, n, n_obs), flat_act], dim=-1).reshape(n_batch, -1)]
             if goal is not None:
                 parts.append(goal.reshape(n_batch, self.goal_dim))
             base = first(torch.cat(parts, dim=-1))  # (B, H)
-            # The action columns of drone i's block of the first layer's weight, (H, n, action_dim).
-            w_act = first.weight[:, : n * (n_obs + n_act)].reshape(-1, n, n_obs + n_act)[:, :, n_obs:]
-            delta = torch.einsum("bik,hik->ibh", flat_own - flat_act, w_act)  # (n, B, H)
-            state = rest(base.unsqueeze(0) + delta).reshape(n * n_batch, -1)
-            joint = _per_drone_actions(flat_act, flat_own).reshape(n * n_batch, n, n_act)
-            q = self.q_head(state, joint)  # (n * B, 1)
-        return q.reshape(n, *batch, 1)
+            if n_teams is None:
+                # The action columns of drone i's block of the first layer's weight, (H, n, action_dim).
+                w_act = first.weight[:, : n * (n_obs + n_act)].reshape(-1, n, n_obs + n_act)[:, :, n_obs:]
+                delta = torch.einsum("bik,hik->ibh", flat_own - flat_act, w_act)  # (n, B, H)
+                state = rest(base.unsqueeze(0) + delta).reshape(n * n_batch, -1)
+                joint = _per_drone_actions(flat_act, flat_own).reshape(n * n_batch, n, n_act)
+                return self.q_head(state, joint).reshape(n, *batch, 1)
+            # Stacked team parameters (nn/teams.py): the B samples are T blocks, team by team, and every
+            # tensor below is ordered (T, n, B / T, ...) so that the variants stay in their team's block.
+            w_act = first.weight[..., : n * (n_obs + n_act)].reshape(n_teams, -1, n, n_obs + n_act)[..., n_obs:]
+            change = (flat_own - flat_act).reshape(n_teams, -1, n, n_act)
+            delta = torch.einsum("tbik,thik->tibh", change, w_act)  # (T, n, B / T, H)
+            state = rest(base.reshape(n_teams, 1, -1, base.shape[-1]) + delta).reshape(n * n_batch, -1)
+            replace = torch.eye(n, dtype=torch.bool, device=obs.device)[None, :, None, :, None]
+            joint = torch.where(replace, flat_own.reshape(n_teams, 1, -1, n, n_act),
+                                flat_act.reshape(n_teams, 1, -1, n, n_act))  # (T, n, B / T, n, A)
+            q = self.q_head(state, joint.reshape(n * n_batch, n, n_act))  # (n * B, 1)
+        return q.reshape(n_teams, n, -1).transpose(0, 1).reshape(n, *batch, 1)
 
 
 class MlpVCritic(_TeamCritic):

@@ -45,6 +45,7 @@ from torch import Tensor, nn
 from sb3_marl_gnn.checks import check_int
 from sb3_marl_gnn.nn.critics import no_param_grad
 from sb3_marl_gnn.nn.mlp import MLP
+from sb3_marl_gnn.nn.teams import TeamLinear
 
 ACTORS: tuple[str, str] = ("mlp", "entity")
 """The actor kinds of ``policy_kwargs=dict(actor=...)``: the fixed-slot MLP (default) or the size-free one."""
@@ -130,9 +131,9 @@ class SetAttentionPool(nn.Module):
         if not isinstance(count, bool):
             raise TypeError(f"count must be True or False, got {count!r}")
         self.count = count
-        self.q = nn.Linear(dim, dim)
-        self.kv = nn.Linear(dim, 2 * dim)
-        self.out = nn.Linear(dim + int(count), dim)
+        self.q = TeamLinear(dim, dim)
+        self.kv = TeamLinear(dim, 2 * dim)
+        self.out = TeamLinear(dim + int(count), dim)
 
     def forward(self, query: Tensor, entities: Tensor, present: Tensor) -> Tensor:
         n_batch, n = entities.shape[:2]

@@ -27,6 +27,7 @@ from torch_geometric.nn import GATv2Conv
 
 from sb3_marl_gnn.checks import check_int
 from sb3_marl_gnn.nn._checks import check_node_features
+from sb3_marl_gnn.nn.teams import TeamLinear, stackable, team_add, team_mul, teams_of
 
 IMPLS: tuple[str, str] = ("dense", "pyg")
 
@@ -46,8 +47,10 @@ def _glorot_(tensor: Tensor) -> None:
         tensor.uniform_(-bound, bound)
 
 
-class _PygLikeLinear(nn.Linear):
-    """``nn.Linear`` initialised like PyG's ``Linear(..., weight_initializer="glorot")``.
+@stackable
+class _PygLikeLinear(TeamLinear):
+    """``nn.Linear`` initialised like PyG's ``Linear(..., weight_initializer="glorot")`` (a
+    :class:`~sb3_marl_gnn.nn.teams.TeamLinear`, so it also runs with stacked team parameters).
 
     Glorot-uniform weight and a bias uniform in ``±1/sqrt(in_features)``. Keeping PyG's init means the
     dense layer starts from the same distribution as the GATv2Conv it replaces.
@@ -139,15 +142,21 @@ class _PairScores(torch.autograd.Function):
     def forward(  # type: ignore[override]
         ctx: Any, x_l: Tensor, x_r: Tensor, att: Tensor, negative_slope: float
     ) -> Tensor:
-        # x_l (B, n_j, H, C) neighbour side, x_r (B, n_i, H, C) target side, att (1, H, C).
+        # x_l (B, n_j, H, C) neighbour side, x_r (B, n_i, H, C) target side, att (1, H, C), or
+        # (T, 1, H, C) for stacked team parameters (nn/teams.py: the B graphs are T blocks, team by team).
         n_batch, n_nodes, heads, channels = x_l.shape
         pair = _WORKSPACE.take((n_batch, n_nodes, n_nodes, heads, channels), x_l)
         torch.add(x_r.unsqueeze(2), x_l.unsqueeze(1), out=pair)  # (B, n_i, n_j, H, C)
         F.leaky_relu_(pair, negative_slope)
-        flat = pair.view(-1, heads * channels)
-        if heads == 1:
+        n_teams = teams_of(att, 3)
+        if n_teams is not None:  # one batched matmul over the teams' blocks
+            flat = pair.view(n_teams, -1, heads * channels)
+            score = torch.bmm(flat, _block_diagonal(att).to(flat.dtype))  # (T, B/T*n*n, H)
+        elif heads == 1:
+            flat = pair.view(-1, heads * channels)
             score = torch.mv(flat, att.reshape(channels).to(flat.dtype))
         else:
+            flat = pair.view(-1, heads * channels)
             score = torch.matmul(flat, _block_diagonal(att).to(flat.dtype))  # (B*n*n, H)
         ctx.negative_slope = negative_slope
         ctx.save_for_backward(x_l, x_r, att)
@@ -168,9 +177,17 @@ class _PairScores(torch.autograd.Function):
         torch.ops.aten.leaky_relu_backward.grad_input(
             grad_score.unsqueeze(-1).expand_as(pair), pair, ctx.negative_slope, True, grad_input=weighted
         )
-        p_sum = weighted.sum(2)  # (B, n_i, H, C): over the neighbours j
-        q_sum = weighted.sum(1)  # (B, n_j, H, C): over the targets i
+        # Low-precision tensors sum in float32: on a CPU a bfloat16 reduction over the pair tensor is 3-4x
+        # slower than a float32 one, and float32 accumulation is also the more exact one.
+        acc = torch.float32 if weighted.dtype in (torch.bfloat16, torch.float16) else weighted.dtype
+        p_sum = weighted.sum(2, dtype=acc).to(weighted.dtype)  # (B, n_i, H, C): over the neighbours j
+        q_sum = weighted.sum(1, dtype=acc).to(weighted.dtype)  # (B, n_j, H, C): over the targets i
         _WORKSPACE.give(weighted)
+        n_teams = teams_of(att, 3)
+        if n_teams is not None:  # each team's attention vector from its own block of graphs
+            grad_att = ((x_r * p_sum).reshape(n_teams, -1, *att.shape[-2:]).sum(1)
+                        + (x_l * q_sum).reshape(n_teams, -1, *att.shape[-2:]).sum(1)).unsqueeze(1)
+            return team_mul(q_sum, att, 3), team_mul(p_sum, att, 3), grad_att, None
         grad_att = ((x_r * p_sum).sum((0, 1)) + (x_l * q_sum).sum((0, 1))).unsqueeze(0)
         return q_sum * att, p_sum * att, grad_att, None
 
@@ -184,9 +201,11 @@ def _block_diagonal(att: Tensor) -> Tensor:
     """
     heads, channels = att.shape[-2], att.shape[-1]
     eye = torch.eye(heads, dtype=att.dtype, device=att.device)
-    return (att.reshape(heads, channels, 1) * eye.unsqueeze(1)).reshape(heads * channels, heads)
+    lead = att.shape[:-3]  # (T,) for stacked team parameters (T, 1, H, C): one matrix per team
+    return (att.reshape(*lead, heads, channels, 1) * eye.unsqueeze(1)).reshape(*lead, heads * channels, heads)
 
 
+@stackable
 class DenseGATv2Conv(nn.Module):
     r"""GATv2 layer on dense complete graphs (self-loops included), from `"How Attentive are Graph
     Attention Networks?" <https://arxiv.org/abs/2105.14491>`_ (Brody et al., 2022).
@@ -302,11 +321,19 @@ class DenseGATv2Conv(nn.Module):
             # writes the pair tensor; the workspace bookkeeping of _PairScores does not trace), and
             # for a zero slope (the fused backward reads the sign off the activation).
             pair = F.leaky_relu(x_r.unsqueeze(-2) + x_l.unsqueeze(-3), self.negative_slope)
-            score = torch.matmul(pair, _block_diagonal(self.att))  # (B, n_i, n_j, H)
+            n_teams = teams_of(self.att, 3)
+            if n_teams is not None:  # stacked team parameters: each block of graphs with its team's vector
+                blocks = pair.reshape(n_teams, -1, heads * channels)
+                score = torch.bmm(blocks, _block_diagonal(self.att)).reshape(*pair.shape[:-1], heads)
+            else:
+                score = torch.matmul(pair, _block_diagonal(self.att))  # (B, n_i, n_j, H)
+        stacked_bias = self.bias is not None and self.bias.dim() == 2
         if heads == 1:
             # One head: softmax over the neighbours j (last axis), then one batched matmul
             # (B, n_i, n_j) @ (B, n_j, C) that also adds the bias.
             alpha = torch.softmax(score.squeeze(-1), dim=-1)
+            if stacked_bias:
+                return team_add(torch.bmm(alpha, x_l), self.bias, 1)
             if self.bias is not None:
                 return torch.baddbmm(self.bias, alpha, x_l)
             return torch.bmm(alpha, x_l)
@@ -314,7 +341,7 @@ class DenseGATv2Conv(nn.Module):
         out = torch.einsum("bijh,bjhc->bihc", alpha, x_l.unflatten(-1, (heads, channels)))
         out = out.flatten(-2) if self.concat else out.mean(dim=-2)
         if self.bias is not None:
-            out = out + self.bias
+            out = team_add(out, self.bias, 1)
         return out.reshape(-1, n_nodes, out.shape[-1])
 
     def __repr__(self) -> str:

@@ -36,6 +36,7 @@ from torch import Tensor, nn
 from sb3_marl_gnn.checks import check_int
 from sb3_marl_gnn.nn._checks import check_node_features
 from sb3_marl_gnn.nn.gatv2 import check_impl, make_gatv2_conv
+from sb3_marl_gnn.nn.teams import TeamLayerNorm, TeamLinear, stackable, teams_of
 
 
 def num_seeds(n_nodes: int, ratio: float) -> int:
@@ -61,7 +62,7 @@ class RowwiseFeedForward(nn.Module):
 
     def __init__(self, dim: int) -> None:
         super().__init__()
-        self.lin = nn.Linear(dim, dim)
+        self.lin = TeamLinear(dim, dim)
 
     def reset_parameters(self) -> None:
         self.lin.reset_parameters()
@@ -129,7 +130,7 @@ class GraphMultiheadAttention(nn.Module):
         self.dim = dim
         self.heads = heads
         self.graph_kv = graph_kv
-        self.fc_q = nn.Linear(query_channels, dim)
+        self.fc_q = TeamLinear(query_channels, dim)
         self.layer_k: nn.Module
         self.layer_v: nn.Module
         if graph_kv:
@@ -138,9 +139,9 @@ class GraphMultiheadAttention(nn.Module):
             self.layer_k = make_gatv2_conv(check_impl(impl), node_channels, dim, heads=1)
             self.layer_v = make_gatv2_conv(impl, node_channels, dim, heads=1)
         else:
-            self.layer_k = nn.Linear(node_channels, dim)
-            self.layer_v = nn.Linear(node_channels, dim)
-        self.fc_o = nn.Linear(dim, dim)
+            self.layer_k = TeamLinear(node_channels, dim)
+            self.layer_v = TeamLinear(node_channels, dim)
+        self.fc_o = TeamLinear(dim, dim)
 
     def reset_parameters(self) -> None:
         for module in (self.fc_q, self.layer_k, self.layer_v, self.fc_o):
@@ -188,6 +189,7 @@ class GraphMultiheadAttention(nn.Module):
         return f"dim={self.dim}, heads={self.heads}, graph_kv={self.graph_kv}"
 
 
+@stackable
 class GMPool(nn.Module):
     r"""Graph multiset pooling ``GMPool_k`` (eq. 2.10): ``k`` learned seeds attend over the nodes.
 
@@ -222,9 +224,9 @@ class GMPool(nn.Module):
         self.num_seeds = check_int("num_seeds", num_seeds)
         self.seeds = nn.Parameter(torch.empty(num_seeds, dim))
         self.attn = GraphMultiheadAttention(dim, node_channels, dim, heads, graph_kv=graph_kv, impl=impl)
-        self.norm0 = nn.LayerNorm(dim)
+        self.norm0 = TeamLayerNorm(dim)
         self.rff = RowwiseFeedForward(dim)
-        self.norm1 = nn.LayerNorm(dim)
+        self.norm1 = TeamLayerNorm(dim)
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -234,7 +236,15 @@ class GMPool(nn.Module):
 
     def forward(self, nodes: Tensor) -> Tensor:
         """Pool ``(*batch, n, F_node)`` nodes into ``(*batch, k, dim)`` seeds."""
-        z = self.norm0(self.seeds + self.attn(self.seeds, nodes))  # seeds broadcast over the batch
+        seeds = self.seeds
+        n_teams = teams_of(seeds, 2)
+        if n_teams is not None:
+            # Stacked team parameters (nn/teams.py): each graph's queries are its team's seeds, so the
+            # shared-query path (one seed matrix for the whole batch) becomes the per-graph one.
+            graphs = nodes.reshape(-1, *nodes.shape[-2:]).shape[0]
+            seeds = seeds.unsqueeze(1).expand(n_teams, graphs // n_teams, *seeds.shape[1:])
+            seeds = seeds.reshape(*nodes.shape[:-2], *self.seeds.shape[1:])
+        z = self.norm0(seeds + self.attn(seeds, nodes))  # (shared) seeds broadcast over the batch
         return self.norm1(z + self.rff(z))
 
 
@@ -253,9 +263,9 @@ class SelfAtt(nn.Module):
     def __init__(self, dim: int, heads: int) -> None:
         super().__init__()
         self.attn = GraphMultiheadAttention(dim, dim, dim, heads, graph_kv=False)
-        self.norm0 = nn.LayerNorm(dim)
+        self.norm0 = TeamLayerNorm(dim)
         self.rff = RowwiseFeedForward(dim)
-        self.norm1 = nn.LayerNorm(dim)
+        self.norm1 = TeamLayerNorm(dim)
 
     def reset_parameters(self) -> None:
         for module in (self.attn, self.norm0, self.rff, self.norm1):

@@ -7,10 +7,14 @@ from collections.abc import Sequence
 from torch import Tensor, nn
 
 from sb3_marl_gnn.checks import check_int
+from sb3_marl_gnn.nn.teams import TeamLinear
 
 
 class MLP(nn.Module):
     """``Linear -> ReLU`` for every hidden size, then an optional output ``Linear``.
+
+    Its linear layers are :class:`~sb3_marl_gnn.nn.teams.TeamLinear`, so it also runs with stacked team
+    parameters (``nn/teams.py``).
 
     Args:
         in_channels: input size.
@@ -29,9 +33,9 @@ class MLP(nn.Module):
         sizes = [in_channels] + [check_int("hidden size", h) for h in hidden]
         layers: list[nn.Module] = []
         for size_in, size_out in zip(sizes[:-1], sizes[1:]):
-            layers += [nn.Linear(size_in, size_out), nn.ReLU()]
+            layers += [TeamLinear(size_in, size_out), nn.ReLU()]
         if out_channels is not None:
-            layers.append(nn.Linear(sizes[-1], check_int("out_channels", out_channels)))
+            layers.append(TeamLinear(sizes[-1], check_int("out_channels", out_channels)))
         if not layers:
             raise ValueError("an MLP needs at least one hidden layer or an out_channels")
         self.in_channels = in_channels
