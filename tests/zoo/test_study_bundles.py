@@ -133,11 +133,11 @@ def test_shards_are_disjoint_and_cover_the_study(n, tmp_path):
     parts = [select_shard(runs, (k, n)) for k in range(1, n + 1)]
     ids = [[r.run_id for r in part] for part in parts]
     assert sorted(i for part in ids for i in part) == sorted(r.run_id for r in runs)  # every run, once
-    assert sum(len(part) for part in ids) == len(runs) == 78
+    assert sum(len(part) for part in ids) == len(runs) == 98
     for part in ids:  # in the study's order
         assert part == [r.run_id for r in runs if r.run_id in set(part)]
     if n > 1:
-        assert all(0 < len(part) < len(runs) for part in ids), [len(p) for p in ids]  # 78 runs: none empty
+        assert all(0 < len(part) < len(runs) for part in ids), [len(p) for p in ids]  # 98 runs: none empty
 
 
 def test_a_runs_shard_depends_on_its_run_id_only(tmp_path):

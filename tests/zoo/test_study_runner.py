@@ -23,7 +23,7 @@ import yaml
 from sb3_marl_gnn.zoo.study.evaluation import eval_points, read_interim
 from sb3_marl_gnn.zoo.study.results import COLUMNS, read_results
 from sb3_marl_gnn.zoo.study.runner import prepare, run_one, run_study
-from sb3_marl_gnn.zoo.study.spec import expand, load_study, parse_study
+from sb3_marl_gnn.zoo.study.spec import expand, load_study, parse_study, scaled_budgets
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 QUICK = ROOT / "zoo_configs" / "studies" / "quick_study.yml"
@@ -129,12 +129,15 @@ def test_seed_study_holds_the_study_experiments(tmp_path):
     assert {s: (r.algo, r.env_id, r.games) for s, r in setups.items()} == {
         "1v1_maddpg": ("maddpg", "Defence-1v1-v0", 5000), "1v1_maddpgv2": ("maddpgv2", "Defence-1v1-v0", 5000),
         "1v1_mappo": ("mappo", "Defence-1v1-v0", 5000), "2v2_maddpgv2": ("maddpgv2", "Defence-2v2-v0", 10000),
-        "3v3_maddpgv2": ("maddpgv2", "Defence-3v3-v0", 10000)}
+        "3v3_maddpgv2": ("maddpgv2", "Defence-3v3-v0", 5000),  # scaled: 5,000 of 10,000 games
+        "3v3_maddpgv2_recipe": ("maddpgv2", "Defence-3v3-v0", 10000),
+        "2v2_mappo": ("mappo", "Defence-2v2-v0", 10000), "3v3_mappo": ("mappo", "Defence-3v3-v0", 10000)}
+    assert scaled_budgets(study) == {"3v3_maddpgv2": {"games": 5000, "full_games": 10000}}
     assert {r.critic for r in runs} == {"GnnCriticPolicy", "MlpCriticPolicy"}
     assert all(r.params["learning_teams"] == ["blue", "red"] for r in runs)
     assert study.protocol.n_evaluations >= 20 and study.protocol.final_games == 1000
     assert study.protocol.absolute_factor == 10
-    assert any("recipe" in r.variant for r in runs if r.setup == "3v3_maddpgv2")
+    assert any("recipe" in r.variant for r in runs if r.setup == "3v3_maddpgv2_recipe")
     for r in {(r.setup, r.critic, r.variant): r for r in runs}.values():
         prepare(r)  # every set-up is a valid zoo train run
 
@@ -151,7 +154,7 @@ def test_setups_runs_a_part_of_the_study(tmp_path, capsys):
     assert len(listed) == 3 * 2 * 10  # three algorithms x two critics x the protocol's 10 seeds
     main(["study", str(SEED_STUDY), "--setups", "3v3_*", "1v1_mappo", "--dry-run", "-f", str(logs)])
     listed = {line.split("/")[0] for line in capsys.readouterr().out.splitlines() if "[" in line}
-    assert listed == {"3v3_maddpgv2", "1v1_mappo"}
+    assert listed == {"3v3_maddpgv2", "3v3_maddpgv2_recipe", "3v3_mappo", "1v1_mappo"}
     with pytest.raises(ValueError, match="matches no set-up.*1v1_maddpg, 1v1_maddpgv2"):
         run_study(SEED_STUDY, log_folder=logs, setups=["4v4_*"], dry_run=True)
 

@@ -61,19 +61,47 @@ setups:
     factors:
       settings:
         study: *study_settings
+  # 3v3 at the study's settings does not fit one sitting of ~2.5 hours on one core: one gradient step per game
+  # step of a ~15-20-step game at ~68 ms a graph-critic step (docs/benchmarks.md, "The training step") is ~3.5
+  # hours for 10,000 games. It runs 5,000 games, the same for both critics and every seed, and the report labels
+  # it "scaled" (full_games). The recipe's 0.25 updates per game step fit the full budget (docs/study.md, "Budgets").
   3v3_maddpgv2:
+    env: Defence-3v3-v0
+    algo: maddpgv2
+    games: 5000
+    full_games: 10000
+    seeds: 3
+    learning_teams: [blue, red]
+    factors:
+      settings:
+        study: *study_settings
+  # settings=recipe: maddpgv2.yml's 3v3 both-teams block as it is (finding 7: 3-step returns, 4 gradient steps
+  # per VecEnv step of 16 copies, sorted opponent slots, actor_reg 1e-3, exit penalty 10, red approach shaping),
+  # the settings that learn best today.
+  3v3_maddpgv2_recipe:
     env: Defence-3v3-v0
     algo: maddpgv2
     games: 10000
     seeds: 3
     learning_teams: [blue, red]
     factors:
-      # settings=study: the study's own; settings=recipe: maddpgv2.yml's 3v3 both-teams block as it is
-      # (finding 7: 3-step returns, 4 gradient steps per VecEnv step of 16 copies, sorted opponent slots,
-      # actor_reg 1e-3, exit penalty 10, red approach shaping), the settings that learn best today.
       settings:
-        study: *study_settings
         recipe: {}
+
+  # Beyond the seed (issue 36): MAPPO, the strongest and cheapest 1v1 learner here, at 2v2 and 3v3 with
+  # mappo.yml's blocks for those sizes (both teams learning), 5 seeds.
+  2v2_mappo:
+    env: Defence-2v2-v0
+    algo: mappo
+    games: 10000
+    seeds: 5
+    learning_teams: [blue, red]
+  3v3_mappo:
+    env: Defence-3v3-v0
+    algo: mappo
+    games: 10000
+    seeds: 5
+    learning_teams: [blue, red]
 
 # --quick: every set-up at 40 games, 1 seed, a tiny protocol (minutes in all on 2 cores).
 quick:

@@ -50,6 +50,7 @@ from sb3_marl_gnn.zoo.study.results import (
     read_rows,
     record_path,
 )
+from sb3_marl_gnn.zoo.study.spec import BUDGETS_FILE
 
 METRICS = {"win_rate": "win rate", "exit_rate": "screen exits",
            "collisions_opponents": "collisions with opponents per drone"}
@@ -203,8 +204,38 @@ def _arm_label(arm: tuple[str, str, str]) -> str:
     return " ".join(p for p in (setup, variant, CRITIC_NAMES.get(critic, critic)) if p)
 
 
+#: The study's scaled set-ups while a report is rendered: ``{set-up: {"games", "full_games"}}`` (budgets.json).
+_BUDGETS: dict[str, dict[str, int]] = {}
+
+
 def _condition_label(setup: str, variant: str) -> str:
-    return f"{setup} ({variant})" if variant else setup
+    label = f"{setup} ({variant})" if variant else setup
+    budget = _BUDGETS.get(setup)
+    if budget:  # a set-up run at fewer games than the study's own budget says so wherever it is named
+        label += f" [scaled: {budget['games']:,} of {budget['full_games']:,} games]"
+    return label
+
+
+def read_budgets(root: pathlib.Path) -> dict[str, dict[str, int]]:
+    """The scaled set-ups' budgets of ``<root>/budgets.json`` (the runner writes it; none: ``{}``).
+
+    Raises:
+        ValueError: for a file that is not a JSON object of ``{"games": int, "full_games": int}`` entries.
+    """
+    path = root / BUDGETS_FILE
+    if not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: not a budgets file ({err}); delete it and run the study command again") from None
+    ok = isinstance(data, dict) and all(
+        isinstance(v, dict) and set(v) == {"games", "full_games"} and all(type(x) is int for x in v.values())
+        for v in data.values())
+    if not ok:
+        raise ValueError(f"{path}: expected {{set-up: {{\"games\": int, \"full_games\": int}}}}; delete it and run "
+                         "the study command again")
+    return data
 
 
 def _slug(text: str) -> str:
@@ -378,12 +409,19 @@ def render_markdown(summary: dict[str, Any], figures: Sequence[pathlib.Path] = (
     :func:`~sb3_marl_gnn.zoo.study.transfer_report.render_transfer`, showing ``transfer_figures``)."""
     s = summary["settings"]
     pct = f"{100 * s['confidence']:g} %"
+    _BUDGETS.clear()
+    _BUDGETS.update(summary.get("budgets", {}))
     lines = [f"# Study report: {', '.join(summary['studies'])}", "",
              f"IQM (interquartile mean) and mean over seeds, each with its {pct} stratified-bootstrap interval "
              f"[low, high] (rliable, {s['reps']:,} resamples, seed {s['seed']}). `final`: the final policy's "
              "evaluation; `absolute`: the best interim policy re-evaluated on 10x the interim games. Collisions "
              "are with opponents, per drone per game. A set-up with one run has no interval. Written by "
              "`python -m sb3_marl_gnn.zoo.study.report`.", ""]
+    for setup, budget in sorted(_BUDGETS.items()):
+        lines.append(f"**Scaled:** `{setup}` ran {budget['games']:,} of the study's {budget['full_games']:,} games "
+                     "per run (its full budget does not fit one sitting on this kind of machine).")
+    if _BUDGETS:
+        lines.append("")
     groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
     for a in summary["aggregates"]:
         groups[(a["kind"], a["opponent"])].append(a)
@@ -655,6 +693,9 @@ def write_report(study_dir: str | pathlib.Path, reps: int = intervals.DEFAULT_RE
     root = pathlib.Path(study_dir)
     rows = read_results(root)
     summary = aggregate(rows, reps, seed, confidence, progress, started)
+    budgets = read_budgets(root)
+    if budgets:  # only then: a study without scaled set-ups keeps its report.json byte for byte
+        summary["budgets"] = budgets
     transfer_rows = transfer_report.read_transfer_file(root)
     if transfer_rows:  # only then: a study without eval_sizes keeps its report.json byte for byte
         summary["transfer"] = transfer_report.aggregate_transfer(

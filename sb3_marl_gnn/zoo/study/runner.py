@@ -24,6 +24,7 @@ import contextlib
 import dataclasses
 import fnmatch
 import hashlib
+import json
 import math
 import multiprocessing
 import os
@@ -35,7 +36,16 @@ from collections.abc import Callable
 from typing import Any, TextIO
 
 from sb3_marl_gnn.checks import is_int
-from sb3_marl_gnn.zoo.study.spec import RunSpec, Study, expand, load_study, quick_study, write_inline_configs
+from sb3_marl_gnn.zoo.study.spec import (
+    BUDGETS_FILE,
+    RunSpec,
+    Study,
+    expand,
+    load_study,
+    quick_study,
+    scaled_budgets,
+    write_inline_configs,
+)
 
 EXECUTORS = ("local", "ray")
 CALLBACK_PATH = "sb3_marl_gnn.zoo.study.evaluation.StudyEvalCallback"
@@ -919,8 +929,9 @@ def run_study(study_file: str | pathlib.Path, log_folder: str | pathlib.Path = "
     folder = study_dir(study, log_folder).resolve()
     # Every bundle is checked against the whole study (another shard's or set-up's bundle is the study's too).
     bundled = read_bundles(results_dir, every_run, study.name) if results_dir is not None else {}
+    budgets = scaled_budgets(study)
     if report_only:
-        return _report_only(study.name, runs, bundled, folder, pathlib.Path(results_dir), report, out)
+        return _report_only(study.name, runs, bundled, folder, pathlib.Path(results_dir), report, out, budgets)
     done_by_bundle = {s.run_id for s in runs if s.run_id in bundled and
                       (not s.eval_sizes or bundled[s.run_id].transfer is not None)}
     write_inline_configs(study, log_folder)
@@ -1030,6 +1041,7 @@ def run_study(study_file: str | pathlib.Path, log_folder: str | pathlib.Path = "
         else:
             _drop_merged_transfer(folder, out)
         if report:
+            write_budgets(folder, budgets)
             report_out = _report(folder, out)
     result = {"study_dir": folder, "runs": runs, "results": results, "report": report_out, "failed": failed,
               "transfer": transfer_file}
@@ -1174,6 +1186,18 @@ def select_setups(runs: list[RunSpec], patterns: list[str] | None, study: Study)
     return [s for s in runs if any(fnmatch.fnmatchcase(s.setup, p) for p in patterns)]
 
 
+def write_budgets(folder: pathlib.Path, budgets: dict[str, dict[str, int]]) -> None:
+    """``budgets.json`` beside ``results.csv``: the scaled set-ups (:func:`~sb3_marl_gnn.zoo.study.spec.
+    scaled_budgets`) whose "scaled" labels the report reads; with none the file is removed, so a study file that
+    drops its last scaled set-up drops the label too."""
+    from sb3_marl_gnn.common.io.save_util import atomic_write_text  # here: the command line starts without torch
+
+    if budgets:
+        atomic_write_text(folder / BUDGETS_FILE, json.dumps(budgets, indent=1, sort_keys=True) + "\n")
+    else:
+        (folder / BUDGETS_FILE).unlink(missing_ok=True)
+
+
 def _report(folder: pathlib.Path, out: TextIO) -> Any:
     """Write the study's report (:func:`~sb3_marl_gnn.zoo.study.report.write_report`); without the report's
     optional dependencies (the ``zoo`` extra: rliable, matplotlib) say so and keep ``results.csv``. Its
@@ -1227,7 +1251,8 @@ def export_bundle(spec: RunSpec, rows: list[list[Any]], transfer: list[list[Any]
 
 
 def _report_only(name: str, runs: list[RunSpec], bundled: dict[str, Any], folder: pathlib.Path,
-                 results_dir: pathlib.Path, report: bool, out: TextIO) -> dict[str, Any]:
+                 results_dir: pathlib.Path, report: bool, out: TextIO,
+                 budgets: dict[str, dict[str, int]] | None = None) -> dict[str, Any]:
     """``--report-only``: the study's ``results.csv`` (and ``transfer.csv``) merged from the runs' bundles, and the
     report from them; nothing is trained and no run folder is read.
 
@@ -1251,6 +1276,8 @@ def _report_only(name: str, runs: list[RunSpec], bundled: dict[str, Any], folder
                                        folder / "transfer.csv")
     else:
         _drop_merged_transfer(folder, out)
+    if report:
+        write_budgets(folder, budgets or {})
     report_out = _report(folder, out) if report else None
     return {"study_dir": folder, "runs": runs, "results": results, "report": report_out, "failed": [],
             "transfer": transfer_file, "bundles": {s.run_id: bundled[s.run_id].path for s in have}}

@@ -47,7 +47,7 @@ STUDY_KEYS = ("name", "description", "seeds", "protocol", "factors", "setups", "
 #: ``templates`` holds YAML anchors (``&name``) for the set-ups to merge (``<<: *name``); it is not read.
 #: Keys of a set-up.
 SETUP_KEYS = ("env", "algo", "config", "block", "params", "env_kwargs", "learning_teams", "opponent", "games",
-              "seeds", "factors", "description", "eval_sizes")
+              "seeds", "factors", "description", "eval_sizes", "full_games")
 #: Keys of a factor value given as a named bundle (``recipe: {params: ..., env_kwargs: ...}``).
 BUNDLE_KEYS = ("params", "env_kwargs", "description")
 #: Keys of the ``quick`` section (``--quick``: a smoke test of the whole study).
@@ -392,6 +392,15 @@ def _check_setup(name: Any, setup: Any, where: str, study_dir: pathlib.Path) -> 
         raise ValueError(f"{where}.algo: unknown algorithm {setup['algo']!r}; the zoo knows {', '.join(ALGOS)}")
     setup["algo"] = setup["algo"].lower()
     setup["games"] = check_int(f"{where}.games", setup["games"], maximum=MAX_GAMES, whole_floats=True)
+    if "full_games" in setup:
+        # The study's own budget where this set-up runs fewer games (a scaled run that fits one sitting):
+        # the report labels the set-up "scaled: <games> of <full_games> games". It is a label only.
+        setup["full_games"] = check_int(f"{where}.full_games", setup["full_games"], maximum=MAX_GAMES,
+                                        whole_floats=True)
+        if setup["full_games"] < setup["games"]:
+            raise ValueError(f"{where}.full_games ({setup['full_games']:,}) is the study's own budget of a scaled "
+                             f"set-up, so it cannot be below its games ({setup['games']:,}); drop full_games for a "
+                             "set-up that runs the full budget")
     if "config" in setup and "block" in setup:
         raise ValueError(f"{where}: give config (a file) or block (the keys inline), not both")
     if "config" in setup:
@@ -491,10 +500,21 @@ def quick_study(study: Study) -> Study:
     check_no_output_paths({"params": params, "env_kwargs": env_kwargs}, f"{study.path}.quick")
     setups = {}
     for name, setup in study.setups.items():
-        setups[name] = {**{k: v for k, v in setup.items() if k != "seeds"}, "games": games,
+        setups[name] = {**{k: v for k, v in setup.items() if k not in ("seeds", "full_games")}, "games": games,
                         "params": {**setup["params"], **params}, "env_kwargs": {**setup["env_kwargs"], **env_kwargs}}
     seeds = _seeds(quick.get("seeds", 1), f"{study.path}.quick.seeds")
     return dataclasses.replace(study, name=study.name + "_quick", seeds=seeds, protocol=protocol, setups=setups)
+
+
+BUDGETS_FILE = "budgets.json"
+"""Beside a study's results.csv: its scaled set-ups' budgets (:func:`scaled_budgets`), for the report's labels."""
+
+
+def scaled_budgets(study: Any) -> dict[str, dict[str, int]]:
+    """``{set-up: {"games": g, "full_games": F}}`` of the study's scaled set-ups (those with ``full_games``
+    above their ``games``), for the report's label."""
+    return {name: {"games": setup["games"], "full_games": setup["full_games"]}
+            for name, setup in study.setups.items() if setup.get("full_games", setup["games"]) > setup["games"]}
 
 
 def _label(value: Any) -> str:
