@@ -53,7 +53,7 @@ from _machine import cpu_model  # noqa: E402
 from stable_baselines3.common.utils import polyak_update  # noqa: E402
 
 import sb3_marl_gnn.maddpg.algo as maddpg_algo  # noqa: E402
-from sb3_marl_gnn import MADDPGv2, make_defence_vec_env  # noqa: E402
+from sb3_marl_gnn import MAPPO, MADDPGv2, make_defence_vec_env  # noqa: E402
 from sb3_marl_gnn.maddpg.policies import TeamPolicy, map_obs  # noqa: E402
 
 
@@ -217,6 +217,64 @@ def matmul_rate(device: str, quick: bool) -> float:
     return 2 * 1152 * 128 * 128 * reps / best
 
 
+def build_mappo(policy: str, n: int, quick: bool, device: str = "cpu") -> MAPPO:
+    """MAPPO at n-v-n with ``zoo_configs/mappo.yml``'s 3v3 settings (8 copies, 128-step rollouts, 5 epochs over 4
+    minibatches, both teams learning) and one collected rollout to train on."""
+    env = make_defence_vec_env(n_envs=8, n_blue=n, n_red=n, seed=0)
+    kwargs: dict[str, Any] = {"n_steps": 128}
+    if quick:
+        kwargs = {"n_steps": 16, "policy_kwargs": {"net_arch": [16], "critic_kwargs": {
+            "gnn_hidden": 8, "pool_hidden": 8, "head_hidden": 8} if policy == "GnnCriticPolicy" else {
+            "hidden": 8, "head_hidden": 8}}}
+    model = MAPPO(policy, env, learning_teams=["blue", "red"], seed=0, n_threads=1, device=device, **kwargs)
+    model.learn(model.n_steps * env.num_envs)  # one rollout and its update: the buffer holds a rollout
+    return model
+
+
+def time_mappo_update(model: MAPPO, batched: bool) -> float:
+    """ms per minibatch update of ``model.train()`` (every epoch's minibatches over the collected rollout)."""
+    saved = model.batch_teams
+    model.batch_teams = batched
+    try:
+        minibatches = model.n_epochs * -(-model.n_steps * model.rollout_buffer.n_copies // model._minibatch)
+        cuda = model.device.type == "cuda"
+        clock = time.perf_counter if cuda else time.process_time
+        if cuda:
+            torch.cuda.synchronize(model.device)
+        start = clock()
+        model.train()
+        if cuda:
+            torch.cuda.synchronize(model.device)
+        return (clock() - start) * 1000 / minibatches
+    finally:
+        model.batch_teams = saved
+
+
+def mappo_rows(args: argparse.Namespace) -> None:
+    """MAPPO's minibatch update, one evaluation per team against every team's networks in one batched pass."""
+    from torch.profiler import ProfilerActivity, profile
+
+    print("\n| set-up | critic | per-team ms per minibatch | batched ms | batched / per-team | aten calls "
+          "(per-team / batched) |")
+    print("|---|---|---|---|---|---|")
+    n = max(args.n)
+    for policy in ("MlpCriticPolicy", "GnnCriticPolicy"):
+        model = build_mappo(policy, n, args.quick, args.device)
+        times: dict[bool, list[float]] = {False: [], True: []}
+        for _ in range(max(2, args.repeats // 2)):
+            for batched in (False, True):
+                times[batched].append(time_mappo_update(model, batched))
+        calls = {}
+        for batched in (False, True):
+            with profile(activities=[ProfilerActivity.CPU]) as prof:
+                time_mappo_update(model, batched)
+            minibatches = model.n_epochs * -(-model.n_steps * model.rollout_buffer.n_copies // model._minibatch)
+            calls[batched] = sum(e.count for e in prof.key_averages() if e.key.startswith("aten::")) / minibatches
+        per_team, batched = statistics.median(times[False]), statistics.median(times[True])
+        print(f"| MAPPO {n}v{n} | {policy} | {per_team:.1f} | {batched:.1f} | {per_team / batched:.2f}x | "
+              f"{calls[False]:,.0f} / {calls[True]:,.0f} |")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, nargs="+", default=[2, 3], help="drones per team (default: %(default)s)")
@@ -263,6 +321,7 @@ def main(argv: list[str] | None = None) -> None:
                   f"{ms['per-team'] / ms['batched']:.2f}x | {ms['batched-bf16']:.1f} | "
                   f"{ms['per-team'] / ms['batched-bf16']:.2f}x | {calls['per-team']:,.0f} / {calls['batched']:,.0f} | "
                   f"{work / 1e6:,.1f} | {floor:.1f} | {floor / ms['per-team']:.0%} |")
+    mappo_rows(args)
 
 
 if __name__ == "__main__":

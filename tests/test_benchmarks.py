@@ -294,6 +294,14 @@ def check_train_step(out: str) -> None:
         assert calls[0] > calls[1] > 0, row  # the batched step runs each layer once for both teams
         assert num(row["MFLOP per step"]) > 0 and num(row["floor ms"]) >= 0, row
     assert num(rows["GnnCriticPolicy"]["MFLOP per step"]) > num(rows["MlpCriticPolicy"]["MFLOP per step"]), rows
+    mappo = by_label(table(out, "| set-up | critic | per-team ms per minibatch |"), "critic")
+    assert set(mappo) == {"MlpCriticPolicy", "GnnCriticPolicy"}, mappo
+    for row in mappo.values():
+        per_team, batched = num(row["per-team ms per minibatch"]), num(row["batched ms"])
+        assert per_team > 0 and batched > 0, row
+        assert num(row["batched / per-team"]) == pytest.approx(per_team / batched, rel=0.05), row
+        calls = [num(x) for x in row["aten calls (per-team / batched)"].split("/")]
+        assert calls[0] > calls[1] > 0, row
 
 
 def check_entity_actor(out: str) -> None:

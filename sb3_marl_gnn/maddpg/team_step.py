@@ -43,8 +43,9 @@ def build_stacks(team_policies: Sequence[TeamPolicy], joint_gradient: bool) -> d
     if len(team_policies) < 2:
         return None
     first = team_policies[0]
-    if any(type(tp) is not type(first) or tp.n_critics != first.n_critics for tp in team_policies):
-        return None
+    if any(type(tp) is not type(first) or tp.n_critics != first.n_critics or tp.n_drones != first.n_drones
+           for tp in team_policies):
+        return None  # size-free networks can share an architecture across team sizes; their batches cannot
     if not joint_gradient and not hasattr(first.critic, "q_per_drone"):
         return None
     stacks = {}

@@ -33,6 +33,8 @@ from sb3_marl_gnn.common.threads import torch_threads
 from sb3_marl_gnn.envs.core import ObservationLayout
 from sb3_marl_gnn.envs.games import plays_defence
 from sb3_marl_gnn.mappo.policies import GnnCriticPolicy, MAPPOPolicy, MlpCriticPolicy, rows_status
+from sb3_marl_gnn.mappo.team_step import build_actor_critic_stacks, evaluate_teams_together
+from sb3_marl_gnn.nn.teams import StackedNetwork
 from sb3_marl_gnn.vec.env_ids import env_of
 
 STATUS_IN_OWN = 4  # own features: position (2), velocity (2), status, comm state (envs/core.py)
@@ -95,6 +97,11 @@ class MAPPO(MultiTeamMixin, PPO):
         "GnnCriticPolicy": GnnCriticPolicy,
         "MlpCriticPolicy": MlpCriticPolicy,
     }
+    #: Evaluate the learning teams' actors and critics in one batched pass per minibatch when they have one
+    #: architecture (docs/design.md, "One step for all teams"). ``None`` (the default): on a CUDA device only
+    #: (on a CPU it measured no faster, docs/benchmarks.md); ``True`` / ``False`` force it. Not saved.
+    batch_teams: bool | None = None
+    _stacks_cache: tuple[list[Any], tuple[StackedNetwork, StackedNetwork] | None] | None = None
     policy: MAPPOPolicy
     rollout_buffer: TeamRolloutBuffer
     # Saved as top-level schedule entries of the file (as learning_rate), not as init_params.
@@ -386,14 +393,22 @@ class MAPPO(MultiTeamMixin, PPO):
             logs.setdefault(key, []).append(value.detach())
 
         continue_training = True
+        stacks = self._team_stacks()
         for epoch in range(self.n_epochs):
             for batch in buf.get(self._minibatch):
                 loss = th.zeros((), device=self.device)
                 kls = []
+                # Every team's networks in one batched pass where they can run as one (docs/design.md, "One
+                # step for all teams"); the losses below stay per team, on each team's own rows.
+                evaluated = (evaluate_teams_together(stacks, batch.observations, batch.actions,
+                                                     [sl for _, sl in teams]) if stacks is not None else None)
                 for k, (team, sl) in enumerate(teams):
                     tp = self.policy.teams[team]
-                    values, log_prob, entropy = self.policy.evaluate_actions(
-                        team, batch.observations[:, sl], batch.actions[:, sl])
+                    if evaluated is not None:
+                        values, log_prob, entropy = evaluated[k]
+                    else:
+                        values, log_prob, entropy = self.policy.evaluate_actions(
+                            team, batch.observations[:, sl], batch.actions[:, sl])
                     mask = batch.active[:, sl] if self.death_masking else th.ones_like(log_prob)
                     n_active = mask.sum().clamp(min=1.0)
                     adv = batch.advantages[:, k]
@@ -472,6 +487,19 @@ class MAPPO(MultiTeamMixin, PPO):
         self.logger.record("train/clip_range", clip_range)
         if clip_vf is not None:
             self.logger.record("train/clip_range_vf", clip_vf)
+
+    def _team_stacks(self) -> tuple[StackedNetwork, StackedNetwork] | None:
+        """The learning teams' actors and critics stacked for one batched evaluation per minibatch, or ``None``:
+        one evaluation per team (``batch_teams`` off, one learning team, teams of other shapes, or a policy
+        that overrides ``evaluate_actions``)."""
+        batch = self.device.type == "cuda" if self.batch_teams is None else bool(self.batch_teams)
+        if not batch or type(self.policy).evaluate_actions is not MAPPOPolicy.evaluate_actions:
+            return None
+        tps = [self.policy.teams[t] for t in self.policy.team_slices]
+        cached = self._stacks_cache
+        if cached is None or len(cached[0]) != len(tps) or any(a is not b for a, b in zip(cached[0], tps)):
+            self._stacks_cache = cached = (tps, build_actor_critic_stacks(tps))
+        return cached[1]
 
     def _saturation(self, teams: list[tuple[str, slice]], max_graphs: int = 4096) -> dict[str, th.Tensor]:
         """Per team, the share of the deterministic actions' values (the Gaussian means, clipped to the

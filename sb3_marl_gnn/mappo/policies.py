@@ -22,6 +22,7 @@ from torch import nn
 from sb3_marl_gnn.common.policies import MultiTeamBasePolicy
 from sb3_marl_gnn.nn import make_critic
 from sb3_marl_gnn.nn.entity import EntityActor, entity_critic
+from sb3_marl_gnn.nn.teams import stackable, team_linear, teams_of
 
 LOG_2PI_E = math.log(2 * math.pi * math.e)
 
@@ -93,6 +94,7 @@ class ValueNorm(nn.Module):
         return f"beta={self.beta}, epsilon={self.epsilon}"
 
 
+@stackable
 class GaussianTeamActors(nn.Module):
     """The Gaussian actors of one team: one MLP shared by its drones, or one per drone, batched.
 
@@ -160,7 +162,15 @@ class GaussianTeamActors(nn.Module):
         h = obs
         last = len(self.weights) - 1
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            if self.share_parameters:
+            n_teams = teams_of(w, 3)
+            if n_teams is not None:  # stacked team parameters (nn/teams.py): the rows are T blocks, team by team
+                if self.share_parameters:
+                    h = team_linear(h, w[:, 0], b[:, 0])
+                else:
+                    blocks = h.reshape(n_teams, -1, *h.shape[-2:])  # (T, rows, n, in)
+                    out = th.einsum("tbni,tnoi->tbno", blocks, w) + b.unsqueeze(1)
+                    h = out.reshape(*h.shape[:-1], w.shape[-2])
+            elif self.share_parameters:
                 h = F.linear(h, w[0], b[0])
             else:
                 h = th.einsum("...ni,noi->...no", h, w) + b
@@ -175,6 +185,16 @@ class GaussianTeamActors(nn.Module):
         """Log-probability ``(*, n)`` of ``actions`` ``(*, n, A)`` and the entropy ``(*, n)``."""
         mean = self.mean(obs)
         log_std = self.log_std
+        n_teams = teams_of(log_std, 2)
+        if n_teams is not None:  # stacked team parameters: each block of rows with its team's log std
+            shape = mean.shape[:-1]
+            mean = mean.reshape(n_teams, -1, *mean.shape[-2:])  # (T, rows, n, A)
+            actions = actions.reshape(mean.shape)
+            log_std = log_std.unsqueeze(1)  # (T, 1, n_actors, A)
+            z = (actions - mean) / log_std.exp()
+            log_prob = (-0.5 * z * z - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+            entropy = (log_std + 0.5 * LOG_2PI_E).sum(-1).expand(log_prob.shape)
+            return log_prob.reshape(shape), entropy.reshape(shape)
         z = (actions - mean) / log_std.exp()
         log_prob = (-0.5 * z * z - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
         entropy = (log_std + 0.5 * LOG_2PI_E).sum(-1).expand(log_prob.shape)

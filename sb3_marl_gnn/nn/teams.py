@@ -48,9 +48,17 @@ def stackable(cls: type) -> type:
 
 def supports_stacking(module: nn.Module) -> bool:
     """Whether every layer of ``module`` that holds parameters of its own runs with stacked team parameters
-    (a layer of another class would mix the teams' rows or fail)."""
-    return all(type(sub) in _STACKABLE for sub in module.modules() if any(
-        p is not None for p in sub._parameters.values()))
+    (a layer of another class would mix the teams' rows or fail). A ``ParameterList`` / ``ParameterDict`` holds
+    its owner's parameters, so it counts as its owner."""
+    modules = dict(module.named_modules())
+    for name, sub in modules.items():
+        if not any(p is not None for p in sub._parameters.values()):
+            continue
+        if isinstance(sub, (nn.ParameterList, nn.ParameterDict)):
+            sub = modules[name.rpartition(".")[0]]
+        if type(sub) not in _STACKABLE:
+            return False
+    return True
 
 
 def teams_of(param: Tensor, dims: int) -> int | None:
