@@ -151,6 +151,10 @@ def test_teams_that_cannot_run_as_one_train_one_at_a_time():
     assert uneven._team_stacks() is None  # other team sizes: other networks
     uneven.train(gradient_steps=2, batch_size=16)  # and it trains, one team at a time
     assert {"blue/critic_loss", "red/critic_loss"} <= set(uneven._last_losses)
+    size_free = _model(MADDPG, "GnnCriticPolicy", n_blue=1, n_red=2, policy_kwargs={"actor": "entity"})
+    size_free.batch_teams = True  # one architecture for both teams, but batches of other team sizes
+    assert size_free._team_stacks() is None
+    size_free.train(gradient_steps=2, batch_size=16)
 
     class OwnStep(MADDPG):
         def _train_team(self, team, batch, update_actor=True):
