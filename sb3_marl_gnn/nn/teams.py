@@ -184,6 +184,14 @@ class StackedNetwork:
     def n_teams(self) -> int:
         return len(self.modules)
 
+    # Copied or pickled (a deep copy of a model that holds its stacks) as the teams' modules alone: the shell's
+    # bound stacks are not graph leaves, which torch refuses to copy; a new shell is built from the copies.
+    def __getstate__(self) -> dict[str, list[nn.Module]]:
+        return {"modules": self.modules}
+
+    def __setstate__(self, state: dict[str, list[nn.Module]]) -> None:
+        self.__init__(state["modules"])
+
     def bind(self, grad: bool = True, dtype: torch.dtype | None = None) -> nn.Module:
         """The shell with the teams' current parameters stacked in (see the class docstring), cast to
         ``dtype`` if given: low-precision weights whose gradients reach the float32 parameters as float32

@@ -181,6 +181,9 @@ def test_a_model_trained_batched_saves_and_loads_as_before(tmp_path):
     model = _model(MADDPG, "GnnCriticPolicy")
     model.batch_teams = True
     model.train(gradient_steps=2, batch_size=16)
+    twin = copy.deepcopy(model)  # the stacks' bound tensors are no graph leaves: copied as their modules
+    assert twin._stacks_cache[0][0] is twin.policy.teams["blue"]
+    twin.train(gradient_steps=1, batch_size=16)
     model.save(tmp_path / "m.zip")
     loaded = MADDPG.load(tmp_path / "m.zip", env=model.env)
     for name, value in model.policy.state_dict().items():
