@@ -128,11 +128,12 @@ def test_seed_study_holds_the_study_experiments(tmp_path):
     setups = {r.setup: r for r in runs}
     assert {s: (r.algo, r.env_id, r.games) for s, r in setups.items()} == {
         "1v1_maddpg": ("maddpg", "Defence-1v1-v0", 5000), "1v1_maddpgv2": ("maddpgv2", "Defence-1v1-v0", 5000),
-        "1v1_mappo": ("mappo", "Defence-1v1-v0", 5000), "2v2_maddpgv2": ("maddpgv2", "Defence-2v2-v0", 10000),
-        "3v3_maddpgv2": ("maddpgv2", "Defence-3v3-v0", 5000),  # scaled: 5,000 of 10,000 games
+        "1v1_mappo": ("mappo", "Defence-1v1-v0", 5000), "2v2_maddpgv2": ("maddpgv2", "Defence-2v2-v0", 5000),
+        "3v3_maddpgv2": ("maddpgv2", "Defence-3v3-v0", 2500),  # both scaled, of 10,000 games
         "3v3_maddpgv2_recipe": ("maddpgv2", "Defence-3v3-v0", 10000),
         "2v2_mappo": ("mappo", "Defence-2v2-v0", 10000), "3v3_mappo": ("mappo", "Defence-3v3-v0", 10000)}
-    assert scaled_budgets(study) == {"3v3_maddpgv2": {"games": 5000, "full_games": 10000}}
+    assert scaled_budgets(study) == {"2v2_maddpgv2": {"games": 5000, "full_games": 10000},
+                                     "3v3_maddpgv2": {"games": 2500, "full_games": 10000}}
     assert {r.critic for r in runs} == {"GnnCriticPolicy", "MlpCriticPolicy"}
     assert all(r.params["learning_teams"] == ["blue", "red"] for r in runs)
     assert study.protocol.n_evaluations >= 20 and study.protocol.final_games == 1000

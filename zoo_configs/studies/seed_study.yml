@@ -52,23 +52,24 @@ setups:
     algo: mappo
     games: 5000
     learning_teams: [blue, red]
+  # 2v2 and 3v3 at the study's settings do not fit one sitting of ~2.5 hours on one core (one gradient step per
+  # game step: a quarter of a 2v2 graph-critic run took 3,600 CPU s for 2,631 games, docs/study.md "Budgets"). They
+  # run 5,000 (2v2) and 2,500 (3v3) of the study's 10,000 games, the same for both critics and every seed, and the
+  # report labels them "scaled" (full_games). The recipe's 0.25 updates per game step fit its full budget.
   2v2_maddpgv2:
     env: Defence-2v2-v0
     algo: maddpgv2
-    games: 10000
+    games: 5000
+    full_games: 10000
     seeds: 3
     learning_teams: [blue, red]
     factors:
       settings:
         study: *study_settings
-  # 3v3 at the study's settings does not fit one sitting of ~2.5 hours on one core: one gradient step per game
-  # step of a ~15-20-step game at ~68 ms a graph-critic step (docs/benchmarks.md, "The training step") is ~3.5
-  # hours for 10,000 games. It runs 5,000 games, the same for both critics and every seed, and the report labels
-  # it "scaled" (full_games). The recipe's 0.25 updates per game step fit the full budget (docs/study.md, "Budgets").
   3v3_maddpgv2:
     env: Defence-3v3-v0
     algo: maddpgv2
-    games: 5000
+    games: 2500
     full_games: 10000
     seeds: 3
     learning_teams: [blue, red]
