@@ -48,10 +48,12 @@ def test_the_report_labels_scaled_set_ups_everywhere_it_names_them(tmp_path):
     assert "scaled" not in plain[0].read_text(encoding="utf-8")
     assert "budgets" not in json.loads((tmp_path / "report.json").read_text(encoding="utf-8"))
 
-    runner.write_budgets(tmp_path, {"3v3_maddpgv2": {"games": 2500, "full_games": 10000}})
+    runner.write_budgets(tmp_path, {"3v3_maddpgv2": {"games": 2500, "full_games": 10000},
+                                    "9v9_not_run": {"games": 1, "full_games": 2}})  # a set-up without rows
     runner._report(tmp_path, io.StringIO())
     text = (tmp_path / "report.md").read_text(encoding="utf-8")
     assert "**Scaled:** `3v3_maddpgv2` ran 2,500 of the study's 10,000 games per run" in text
+    assert "9v9_not_run" not in text  # only the set-ups the report covers
     label = "3v3_maddpgv2 (recipe=true) [scaled: 2,500 of 10,000 games]"
     rows = [line for line in text.splitlines() if line.startswith("| 3v3_maddpgv2")]
     assert rows and all(line.startswith(f"| {label} |") for line in rows), rows  # results, P(improvement), CPU

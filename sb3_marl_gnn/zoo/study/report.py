@@ -693,7 +693,8 @@ def write_report(study_dir: str | pathlib.Path, reps: int = intervals.DEFAULT_RE
     root = pathlib.Path(study_dir)
     rows = read_results(root)
     summary = aggregate(rows, reps, seed, confidence, progress, started)
-    budgets = read_budgets(root)
+    present = {r.setup for r in rows}
+    budgets = {setup: b for setup, b in read_budgets(root).items() if setup in present}
     if budgets:  # only then: a study without scaled set-ups keeps its report.json byte for byte
         summary["budgets"] = budgets
     transfer_rows = transfer_report.read_transfer_file(root)
