@@ -343,8 +343,11 @@ def _ray_or_skip() -> None:
 def test_ray_executor_gives_the_same_results(reference, tmp_path):
     _ray_or_skip()
     study = _study_file(tmp_path, setups_only=["1v1_mappo"], factors={"critic": ["GnnCriticPolicy"]})
-    out = run_study(study, tmp_path / "logs", jobs=2, executor="ray", report=False)
+    out = run_study(study, tmp_path / "logs", jobs=2, executor="ray", report=False, results_dir=tmp_path / "bundles")
     assert _without_cpu(out["results"]) == reference("1v1_mappo", "GnnCriticPolicy")
+    # Each Ray task hands its bundle back with its rows (its run folder may be on another machine).
+    written = sorted(p.relative_to(tmp_path / "bundles").as_posix() for p in (tmp_path / "bundles").rglob("*.json"))
+    assert written == sorted(f"{r.run_id}.json" for r in out["runs"]), written
 
 
 def _free_port() -> int:
