@@ -254,9 +254,9 @@ def mappo_rows(args: argparse.Namespace) -> None:
     """MAPPO's minibatch update, one evaluation per team against every team's networks in one batched pass."""
     from torch.profiler import ProfilerActivity, profile
 
-    print("\n| set-up | critic | per-team ms per minibatch | batched ms | batched / per-team | aten calls "
-          "(per-team / batched) |")
-    print("|---|---|---|---|---|---|")
+    # Rows are printed after all the profiling: the profiler logs to stderr, which would split the table.
+    lines = ["", "| set-up | critic | per-team ms per minibatch | batched ms | batched / per-team | aten calls "
+             "(per-team / batched) |", "|---|---|---|---|---|---|"]
     n = max(args.n)
     for policy in ("MlpCriticPolicy", "GnnCriticPolicy"):
         model = build_mappo(policy, n, args.quick, args.device)
@@ -271,8 +271,9 @@ def mappo_rows(args: argparse.Namespace) -> None:
             minibatches = model.n_epochs * -(-model.n_steps * model.rollout_buffer.n_copies // model._minibatch)
             calls[batched] = sum(e.count for e in prof.key_averages() if e.key.startswith("aten::")) / minibatches
         per_team, batched = statistics.median(times[False]), statistics.median(times[True])
-        print(f"| MAPPO {n}v{n} | {policy} | {per_team:.1f} | {batched:.1f} | {per_team / batched:.2f}x | "
-              f"{calls[False]:,.0f} / {calls[True]:,.0f} |")
+        lines.append(f"| MAPPO {n}v{n} | {policy} | {per_team:.1f} | {batched:.1f} | {per_team / batched:.2f}x | "
+                     f"{calls[False]:,.0f} / {calls[True]:,.0f} |")
+    print("\n".join(lines), flush=True)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -294,9 +295,9 @@ def main(argv: list[str] | None = None) -> None:
           f"device {args.device}; matmul rate {rate / 1e9:.1f} GFLOP/s")
     print(f"MADDPGv2, both teams learning, batch {args.batch_size}, {args.steps} gradient steps per timing, median "
           f"of {args.repeats}, the variants in turn inside each repetition\n")
-    print("| set-up | critic | reference ms | per-team ms | batched ms | batched / per-team | batched bf16 ms | "
-          "bf16 / per-team | aten calls (per-team / batched) | MFLOP per step | floor ms | floor share (per-team) |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    lines = ["| set-up | critic | reference ms | per-team ms | batched ms | batched / per-team | batched bf16 ms | "
+             "bf16 / per-team | aten calls (per-team / batched) | MFLOP per step | floor ms | floor share (per-team) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for n in args.n:
         for policy in ("MlpCriticPolicy", "GnnCriticPolicy"):
             model = build(policy, n, args.batch_size, args.quick, args.device)
@@ -317,10 +318,11 @@ def main(argv: list[str] | None = None) -> None:
             with _variant(model, "per-team"):
                 work = flops(model, max(2, args.steps // 4))
             floor = work / rate * 1000
-            print(f"| {n}v{n} | {policy} | {ms['reference']:.1f} | {ms['per-team']:.1f} | {ms['batched']:.1f} | "
-                  f"{ms['per-team'] / ms['batched']:.2f}x | {ms['batched-bf16']:.1f} | "
-                  f"{ms['per-team'] / ms['batched-bf16']:.2f}x | {calls['per-team']:,.0f} / {calls['batched']:,.0f} | "
-                  f"{work / 1e6:,.1f} | {floor:.1f} | {floor / ms['per-team']:.0%} |")
+            lines.append(f"| {n}v{n} | {policy} | {ms['reference']:.1f} | {ms['per-team']:.1f} | {ms['batched']:.1f} | "
+                         f"{ms['per-team'] / ms['batched']:.2f}x | {ms['batched-bf16']:.1f} | "
+                         f"{ms['per-team'] / ms['batched-bf16']:.2f}x | {calls['per-team']:,.0f} / "
+                         f"{calls['batched']:,.0f} | {work / 1e6:,.1f} | {floor:.1f} | {floor / ms['per-team']:.0%} |")
+    print("\n".join(lines), flush=True)  # after the profiling (see mappo_rows)
     mappo_rows(args)
 
 
