@@ -62,13 +62,18 @@ def _raw_commands(text: str) -> list[tuple[int, str]]:
 
 
 def _expand(command: str) -> list[str]:
-    """A synopsis' runnable forms: optional ``[...]`` parts dropped, ``{a,b}`` alternatives expanded."""
-    command = re.sub(r"\s*\[[^\]]*\]", "", command)
-    parts = re.split(r"\{([^{}]*,[^{}]*)\}", command)
+    """A synopsis' runnable forms: optional ``[...]`` parts dropped, ``{a,b}`` alternatives expanded, both outside
+    quotes only (as the shell's own expansions): a quoted ``-params`` value may hold a list or a dict."""
+    pieces = re.split(r"""("[^"]*"|'[^']*')""", command)  # odd pieces: quoted
+    quoted = pieces[1::2]
+    text = "".join(re.sub(r"\s*\[[^\]]*\]", "", p) if i % 2 == 0 else f"\0{i // 2}\0"
+                   for i, p in enumerate(pieces))
+    parts = re.split(r"\{([^{}]*,[^{}]*)\}", text)
     texts, choices = parts[0::2], [p.split(",") for p in parts[1::2]]
     out = []
     for combo in itertools.product(*choices):
-        out.append("".join(t + c for t, c in itertools.zip_longest(texts, combo, fillvalue="")))
+        form = "".join(t + c for t, c in itertools.zip_longest(texts, combo, fillvalue=""))
+        out.append(re.sub(r"\0(\d+)\0", lambda m: quoted[int(m.group(1))], form))
     return out
 
 
