@@ -28,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import copy
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -83,23 +84,24 @@ def team_linear(x: Tensor, weight: Tensor, bias: Tensor | None = None) -> Tensor
     return out.reshape(*x.shape[:-1], weight.shape[1])
 
 
-def team_add(x: Tensor, param: Tensor, dims: int) -> Tensor:
-    """``x + param`` for one team's ``param`` (``dims`` dimensions, broadcast over ``x``'s trailing ones), or
-    per team for a stacked ``param`` ``(T, *shape)``, each team's over its block of ``x``'s leading rows."""
+def _per_team(op: Any, x: Tensor, param: Tensor, dims: int) -> Tensor:
+    """``op(x, param)`` for one team's ``param`` (``dims`` dimensions, broadcast over ``x``'s trailing ones), or per
+    team for a stacked ``param`` ``(T, *shape)``, each team's over its block of ``x``'s leading rows."""
     if param.dim() == dims:
-        return x + param
+        return op(x, param)
     n_teams = param.shape[0]
     blocks = x.reshape(n_teams, -1, *x.shape[1:])  # (T, rows / T, ...)
-    return (blocks + param.reshape(n_teams, *([1] * (blocks.dim() - 1 - dims)), *param.shape[1:])).reshape(x.shape)
+    return op(blocks, param.reshape(n_teams, *([1] * (blocks.dim() - 1 - dims)), *param.shape[1:])).reshape(x.shape)
+
+
+def team_add(x: Tensor, param: Tensor, dims: int) -> Tensor:
+    """``x + param``, per team for a stacked ``param`` (:func:`_per_team`)."""
+    return _per_team(torch.add, x, param, dims)
 
 
 def team_mul(x: Tensor, param: Tensor, dims: int) -> Tensor:
-    """``x * param``, per team for a stacked ``param`` (as :func:`team_add`)."""
-    if param.dim() == dims:
-        return x * param
-    n_teams = param.shape[0]
-    blocks = x.reshape(n_teams, -1, *x.shape[1:])
-    return (blocks * param.reshape(n_teams, *([1] * (blocks.dim() - 1 - dims)), *param.shape[1:])).reshape(x.shape)
+    """``x * param``, per team for a stacked ``param`` (:func:`_per_team`)."""
+    return _per_team(torch.mul, x, param, dims)
 
 
 @stackable
