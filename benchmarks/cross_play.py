@@ -17,6 +17,10 @@ the same red (rliable's probability of improvement, the reds as tasks). The JSON
 numbers and an interval from a two-way bootstrap (blue and red runs both resampled), which also counts
 the variation between red seeds.
 
+With ``--exclude-partners`` a blue run never plays the red of its own run (a both-teams run's model in both
+``--blue`` and ``--red``): those pairs are left out (NaN in the matrices), and every statistic is taken over
+the pairs played (the stratified bootstrap resamples, within each red column, the blue runs that played it).
+
 Usage (docs/transfer.md, "Head to head", has the runs' commands)::
 
     python benchmarks/cross_play.py --size 5v5 --red /work/runs/entity_red_gnn \\
@@ -112,15 +116,60 @@ def pooled_iqm(scores: np.ndarray, reps: int = 2000, seed: int = 0) -> Estimate:
     return Estimate(float(np.asarray(point["s"]).reshape(-1)[0]), float(lo), float(hi))
 
 
+def masked_iqm(scores: np.ndarray, reps: int = 2000, seed: int = 0) -> Estimate:
+    """:func:`pooled_iqm` for a matrix with pairs left out (NaN): the IQM of the values played, with a
+    stratified-bootstrap interval that resamples, within each red column, the blue runs that played it; 95 %.
+
+    Shapes:
+        ``scores``: ``(n_blue_runs, n_red_runs)``, NaN where a pair was not played.
+    """
+    columns = [col[~np.isnan(col)] for col in scores.T]
+    if any(c.size == 0 for c in columns):
+        raise ValueError("every red run needs at least one blue run that played it")
+    rng = np.random.default_rng(seed)
+    stats = [iqm(np.concatenate([c[rng.integers(0, c.size, c.size)] for c in columns])) for _ in range(reps)]
+    lo, hi = np.percentile(stats, [2.5, 97.5])
+    return Estimate(float(iqm(np.concatenate(columns))), float(lo), float(hi))
+
+
+def masked_poi(scores_x: np.ndarray, scores_y: np.ndarray, reps: int = 2000, seed: int = 0) -> Estimate:
+    """P(a run of X beats a run of Y against the same red) over the pairs played (NaN: left out): per red column
+    (#(x > y) + #(x = y) / 2) / (n_x n_y) over its played runs, averaged over the columns, as rliable's
+    probability of improvement; the interval resamples X's and Y's played runs within each column, 95 %.
+
+    Shapes:
+        ``scores_x``: ``(n_x, n_red_runs)``; ``scores_y``: ``(n_y, n_red_runs)``; NaN where not played.
+    """
+    xs = [col[~np.isnan(col)] for col in scores_x.T]
+    ys = [col[~np.isnan(col)] for col in scores_y.T]
+
+    def statistic(pairs: list[tuple[np.ndarray, np.ndarray]]) -> float:
+        per = [(np.count_nonzero(x[:, None] > y[None, :]) + 0.5 * np.count_nonzero(x[:, None] == y[None, :]))
+               / (x.size * y.size) for x, y in pairs]
+        return float(np.mean(per))
+
+    rng = np.random.default_rng(seed)
+    stats = [statistic([(x[rng.integers(0, x.size, x.size)], y[rng.integers(0, y.size, y.size)])
+                        for x, y in zip(xs, ys)]) for _ in range(reps)]
+    lo, hi = np.percentile(stats, [2.5, 97.5])
+    return Estimate(statistic(list(zip(xs, ys))), float(lo), float(hi))
+
+
 def two_way_iqm(scores: np.ndarray, reps: int = 2000, seed: int = 0) -> Estimate:
     """IQM of ``scores`` with a percentile interval from resampling blue runs (rows) and red runs (columns)
-    independently, 95 %."""
+    independently, 95 %. Pairs not played (NaN) are left out of every resample."""
     rng = np.random.default_rng(seed)
     n_b, n_r = scores.shape
-    stats = [iqm(scores[np.ix_(rng.integers(0, n_b, n_b), rng.integers(0, n_r, n_r))].reshape(-1))
+
+    def played(values: np.ndarray) -> np.ndarray:
+        flat = values.reshape(-1)
+        return flat[~np.isnan(flat)]
+
+    stats = [iqm(played(scores[np.ix_(rng.integers(0, n_b, n_b), rng.integers(0, n_r, n_r))]))
              for _ in range(reps)]
+    stats = [s for s in stats if not np.isnan(s)]  # a resample may hold no played pair
     lo, hi = np.percentile(stats, [2.5, 97.5])
-    return Estimate(float(iqm(scores.reshape(-1))), float(lo), float(hi))
+    return Estimate(float(iqm(played(scores))), float(lo), float(hi))
 
 
 def quick_runs(folder: Path) -> tuple[list[str], str]:
@@ -153,6 +202,8 @@ def main() -> None:
     parser.add_argument("--out", default=None, help="folder for cross_play.json and cross_play.md")
     parser.add_argument("--cache", default=None, help="JSON file of pairs already played (model files, size, "
                         "games, seed): a pair played once is not played again")
+    parser.add_argument("--exclude-partners", action="store_true",
+                        help="a blue run does not play the red of its own run (both-teams runs in --blue and --red)")
     parser.add_argument("--quick", action="store_true", help="three tiny runs at 2v2, 4 games a pair (smoke test)")
     args = parser.parse_args()
     tmp = None
@@ -185,6 +236,8 @@ def main() -> None:
                 continue
             template = template or blue
             for red_path, red in reds:
+                if args.exclude_partners and path.resolve() == red_path.resolve():
+                    continue  # its own training partner: left out
                 key = f"{key_of(path)}|{key_of(red_path)}|{args.size}|{args.episodes}|{args.n_envs}|{args.seed}"
                 if key not in cache:
                     cache[key] = head_to_head(blue, red, args.size, args.episodes, args.n_envs, args.seed)
@@ -212,11 +265,12 @@ def main() -> None:
 
 
 def matrix(pairs: list[dict[str, Any]], group: str, trained: str, reds: list[str], key: str) -> np.ndarray:
-    """``(n_blue_runs, n_red_runs)`` of ``key`` for one row (blue runs in the order met, reds in ``reds``' order)."""
+    """``(n_blue_runs, n_red_runs)`` of ``key`` for one row (blue runs in the order met, reds in ``reds``' order;
+    NaN for a pair not played)."""
     rows = [p for p in pairs if (p["group"], p["trained"]) == (group, trained)]
     blues = list(dict.fromkeys(p["blue_run"] for p in rows))
     value = {(p["blue_run"], p["red_run"]): p[key] for p in rows}
-    return np.array([[value[(b, r)] for r in reds] for b in blues], dtype=np.float64)
+    return np.array([[value.get((b, r), np.nan) for r in reds] for b in blues], dtype=np.float64)
 
 
 def report(pairs: list[dict[str, Any]], reds: list[str], args: argparse.Namespace, cpu_s: float) -> None:
@@ -225,24 +279,31 @@ def report(pairs: list[dict[str, Any]], reds: list[str], args: argparse.Namespac
     scratch = next(((g, t) for g, t in rows if t == args.size), None)
     lines = [f"Blue's win rate head to head against red trained from scratch at {args.size} ({len(reds)} red runs): "
              f"IQM over blue x red seed pairs [95 % stratified-bootstrap interval, reds as strata], "
-             f"{args.episodes} games per pair (seed {args.seed}); {cpu_model()}", "",
+             f"{args.episodes} games per pair (seed {args.seed})"
+             + ("; a blue run never plays its own run's red (partners left out)" if args.exclude_partners else "")
+             + f"; {cpu_model()}", "",
              "| blue group | blue trained at | blue runs | blue win rate | red win rate (IQM) | "
              "P(blue run beats a from-scratch blue run) |", "|---|---|---|---|---|---|"]
     out_rows = []
     for group, trained in rows:
         blue = matrix(pairs, group, trained, reds, "blue_win_rate")
         red = matrix(pairs, group, trained, reds, "red_win_rate")
-        est, both = pooled_iqm(blue), two_way_iqm(blue)
+        scratch_blue = None if scratch is None else matrix(pairs, *scratch, reds, "blue_win_rate")
+        masked = bool(np.isnan(blue).any() or (scratch_blue is not None and np.isnan(scratch_blue).any()))
+        est = masked_iqm(blue) if np.isnan(blue).any() else pooled_iqm(blue)
+        both = two_way_iqm(blue)
         poi = None
-        if scratch is not None and (group, trained) != scratch:
-            poi = probability_of_improvement(blue, matrix(pairs, *scratch, reds, "blue_win_rate"), reps=2000)
-        red_iqm = float(iqm(red.reshape(-1)))
+        if scratch_blue is not None and (group, trained) != scratch:
+            poi = (masked_poi(blue, scratch_blue) if masked
+                   else probability_of_improvement(blue, scratch_blue, reps=2000))
+        red_iqm = float(iqm(red[~np.isnan(red)]))
         lines.append(f"| {group} | {trained} | {blue.shape[0]} | {format_estimate(est, 2)} | {red_iqm:.2f} | "
                      + ("-" if poi is None else format_estimate(poi, 2)) + " |")
         out_rows.append({"group": group, "trained": trained, "blue_runs": blue.shape[0], "red_runs": blue.shape[1],
                          "blue_win_rate": est.as_dict(), "blue_win_rate_two_way": both.as_dict(),
                          "red_win_rate_iqm": red_iqm, "poi_vs_from_scratch": None if poi is None else poi.as_dict(),
-                         "blue_win_rate_by_red": dict(zip(reds, blue.mean(axis=0).round(4).tolist()))})
+                         "pairs_played": int(np.count_nonzero(~np.isnan(blue))),
+                         "blue_win_rate_by_red": dict(zip(reds, np.nanmean(blue, axis=0).round(4).tolist()))})
     text = "\n".join(lines)
     print(text)
     print(f"CPU {cpu_s:.0f} s for the pairs played now", file=sys.stderr)
