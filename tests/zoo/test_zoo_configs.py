@@ -22,7 +22,8 @@ MAIN = {"maddpg.yml": "maddpg", "maddpgv2.yml": "maddpgv2", "mappo.yml": "mappo"
 EXTRA = {"learning_3v3.yml": ("maddpg", "Defence-3v3-v0"), "maddpg_3v3_blue.yml": ("maddpg", "Defence-3v3-v0"),
          "maddpg_3v3_red.yml": ("maddpg", "Defence-3v3-v0"), "mappo_3v3_blue.yml": ("mappo", "Defence-3v3-v0"),
          "mappo_3v3_red.yml": ("mappo", "Defence-3v3-v0"), "mappo_3v3_entity.yml": ("mappo", "Defence-3v3-v0"),
-         "mappo_curriculum_entity.yml": ("mappo", "Defence-3v3-v0")}
+         "mappo_curriculum_entity.yml": ("mappo", "Defence-3v3-v0"),
+         "mappo_entity_both.yml": ("mappo", "Defence-3v3-v0")}
 
 
 def _cases() -> list:

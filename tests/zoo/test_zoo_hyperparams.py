@@ -18,7 +18,7 @@ CONFIGS = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs"
 #: Config files beyond one per algorithm (used with -conf), and the algorithm each is for.
 EXTRA_CONFIGS = {"learning_3v3": "maddpg", "maddpg_3v3_blue": "maddpg", "maddpg_3v3_red": "maddpg",
                  "mappo_3v3_blue": "mappo", "mappo_3v3_red": "mappo", "mappo_3v3_entity": "mappo",
-                 "mappo_curriculum_entity": "mappo"}
+                 "mappo_curriculum_entity": "mappo", "mappo_entity_both": "mappo"}
 
 
 def test_every_algorithm_ships_a_config():
