@@ -65,11 +65,13 @@ def run_folders(folder: Path) -> list[tuple[str, str, Path]]:
 
 
 def win_rate(model: Any, size: str, episodes: int, n_envs: int, seed: int, team: str = "blue") -> float:
-    """``team``'s win rate at ``size`` on the fixed games of ``seed`` (the model's opponent: the scripted other
-    team), in the default game (reward options such as shaping change no outcome)."""
+    """``team``'s win rate at ``size`` against the scripted other team, on the fixed games of ``seed``, in the
+    default game (reward options such as shaping change no outcome). The other team is scripted explicitly, so
+    a model in which both teams learnt is read against the scripted opponent, not against itself."""
     n_blue, n_red = (int(x) for x in size.split("v"))
     env = make_defence_vec_env(n_envs=n_envs, n_blue=n_blue, n_red=n_red, seed=seed)
-    return float(evaluate_teams(model, env, n_episodes=episodes)[team]["win_rate"])
+    other = "red" if team == "blue" else "blue"
+    return float(evaluate_teams(model, env, n_episodes=episodes, opponents={other: "heuristic"})[team]["win_rate"])
 
 
 def plays_any_size(model: Any) -> bool:
