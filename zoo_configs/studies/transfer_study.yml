@@ -10,14 +10,18 @@
 #   python -m sb3_marl_gnn.zoo study zoo_configs/studies/transfer_study.yml --quick -f logs    # smoke test
 #   python -m sb3_marl_gnn.zoo study zoo_configs/studies/transfer_study.yml --setups 'mappo_*' -f logs
 #
-# Cost (estimated, not a finished run of this file): training CPU seconds per game measured on this 2-core
-# machine with these blocks over the first 150-300 games (2026-12-23, one torch thread): MAPPO 0.010 (graph
-# critic) / 0.006 (MLP critic) at 3v3 and 0.026 / 0.014 at 5v5; MADDPG 0.14 / 0.07 at 3v3 and 0.33 / 0.14 at
-# 5v5. Early games are short (random blues lose fast); games of a learnt blue last up to the 30-step limit,
-# so the estimate takes 3x those rates: MAPPO at 5,000 games ~1,000 s per seed over the five sizes with the
-# graph critic and ~600 s with the MLP critic, MADDPG at 2,000 games ~5,000 s and ~2,200 s; with 5 seeds
-# ~2 CPU-hours for MAPPO and ~10 for MADDPG, plus ~5,000 evaluation games per run (~1-2 CPU-hours over the
-# 100 runs): some 14 CPU-hours, ~7-8 hours of wall time with --jobs 2 (the runs resume after a kill).
+# Cost. MAPPO (estimated from the first 150-300 games' training CPU, 2026-12-23, times 3 for the longer games of
+# a blue that has learnt): 0.010 s a game with the graph critic and 0.006 s with the MLP critic at 3v3,
+# 0.026 / 0.014 s at 5v5: ~1,000 s per seed over the five sizes with the graph critic, ~600 s with the MLP
+# critic, ~2 CPU-hours for MAPPO's 50 runs. MADDPG, measured (2026-12-24, 2-core AMD EPYC VM, one torch
+# thread, two runs at a time): maddpg_3v3 with the MLP critic at the earlier budget of 2,000 games took 83-96
+# training CPU seconds a run and ~2 minutes of wall time with its evaluations at all seven sizes, and
+# learnt nothing (final win rates 0.00-0.19 at 3v3 against an untrained 0.07-0.12; the bundles are in
+# docs/data/transfer/maddpg_3v3_2000_games/). Hence 10,000 games, where zoo_configs/maddpg_3v3_blue.yml
+# passes 0.65. Its cost is estimated from that run and the study's step costs, not measured: games of a
+# learning blue last ~2x longer, so ~800 s per MLP-critic run at 3v3 and ~4.4x that with the graph critic
+# (the seed study's 3v3 ratio), more at the larger sizes: ~15-25 CPU-hours for MADDPG's 50 runs. Run it a
+# set-up at a time with --results (bundles survive the machine).
 name: transfer_study
 description: entity actors trained at 1v1..5v5 (blue vs scripted red), evaluated at 1v1..5v5, 3v5 and 5v3
 seeds: 5
@@ -62,7 +66,7 @@ templates:
       share_parameters: true
   maddpg: &maddpg
     algo: maddpg
-    games: 2000
+    games: 10000       # at 2,000 games MADDPG learnt nothing at 3v3 (measured, see the cost note above)
     learning_teams: [blue]
     opponent: heuristic
     block:             # zoo_configs/maddpg_3v3_blue.yml's settings (3-step returns, 0.25 updates per game step)
