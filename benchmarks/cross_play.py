@@ -55,6 +55,7 @@ from sb3_marl_gnn.zoo.intervals import (  # noqa: E402
     Estimate,
     format_estimate,
     iqm,
+    poi_statistic,
     probability_of_improvement,
     rliable_modules,
     seeded_global_numpy,
@@ -144,9 +145,8 @@ def masked_poi(scores_x: np.ndarray, scores_y: np.ndarray, reps: int = 2000, see
     ys = [col[~np.isnan(col)] for col in scores_y.T]
 
     def statistic(pairs: list[tuple[np.ndarray, np.ndarray]]) -> float:
-        per = [(np.count_nonzero(x[:, None] > y[None, :]) + 0.5 * np.count_nonzero(x[:, None] == y[None, :]))
-               / (x.size * y.size) for x, y in pairs]
-        return float(np.mean(per))
+        # each red column is its own task of rliable's statistic, over the runs that played it
+        return float(np.mean([poi_statistic(x[:, None], y[:, None]) for x, y in pairs]))
 
     rng = np.random.default_rng(seed)
     stats = [statistic([(x[rng.integers(0, x.size, x.size)], y[rng.integers(0, y.size, y.size)])
@@ -285,10 +285,10 @@ def report(pairs: list[dict[str, Any]], reds: list[str], args: argparse.Namespac
              "| blue group | blue trained at | blue runs | blue win rate | red win rate (IQM) | "
              "P(blue run beats a from-scratch blue run) |", "|---|---|---|---|---|---|"]
     out_rows = []
+    scratch_blue = None if scratch is None else matrix(pairs, *scratch, reds, "blue_win_rate")
     for group, trained in rows:
         blue = matrix(pairs, group, trained, reds, "blue_win_rate")
         red = matrix(pairs, group, trained, reds, "red_win_rate")
-        scratch_blue = None if scratch is None else matrix(pairs, *scratch, reds, "blue_win_rate")
         masked = bool(np.isnan(blue).any() or (scratch_blue is not None and np.isnan(scratch_blue).any()))
         est = masked_iqm(blue) if np.isnan(blue).any() else pooled_iqm(blue)
         both = two_way_iqm(blue)
