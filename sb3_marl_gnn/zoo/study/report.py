@@ -742,7 +742,8 @@ def write_report(study_dir: str | pathlib.Path, reps: int = intervals.DEFAULT_RE
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m sb3_marl_gnn.zoo.study.report STUDY_DIR [--reps N] [--seed S] [--no-figures]``."""
+    """``python -m sb3_marl_gnn.zoo.study.report STUDY_DIR [--reps N] [--seed S] [--no-figures] [--merge SOURCE
+    ...]``."""
     parser = argparse.ArgumentParser(prog="python -m sb3_marl_gnn.zoo.study.report",
                                      description="Write a study's report.md, marl_eval.json and figures from "
                                                  "its results.csv.")
@@ -751,10 +752,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=intervals.DEFAULT_SEED, help="the bootstraps' seed")
     parser.add_argument("--no-figures", action="store_true", help="tables and JSON only")
     parser.add_argument("--quiet", action="store_true", help="no progress lines (they go to stderr)")
+    parser.add_argument("--merge", nargs="+", type=pathlib.Path, metavar="SOURCE",
+                        help="first merge these study folders' (or files') results.csv into STUDY_DIR/results.csv "
+                             "(checked: one study, each run once, the same budgets), then report on the merge")
     args = parser.parse_args(argv)
     # Progress on stderr: stdout lists the written files, for scripts to read.
     progress = None if args.quiet else ProgressPrinter(sys.stderr)
     try:
+        if args.merge:
+            from sb3_marl_gnn.zoo.study.merge import merge_results
+
+            merged = merge_results(args.merge, args.study_dir)
+            if not args.quiet:
+                print(f"merged {merged['runs']} runs ({merged['rows']} rows) of study {merged['study']!r} from "
+                      f"{len(merged['sources'])} sources into {args.study_dir}", file=sys.stderr)
         written = write_report(args.study_dir, args.reps, args.seed, figures=not args.no_figures, progress=progress)
     except ValueError as err:
         parser.error(str(err))
