@@ -95,6 +95,39 @@ def test_report_tables(study):
     assert "| 1v1_maddpg | MLP critic | 5 (5) | 500 |" in report  # CPU table: runs (finished), games per run
 
 
+def test_at_a_glance_table(study):
+    """One row per arm of the final policies' IQMs, each the cell of report.json's aggregate it names."""
+    folder, _ = study
+    report = (folder / "report.md").read_text()
+    summary = json.loads((folder / "report.json").read_text())
+    section = report.split("## At a glance: final policies")[1].split("\n## ")[0]
+    rows = [line for line in section.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    assert len(rows) == 6  # 3 set-ups x 2 critics
+    final = {(a["setup"], a["critic"], a["opponent"], a["team"], a["metric"]): a
+             for a in summary["aggregates"] if a["kind"] == "final"}
+    for row in rows:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        setup = cells[0].split(" ")[0]
+        critic = GRAPH_CRITIC if cells[1] == "graph critic" else MLP_CRITIC
+        assert int(cells[2]) == len(SEEDS[critic])
+        for value, (_, opponent, team, metric) in zip(cells[3:], study_report.GLANCE_COLUMNS):
+            a = final.get((setup, critic, opponent, team, metric))
+            if a is None:  # blue alone learns in 3v3_maddpgv2 here: no head to head, no red
+                assert value == "-" and setup == "3v3_maddpgv2"
+            else:
+                iqm = a["iqm"]
+                assert value == f"{iqm['point']:.2f} [{iqm['low']:.2f}, {iqm['high']:.2f}]"
+
+
+def test_at_a_glance_without_head_to_head(tmp_path):
+    """A study where only blue learns: the table has its scripted-opponent columns only."""
+    _write_results(tmp_path / "results.csv", np.random.default_rng(2), setups=SETUPS[2:])
+    study_report.write_report(tmp_path, reps=20, seed=SEED, figures=False)
+    section = (tmp_path / "report.md").read_text().split("## At a glance: final policies")[1].split("\n## ")[0]
+    assert "| set-up | critic | runs | vs scripted: blue wins |\n" in section
+    assert "head to head" not in section
+
+
 def _check_figure(paths: list[pathlib.Path]) -> None:
     assert [p.suffix for p in paths] == [".png", ".svg"]
     png, svg = paths

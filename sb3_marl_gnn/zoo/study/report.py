@@ -403,6 +403,46 @@ def _seeds(n: int) -> str:
     return f"{n} seed" if n == 1 else f"{n} seeds"
 
 
+#: The at-a-glance table's columns: (heading, opponent, team, metric).
+GLANCE_COLUMNS = (("head to head: blue wins", "head_to_head", "blue", "win_rate"),
+                  ("red wins", "head_to_head", "red", "win_rate"),
+                  ("red exits", "head_to_head", "red", "exit_rate"),
+                  ("collisions per drone", "head_to_head", "blue", "collisions_opponents"),
+                  ("vs scripted: blue wins", "heuristic", "blue", "win_rate"),
+                  ("red wins", "heuristic", "red", "win_rate"),
+                  ("red exits", "heuristic", "red", "exit_rate"))
+
+
+def _glance_lines(summary: dict[str, Any]) -> list[str]:
+    """One row per arm of its final policies' main numbers (IQM [interval]); the tables below have the rest.
+
+    A column no arm has (head to head in a study where one team learns) is left out; a cell an arm lacks is
+    ``-``. Head to head, blue's collisions are red's (the same contacts), given per drone.
+    """
+    final = {(a["setup"], a["variant"], a["critic"], a["opponent"], a["team"], a["metric"]): a
+             for a in summary["aggregates"] if a["kind"] == "final"}
+    if not final:
+        return []
+    arms = list(dict.fromkeys((k[0], k[1], k[2]) for k in final))
+    columns = [c for c in GLANCE_COLUMNS if any(arm + c[1:] in final for arm in arms)]
+    if columns and columns[0][1] == "heuristic":  # no head-to-head column: name the opponent in the first
+        columns[0] = ("vs scripted: " + columns[0][0].split(": ")[-1], *columns[0][1:])
+    out = ["## At a glance: final policies", "",
+           "IQM over seeds [interval] of each arm's final evaluation; the tables below give every team, metric "
+           "and evaluation, with means.", "",
+           "| set-up | critic | runs | " + " | ".join(c[0] for c in columns) + " |",
+           "|---|---|---|" + "---|" * len(columns)]
+    for arm in arms:
+        cells, runs = [], 0
+        for _, opponent, team, metric in columns:
+            a = final.get(arm + (opponent, team, metric))
+            runs = max(runs, a["n_runs"]) if a else runs
+            cells.append(_fmt(a["iqm"], 2, a["n_runs"]) if a else "-")
+        out.append(f"| {_condition_label(arm[0], arm[1])} | {CRITIC_NAMES.get(arm[2], arm[2])} | {runs} | "
+                   + " | ".join(cells) + " |")
+    return out + [""]
+
+
 def render_markdown(summary: dict[str, Any], figures: Sequence[pathlib.Path] = (), root: pathlib.Path | None = None,
                     transfer_figures: Sequence[pathlib.Path] = ()) -> str:
     """``report.md``'s text from :func:`aggregate`'s summary (with its ``transfer`` section when it has one:
@@ -422,6 +462,7 @@ def render_markdown(summary: dict[str, Any], figures: Sequence[pathlib.Path] = (
                      "per run (its full budget does not fit one sitting on this kind of machine).")
     if _BUDGETS:
         lines.append("")
+    lines += _glance_lines(summary)
     groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
     for a in summary["aggregates"]:
         groups[(a["kind"], a["opponent"])].append(a)
