@@ -18,10 +18,10 @@
 # training CPU seconds a run and ~2 minutes of wall time with its evaluations at all seven sizes, and
 # learnt nothing (final win rates 0.00-0.19 at 3v3 against an untrained 0.07-0.12; the bundles are in
 # docs/data/transfer/maddpg_3v3_2000_games/). Hence 10,000 games, where zoo_configs/maddpg_3v3_blue.yml
-# passes 0.65. Its cost is estimated from that run and the study's step costs, not measured: games of a
-# learning blue last ~2x longer, so ~800 s per MLP-critic run at 3v3 and ~4.4x that with the graph critic
-# (the seed study's 3v3 ratio), more at the larger sizes: ~15-25 CPU-hours for MADDPG's 50 runs. Run it a
-# set-up at a time with --results (bundles survive the machine).
+# passes 0.65. Measured at 10,000 games (2026-12-24, MLP critic): 508-809 training CPU s per run at 3v3,
+# 329-622 at 2v2; ~4.4x that with the graph critic (estimated: the seed study's 3v3 ratio), more at the larger
+# sizes: ~12-20 CPU-hours for MADDPG's 50 runs. Run it a set-up at a time with --results (bundles survive
+# the machine).
 name: transfer_study
 description: entity actors trained at 1v1..5v5 (blue vs scripted red), evaluated at 1v1..5v5, 3v5 and 5v3
 seeds: 5
