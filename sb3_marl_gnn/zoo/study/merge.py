@@ -30,7 +30,7 @@ from sb3_marl_gnn.zoo.study.results import (
     sort_rows,
     write_results,
 )
-from sb3_marl_gnn.zoo.study.spec import BUDGETS_FILE
+from sb3_marl_gnn.zoo.study.spec import BUDGETS_FILE, read_budgets
 
 #: The provenance file a merge writes beside its results.csv (sources, their checksums and row counts).
 MERGE_FILE = "merged.json"
@@ -46,13 +46,6 @@ def _results_file(source: pathlib.Path) -> pathlib.Path:
         raise ValueError(f"{source}: no {RESULTS_FILE} there; give a study folder (it holds {RESULTS_FILE}) or "
                          "the file itself")
     return path
-
-
-def _read_budgets(folder: pathlib.Path) -> dict[str, dict[str, int]]:
-    # Imported here: the report's command line imports this module (a cycle at import time otherwise).
-    from sb3_marl_gnn.zoo.study.report import read_budgets
-
-    return read_budgets(folder)
 
 
 def merge_results(sources: Sequence[str | pathlib.Path], out: str | pathlib.Path) -> dict[str, Any]:
@@ -116,7 +109,7 @@ def merge_results(sources: Sequence[str | pathlib.Path], out: str | pathlib.Path
             owner[run] = path
         if path.name == RESULTS_FILE:
             present = {r.setup for r in source_rows}
-            for setup, budget in _read_budgets(folder).items():
+            for setup, budget in read_budgets(folder).items():
                 if setup not in present:
                     continue
                 if setup in budgets and budgets[setup] != budget:
@@ -130,7 +123,7 @@ def merge_results(sources: Sequence[str | pathlib.Path], out: str | pathlib.Path
 
     out.mkdir(parents=True, exist_ok=True)
     write_results(out / RESULTS_FILE, sort_rows(rows))
-    # Imported here for the same reason as read_budgets: save_util pulls in SB3 and torch.
+    # Imported here: save_util pulls in SB3 and torch, which the report's command line does not need first.
     from sb3_marl_gnn.common.io.save_util import atomic_write_text
 
     if budgets:

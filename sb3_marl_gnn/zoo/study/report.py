@@ -50,7 +50,7 @@ from sb3_marl_gnn.zoo.study.results import (
     read_rows,
     record_path,
 )
-from sb3_marl_gnn.zoo.study.spec import BUDGETS_FILE
+from sb3_marl_gnn.zoo.study.spec import read_budgets
 
 METRICS = {"win_rate": "win rate", "exit_rate": "screen exits",
            "collisions_opponents": "collisions with opponents per drone"}
@@ -214,28 +214,6 @@ def _condition_label(setup: str, variant: str) -> str:
     if budget:  # a set-up run at fewer games than the study's own budget says so wherever it is named
         label += f" [scaled: {budget['games']:,} of {budget['full_games']:,} games]"
     return label
-
-
-def read_budgets(root: pathlib.Path) -> dict[str, dict[str, int]]:
-    """The scaled set-ups' budgets of ``<root>/budgets.json`` (the runner writes it; none: ``{}``).
-
-    Raises:
-        ValueError: for a file that is not a JSON object of ``{"games": int, "full_games": int}`` entries.
-    """
-    path = root / BUDGETS_FILE
-    if not path.is_file():
-        return {}
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ValueError(f"{path}: not a budgets file ({err}); delete it and run the study command again") from None
-    ok = isinstance(data, dict) and all(
-        isinstance(v, dict) and set(v) == {"games", "full_games"} and all(type(x) is int for x in v.values())
-        for v in data.values())
-    if not ok:
-        raise ValueError(f"{path}: expected {{set-up: {{\"games\": int, \"full_games\": int}}}}; delete it and run "
-                         "the study command again")
-    return data
 
 
 def _slug(text: str) -> str:

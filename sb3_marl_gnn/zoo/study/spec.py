@@ -510,6 +510,28 @@ BUDGETS_FILE = "budgets.json"
 """Beside a study's results.csv: its scaled set-ups' budgets (:func:`scaled_budgets`), for the report's labels."""
 
 
+def read_budgets(root: pathlib.Path) -> dict[str, dict[str, int]]:
+    """The scaled set-ups' budgets of ``<root>/budgets.json`` (the runner and the merge write it; none: ``{}``).
+
+    Raises:
+        ValueError: for a file that is not a JSON object of ``{"games": int, "full_games": int}`` entries.
+    """
+    path = root / BUDGETS_FILE
+    if not path.is_file():
+        return {}
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: not a budgets file ({err}); delete it and run the study command again") from None
+    ok = isinstance(data, dict) and all(
+        isinstance(v, dict) and set(v) == {"games", "full_games"} and all(type(x) is int for x in v.values())
+        for v in data.values())
+    if not ok:
+        raise ValueError(f"{path}: expected {{set-up: {{\"games\": int, \"full_games\": int}}}}; delete it and run "
+                         "the study command again")
+    return data
+
+
 def scaled_budgets(study: Any) -> dict[str, dict[str, int]]:
     """``{set-up: {"games": g, "full_games": F}}`` of the study's scaled set-ups (those with ``full_games``
     above their ``games``), for the report's label."""
