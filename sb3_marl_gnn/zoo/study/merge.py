@@ -22,21 +22,14 @@ import pathlib
 from collections.abc import Sequence
 from typing import Any
 
-from sb3_marl_gnn.zoo.study.results import (
-    COLUMNS,
-    check_record,
-    read_rows,
-    record_path,
-    sort_rows,
-    write_results,
-)
-from sb3_marl_gnn.zoo.study.spec import BUDGETS_FILE, read_budgets
+from sb3_marl_gnn.zoo.study.results import COLUMNS, read_rows, record_path, sort_rows, write_results
+from sb3_marl_gnn.zoo.study.spec import BUDGETS_FILE, read_budgets, write_budgets
+from sb3_marl_gnn.zoo.study.transfer import FILE_NAME as TRANSFER_FILE
 
 #: The provenance file a merge writes beside its results.csv (sources, their checksums and row counts).
 MERGE_FILE = "merged.json"
 MERGE_FORMAT = 1
 RESULTS_FILE = "results.csv"
-TRANSFER_FILE = "transfer.csv"
 
 
 def _results_file(source: pathlib.Path) -> pathlib.Path:
@@ -91,9 +84,8 @@ def merge_results(sources: Sequence[str | pathlib.Path], out: str | pathlib.Path
         if (folder / TRANSFER_FILE).is_file():
             raise ValueError(f"{folder} holds {TRANSFER_FILE} (a study with eval_sizes), whose matrix --merge does "
                              "not merge; build that report with `zoo study STUDY.yml --results DIR --report-only`")
-        if record_path(path).is_file():  # a file with a record must match it; an older one without is read as is
-            check_record(path)
-        source_rows = read_rows(path)
+        # A file with a record must match it; an older one without is read as is.
+        source_rows = read_rows(path, verify=record_path(path).is_file())
         if not source_rows:
             raise ValueError(f"{path}: no rows to merge")
         for study in {r.study for r in source_rows}:
@@ -123,13 +115,10 @@ def merge_results(sources: Sequence[str | pathlib.Path], out: str | pathlib.Path
 
     out.mkdir(parents=True, exist_ok=True)
     write_results(out / RESULTS_FILE, sort_rows(rows))
+    write_budgets(out, budgets)
     # Imported here: save_util pulls in SB3 and torch, which the report's command line does not need first.
     from sb3_marl_gnn.common.io.save_util import atomic_write_text
 
-    if budgets:
-        atomic_write_text(out / BUDGETS_FILE, json.dumps(budgets, indent=1, sort_keys=True) + "\n")
-    else:
-        (out / BUDGETS_FILE).unlink(missing_ok=True)
     summary = {"format": MERGE_FORMAT, "study": next(iter(studies)), "sources": provenance, "rows": len(rows),
                "runs": len(owner)}
     atomic_write_text(out / MERGE_FILE, json.dumps(summary, indent=1) + "\n")

@@ -24,7 +24,6 @@ import contextlib
 import dataclasses
 import fnmatch
 import hashlib
-import json
 import math
 import multiprocessing
 import os
@@ -37,13 +36,13 @@ from typing import Any, TextIO
 
 from sb3_marl_gnn.checks import is_int
 from sb3_marl_gnn.zoo.study.spec import (
-    BUDGETS_FILE,
     RunSpec,
     Study,
     expand,
     load_study,
     quick_study,
     scaled_budgets,
+    write_budgets,
     write_inline_configs,
 )
 
@@ -1184,18 +1183,6 @@ def select_setups(runs: list[RunSpec], patterns: list[str] | None, study: Study)
             raise ValueError(f"--setups {pattern!r} matches no set-up of {study.path}; its set-ups are: "
                              f"{', '.join(names)}")
     return [s for s in runs if any(fnmatch.fnmatchcase(s.setup, p) for p in patterns)]
-
-
-def write_budgets(folder: pathlib.Path, budgets: dict[str, dict[str, int]]) -> None:
-    """``budgets.json`` beside ``results.csv``: the scaled set-ups (:func:`~sb3_marl_gnn.zoo.study.spec.
-    scaled_budgets`) whose "scaled" labels the report reads; with none the file is removed, so a study file that
-    drops its last scaled set-up drops the label too."""
-    from sb3_marl_gnn.common.io.save_util import atomic_write_text  # here: the command line starts without torch
-
-    if budgets:
-        atomic_write_text(folder / BUDGETS_FILE, json.dumps(budgets, indent=1, sort_keys=True) + "\n")
-    else:
-        (folder / BUDGETS_FILE).unlink(missing_ok=True)
 
 
 def _report(folder: pathlib.Path, out: TextIO) -> Any:

@@ -532,6 +532,18 @@ def read_budgets(root: pathlib.Path) -> dict[str, dict[str, int]]:
     return data
 
 
+def write_budgets(folder: pathlib.Path, budgets: dict[str, dict[str, int]]) -> None:
+    """``budgets.json`` beside ``results.csv``: the scaled set-ups (:func:`~sb3_marl_gnn.zoo.study.spec.
+    scaled_budgets`) whose "scaled" labels the report reads; with none the file is removed, so a study file that
+    drops its last scaled set-up drops the label too."""
+    from sb3_marl_gnn.common.io.save_util import atomic_write_text  # here: the command line starts without torch
+
+    if budgets:
+        atomic_write_text(folder / BUDGETS_FILE, json.dumps(budgets, indent=1, sort_keys=True) + "\n")
+    else:
+        (folder / BUDGETS_FILE).unlink(missing_ok=True)
+
+
 def scaled_budgets(study: Any) -> dict[str, dict[str, int]]:
     """``{set-up: {"games": g, "full_games": F}}`` of the study's scaled set-ups (those with ``full_games``
     above their ``games``), for the report's label."""
