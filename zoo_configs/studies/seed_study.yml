@@ -56,8 +56,8 @@ setups:
   # game step: a quarter of a 2v2 graph-critic run took 3,600 CPU s for 2,631 games, docs/study.md "Budgets"). They
   # run 5,000 (2v2) and 2,500 (3v3) of the study's 10,000 games, the same for both critics and every seed, and the
   # report labels them "scaled" (full_games). The recipe's 0.25 updates per game step fit its full budget.
-  # Measured per run here (2026-12-24, training CPU s, graph / MLP critic): 2v2 6,450 / 838-1,000; 3v3
-  # 2,687-3,009 / 626-672; 3v3 recipe 4,090 / 894-939.
+  # Measured per run here (2026-12-24, training CPU s, graph / MLP critic): 2v2 5,443-6,450 / 838-1,000; 3v3
+  # 2,687-3,009 / 626-672; 3v3 recipe 4,086-4,090 / 894-939.
   2v2_maddpgv2:
     env: Defence-2v2-v0
     algo: maddpgv2
