@@ -57,7 +57,7 @@ setups:
   # run 5,000 (2v2) and 2,500 (3v3) of the study's 10,000 games, the same for both critics and every seed, and the
   # report labels them "scaled" (full_games). The recipe's 0.25 updates per game step fit its full budget.
   # Measured per run here (2026-12-24, training CPU s, graph / MLP critic): 2v2 5,443-6,450 / 838-1,000; 3v3
-  # 2,687-3,009 / 626-672; 3v3 recipe 4,086-4,090 / 894-939.
+  # 2,687-3,009 / 626-672; 3v3 recipe 3,442-4,090 / 894-939 (3 seeds each).
   2v2_maddpgv2:
     env: Defence-2v2-v0
     algo: maddpgv2
