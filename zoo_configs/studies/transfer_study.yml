@@ -19,7 +19,7 @@
 # learnt nothing (final win rates 0.00-0.19 at 3v3 against an untrained 0.07-0.12; the bundles are in
 # docs/data/transfer/maddpg_3v3_2000_games/). Hence 10,000 games, where zoo_configs/maddpg_3v3_blue.yml
 # passes 0.65. Measured at 10,000 games (2026-12-24, MLP critic): training CPU s per run 135-307 at 1v1,
-# 329-622 at 2v2, 508-809 at 3v3, 631-1,222 at 4v4, 1,576 at 5v5 (one run), ~5 CPU-hours for the MLP critic's
+# 329-622 at 2v2, 508-809 at 3v3, 631-1,222 at 4v4, 1,126-2,305 at 5v5, ~5 CPU-hours for the MLP critic's
 # 25 runs; ~4.4x that with the graph critic (estimated: the seed study's 3v3 ratio), ~23 more: ~28 CPU-hours
 # for MADDPG's 50 runs. Run it a set-up at a time with --results (bundles survive the machine).
 name: transfer_study
