@@ -391,26 +391,60 @@ class ZooCheckpointCallback(CheckpointCallback):
     counter) and, written last, ``rl_model_<steps>_steps.zip``: every file is written atomically, and a
     model file on disk means its checkpoint is complete.
 
+    With ``every_games``, a checkpoint is due each time the finished games (all copies of the env
+    together) pass a multiple of ``every_games``, instead of every ``save_freq`` steps: a budget in games
+    (the study's) then gets its checkpoints evenly over the games actually played, where a step cadence
+    derived from a worst-case timestep bound would write them late or not at all when games end early.
+    Games are counted from done rows (one per drone) from the model's episode counter at the start of
+    ``learn``, so a resumed run counts, and checkpoints, as the uninterrupted one.
+
     Args:
-        save_freq: VecEnv steps between checkpoints.
+        save_freq: VecEnv steps between checkpoints (ignored with ``every_games``).
         save_path: the folder.
         stateful: ``{name: callback}`` whose ``get_resume_state()`` goes into the state file.
         run_state: called at each checkpoint; its JSON data goes into the state file under ``run``.
         name_prefix: file name prefix (``rl_model``).
         verbose: 1 prints each path written.
+        every_games: finished games between checkpoints (None: by ``save_freq``).
+
+    Raises:
+        ValueError: if ``every_games`` is given and not a positive int.
     """
 
     def __init__(self, save_freq: int, save_path: str | pathlib.Path, stateful: dict[str, Any] | None = None,
                  run_state: Callable[[], dict[str, Any]] | None = None, name_prefix: str = "rl_model",
-                 verbose: int = 0) -> None:
+                 verbose: int = 0, every_games: int | None = None) -> None:
         super().__init__(save_freq, save_path, name_prefix, save_replay_buffer=True, verbose=verbose)
+        if every_games is not None and (not is_int(every_games) or every_games < 1):
+            raise ValueError(f"every_games must be a positive int (finished games between checkpoints) or None, "
+                             f"got {every_games!r}")
         self.stateful = dict(stateful or {})
         self.run_state = run_state
+        self.every_games = every_games
         self._restored_calls: int | None = None
+        self._done_rows = 0
+        self._rows_per_game = 1
+        self._next_games = 0
 
     def _on_training_start(self) -> None:
         if self._restored_calls is not None:  # count VecEnv steps as the uninterrupted run does
             self.n_calls, self._restored_calls = self._restored_calls, None
+        if self.every_games is not None:
+            # The episode counter counts done rows (one per drone); at a checkpoint (a clean point of the
+            # learn loop) it holds every game finished so far, so a resumed run starts from the same count.
+            self._rows_per_game = max(sum(getattr(self.model, "_team_sizes", {}).values()), 1)
+            self._done_rows = int(self.model._episode_num)
+            self._next_games = (self._done_rows // self._rows_per_game // self.every_games + 1) * self.every_games
+
+    def _on_step(self) -> bool:
+        if self.every_games is None:
+            return super()._on_step()
+        self._done_rows += int(np.count_nonzero(np.asarray(self.locals["dones"])))
+        games = self._done_rows // self._rows_per_game
+        if games >= self._next_games:
+            self._pending = True  # written at the next clean point of the learn loop, as the step cadence
+            self._next_games = (games // self.every_games + 1) * self.every_games
+        return True
 
     def set_resume_state(self, state: Any, where: str = "resume state") -> None:
         """Go on counting from a state file's ``checkpoint`` entry (``{"n_calls": int}``)."""

@@ -682,6 +682,17 @@ class ExperimentManager:
             return max(self.n_timesteps // AUTO_CHECKPOINTS, 1)
         return freq
 
+    def save_freq_games(self) -> int | None:
+        """Finished games between checkpoints (``--save-freq-games``; it replaces ``--save-freq``), or None.
+
+        Raises:
+            ValueError: for a negative ``--save-freq-games``.
+        """
+        games = int(getattr(self.args, "save_freq_games", 0) or 0)
+        if games < 0:
+            raise ValueError(f"--save-freq-games must be a number of games >= 1 (or 0: off), got {games}")
+        return games or None
+
     def evaluator(self, n_episodes: int, n_eval_envs: int, seed: int) -> Any:
         """``model -> {team: that team's metrics}``: each learning team against the scripted opponent, on
         the same games at every call; ``.full(model, n)`` gives the whole tables.
@@ -921,10 +932,11 @@ class ExperimentManager:
             else:
                 stateless.append(type(cb).__name__)
         checkpoint_cb = None
-        save_freq = self.save_freq()
-        if save_freq > 0:
+        save_freq, every_games = self.save_freq(), self.save_freq_games()
+        if save_freq > 0 or every_games is not None:
             checkpoint_cb = ZooCheckpointCallback(max(save_freq // env.num_envs, 1), path, stateful,
-                                                  run_state=lambda: {"total_timesteps": int(model._total_timesteps)})
+                                                  run_state=lambda: {"total_timesteps": int(model._total_timesteps)},
+                                                  every_games=every_games)
             callbacks.append(checkpoint_cb)
         callbacks += extra
         if args.verbose == 1 and not args.progress:  # after the evaluation: it shows the new evaluation

@@ -104,6 +104,9 @@ def train_only_flags(p: argparse.ArgumentParser, hidden: bool = False) -> None:
         p.add_argument("--save-freq", type=int, default=0,
                        help="exact-resume checkpoint (model, replay buffer, run state) every N timesteps; 0: four "
                             "per run (every n_timesteps/4); -1: never")
+        p.add_argument("--save-freq-games", type=int, default=0,
+                       help="the same checkpoint every N finished games instead of --save-freq's timesteps (for "
+                            "a budget in games whose games end early; the study's); 0: off")
         p.add_argument("--save-replay-buffer", action="store_true",
                        help="save the final model's replay buffer too (replay_buffer.safetensors, for -i)")
         p.add_argument("-P", "--progress", action="store_true",

@@ -89,6 +89,20 @@ def test_factors_cross_config_keys_and_named_bundles(tmp_path):
     prepare(recipe)  # a valid zoo train run
 
 
+def test_checkpoints_fall_on_the_games_budget_not_the_timestep_bound(tmp_path):
+    # The timestep bound is a worst case (every game lasting max_cycles); checkpoints over it came late or
+    # never for runs whose games end early, so a killed run trained again from its first step.
+    study = parse_study({
+        "name": "ck", "seeds": 1, "protocol": {"checkpoints": 4, "n_evaluations": 2, "eval_games": 4},
+        "factors": {"critic": ["MlpCriticPolicy"]},
+        "setups": {"a": {"env": "Defence-2v2-v0", "algo": "maddpg", "games": 1001}},
+    }, tmp_path / "s.yml")
+    argv, manager = prepare(expand(study, tmp_path)[0])
+    assert argv[argv.index("--save-freq-games") + 1] == "251"  # ceil(1001 / 4)
+    assert "--save-freq" not in argv and "--save-replay-buffer" in argv
+    assert manager.save_freq_games() == 251
+
+
 @pytest.mark.parametrize("change, message", [
     ({"setup": {}}, "did you mean 'setups'"),
     ({"setups": {"a": {"env": "Defence-1v1-v0", "algo": "maddpg", "game": 10}}}, "did you mean 'games'"),

@@ -17,8 +17,8 @@ from sb3_marl_gnn.zoo.enjoy import model_path
 from sb3_marl_gnn.zoo.exp_manager import find_run, latest_run_id, run_folder, run_status
 
 ENV = "Defence-1v1-v0"
-TRAIN_ONLY = ["--eval-freq", "--save-freq", "--save-replay-buffer", "--progress", "--log-interval", "--uuid",
-              "--resume", "--exp-id", "--table-episodes", "--no-plot"]
+TRAIN_ONLY = ["--eval-freq", "--save-freq", "--save-freq-games", "--save-replay-buffer", "--progress",
+              "--log-interval", "--uuid", "--resume", "--exp-id", "--table-episodes", "--no-plot"]
 
 
 def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:

@@ -127,6 +127,38 @@ def test_resume_without_checkpoint_trains_again_from_the_start(straight, tmp_pat
     assert_same_run(straight, copy)
 
 
+def test_checkpoints_every_n_games_and_resume_from_one_exactly(tmp_path):
+    # --save-freq-games 12: a checkpoint at the first clean point after the finished games (all 4 copies
+    # together) pass each multiple of 12, whatever the games' lengths; a run stopped after the first and
+    # resumed counts its games as the uninterrupted run, so it writes the same later checkpoints.
+    base = ["train", "--algo", "maddpg", "--env", ENV, "-n", "480", "--eval-freq", "160", "--save-freq-games", "12",
+            *FAST_TRAIN, "-params", *SMALL_PARAMS, "n_envs:4"]
+    main([*base, "-f", str(tmp_path / "a")])
+    straight = run_path(tmp_path / "a")
+    checkpoints = sorted(straight.glob("rl_model_[0-9]*_steps.zip"), key=lambda p: int(p.name.split("_")[2]))
+    assert len(checkpoints) >= 2, [p.name for p in straight.iterdir()]  # 60 VecEnv steps of 10-step games
+    for k, path in enumerate(checkpoints, start=1):
+        games = MADDPG.load(path)._episode_num // 2  # done rows, one per drone
+        assert games // 12 == k, (path.name, games)  # each multiple passed gets one checkpoint, soon after
+    stopped = run_path(tmp_path / "b")
+    shutil.copytree(straight, stopped)
+    for path in stopped.glob("rl_model_*"):
+        if f"_{checkpoints[0].name.split('_')[2]}_" not in path.name:
+            path.unlink()
+    (stopped / f"{ENV}.zip").unlink()
+    (stopped / "status.json").unlink()
+    summary = main(["train", "--resume", "--algo", "maddpg", "--env", ENV, "-f", str(tmp_path / "b"),
+                    "--verbose", "0", "--no-plot"])
+    assert summary["resumed_from"].name == checkpoints[0].name
+    assert_same_run(straight, stopped)
+
+
+def test_save_freq_games_below_zero_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="--save-freq-games must be a number of games >= 1"):
+        main(["train", "--algo", "maddpg", "--env", ENV, "-n", "64", "--save-freq-games", "-3", *FAST_TRAIN,
+              "-params", *SMALL_PARAMS, "-f", str(tmp_path)])
+
+
 def test_library_resume_finds_a_zoo_checkpoint_buffer(straight):
     checkpoint = straight / "rl_model_160_steps.zip"
     assert (straight / "rl_model_replay_buffer_160_steps.safetensors").is_file()

@@ -95,7 +95,7 @@ def _resume_supported() -> bool:
 
 
 def train_argv(spec: RunSpec, n_timesteps: int | None = None, callback: Any = None,
-               save_freq: int | None = None) -> list[str]:
+               save_freq: int | None = None, save_games: int | None = None) -> list[str]:
     """The ``zoo train`` arguments of a run (without ``--resume``).
 
     Args:
@@ -103,6 +103,7 @@ def train_argv(spec: RunSpec, n_timesteps: int | None = None, callback: Any = No
         n_timesteps: the timestep bound (``-n``); None: the config's.
         callback: the block's ``callback`` value including the study's evaluation callback.
         save_freq: timesteps between exact checkpoints (None: none).
+        save_games: finished games between exact checkpoints (None: none; it replaces ``save_freq``).
     """
     params = [f"{k}:{_literal(v)}" for k, v in spec.params.items()]
     if callback is not None:
@@ -112,7 +113,9 @@ def train_argv(spec: RunSpec, n_timesteps: int | None = None, callback: Any = No
             "--num-threads", "1"]
     if n_timesteps is not None:
         argv += ["-n", str(n_timesteps)]
-    if save_freq is not None:
+    if save_games is not None:
+        argv += ["--save-freq-games", str(save_games), "--save-replay-buffer"]
+    elif save_freq is not None:
         argv += ["--save-freq", str(save_freq), "--save-replay-buffer"]
     if params:
         argv += ["-params", *params]
@@ -158,8 +161,11 @@ def prepare(spec: RunSpec) -> tuple[list[str], Any]:
                             "n_eval_envs": protocol.n_eval_envs, "eval_seed": protocol.eval_seed}}
     existing = base.hyperparams.get("callback")
     callback = ([] if existing is None else existing if isinstance(existing, list) else [existing]) + [mine]
-    save_freq = max(bound // max(protocol.checkpoints, 1), 1) if _resume_supported() else None
-    argv = train_argv(spec, n_timesteps=bound, callback=callback, save_freq=save_freq)
+    # Checkpoints evenly over the games budget: the timestep bound is a worst case (every game lasting
+    # max_cycles), and a cadence over it wrote the first checkpoint of a run whose games end early at
+    # several times the intended point, or none (a killed run then started again from its first step).
+    save_games = math.ceil(spec.games / max(protocol.checkpoints, 1)) if _resume_supported() else None
+    argv = train_argv(spec, n_timesteps=bound, callback=callback, save_games=save_games)
     return argv, ExperimentManager(_parse(argv))
 
 

@@ -101,7 +101,7 @@ class Protocol:
             ``absolute_factor * eval_games`` fresh games (seed ``eval_seed + 2_000_006``).
         n_eval_envs: game copies of the evaluation env.
         eval_seed: seed of the interim evaluation games.
-        checkpoints: exact-resume checkpoints per run (evenly spaced over the timestep bound).
+        checkpoints: exact-resume checkpoints per run (evenly spaced over the games budget).
     """
 
     n_evaluations: int = 20
