@@ -19,9 +19,9 @@
 # learnt nothing (final win rates 0.00-0.19 at 3v3 against an untrained 0.07-0.12; the bundles are in
 # docs/data/transfer/maddpg_3v3_2000_games/). Hence 10,000 games, where zoo_configs/maddpg_3v3_blue.yml
 # passes 0.65. Measured at 10,000 games (2026-12-24, MLP critic): training CPU s per run 135-307 at 1v1,
-# 329-622 at 2v2, 508-809 at 3v3, 631-1,222 at 4v4, 1,126-2,305 at 5v5, ~5 CPU-hours for the MLP critic's
-# 25 runs; ~4.4x that with the graph critic (estimated: the seed study's 3v3 ratio), ~23 more: ~28 CPU-hours
-# for MADDPG's 50 runs. Run it a set-up at a time with --results (bundles survive the machine).
+# 329-622 at 2v2, 508-809 at 3v3, 631-1,222 at 4v4, 1,126-2,305 at 5v5, ~5.5 CPU-hours for the MLP critic's
+# 25 runs; with the graph critic 604-667 at 1v1, 1,132-1,480 at 2v2, 1,404-1,630 at 3v3 (2.4-3.2x), ~21
+# CPU-hours for MADDPG's 50 runs (4v4/5v5 graph-critic runs estimated at 3x). Run it a set-up at a time with --results (bundles survive the machine).
 name: transfer_study
 description: entity actors trained at 1v1..5v5 (blue vs scripted red), evaluated at 1v1..5v5, 3v5 and 5v3
 seeds: 5
