@@ -380,6 +380,16 @@ class TeamEvalCallback(BaseCallback):
         self._restored_next = state["next"]
 
 
+def rows_per_game(model: Any) -> int:
+    """Done rows one finished game adds to SB3's episode counter (one per drone of the model's teams)."""
+    return max(sum(getattr(model, "_team_sizes", {}).values()), 1)
+
+
+def games_of(model: Any) -> int:
+    """Training games finished so far (SB3's episode counter counts done rows, one per drone)."""
+    return int(model._episode_num) // rows_per_game(model)
+
+
 class ZooCheckpointCallback(CheckpointCallback):
     """The library's exact-resume checkpoint (:class:`sb3_marl_gnn.common.callbacks.CheckpointCallback`)
     with the zoo's run state and VecNormalize statistics beside it.
@@ -432,9 +442,9 @@ class ZooCheckpointCallback(CheckpointCallback):
         if self.every_games is not None:
             # The episode counter counts done rows (one per drone); at a checkpoint (a clean point of the
             # learn loop) it holds every game finished so far, so a resumed run starts from the same count.
-            self._rows_per_game = max(sum(getattr(self.model, "_team_sizes", {}).values()), 1)
+            self._rows_per_game = rows_per_game(self.model)
             self._done_rows = int(self.model._episode_num)
-            self._next_games = (self._done_rows // self._rows_per_game // self.every_games + 1) * self.every_games
+            self._next_games = (games_of(self.model) // self.every_games + 1) * self.every_games
 
     def _on_step(self) -> bool:
         if self.every_games is None:

@@ -386,6 +386,7 @@ class ExperimentManager:
                                                               or not isinstance(n_timesteps, int) or n_timesteps < 1):
             raise ValueError(f"-n/--n-timesteps must be a positive number of timesteps (or -1 for the config's "
                              f"n_timesteps), got {n_timesteps!r}")
+        self.save_freq_games()  # a bad --save-freq-games is refused before anything is built
         self.seed = int(args.seed) if args.seed is not None and args.seed >= 0 else int(np.random.randint(2**31 - 1))
         path = hp.config_path(self.algo, args.conf_file)
         block = hp.block_for_env(hp.load_config_file(path), self.env_id, where=str(path))

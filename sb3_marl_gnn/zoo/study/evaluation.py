@@ -35,16 +35,12 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_marl_gnn.checks import is_int, is_number
 from sb3_marl_gnn.common.io.save_util import atomic_write_text
+from sb3_marl_gnn.zoo.callbacks import games_of
 from sb3_marl_gnn.zoo.study.results import sort_rows
 
 #: Metrics per team, in the results' names -> :func:`~sb3_marl_gnn.common.evaluation.evaluate_teams`' keys.
 METRICS = {"win_rate": "win_rate", "exit_rate": "exit_rate", "collisions_opponents": "collisions_opponents"}
 
-
-def games_of(model: Any) -> int:
-    """Training games finished so far (SB3's episode counter counts done rows, one per drone)."""
-    n_agents = max(sum(getattr(model, "_team_sizes", {}).values()), 1)
-    return int(model._episode_num) // n_agents
 
 
 def eval_points(games: int, n_evaluations: int) -> list[int]:
