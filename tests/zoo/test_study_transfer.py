@@ -114,10 +114,15 @@ def test_shipped_transfer_study_is_the_documented_design(tmp_path):
     assert {r.algo for r in runs} == {"mappo", "maddpg"} and {r.critic for r in runs} == {"GnnCriticPolicy",
                                                                                          "MlpCriticPolicy"}
     assert min(len({r.seed for r in runs if r.setup == s}) for s in study.setups) >= 5
-    for algo in ("mappo", "maddpg"):
-        mine = [r for r in runs if r.algo == algo]
+    # MAPPO: one group; MADDPG: the recipe and its actor_reg=1e-3 variant (the maddpg_reg_* set-ups), each a
+    # group of its own over all five sizes with one budget, the variant differing only in actor_reg.
+    groups = {(r.algo, r.variant) for r in runs}
+    assert groups == {("mappo", ""), ("maddpg", ""), ("maddpg", "actor_reg=0.001")}
+    for algo, variant in groups:
+        mine = [r for r in runs if r.algo == algo and r.variant == variant]
         assert {r.env_id for r in mine} == {f"Defence-{n}v{n}-v0" for n in range(1, 6)}
         assert len({r.setup_key for r in mine}) == 1 and len({r.games for r in mine}) == 1  # one group, one budget
+        assert all(r.params.get("actor_reg", 0.0) == (1e-3 if variant else 0.0) for r in mine)
         assert all("actor='entity'" in str(r.params.get("policy_kwargs", "")) or
                    "entity" in json.dumps(study.setups[r.setup].get("block", {})) for r in mine)
         assert all(r.params["learning_teams"] == ["blue"] for r in mine)

@@ -9,6 +9,7 @@
 #   python -m sb3_marl_gnn.zoo study zoo_configs/studies/transfer_study.yml -f logs            # the study
 #   python -m sb3_marl_gnn.zoo study zoo_configs/studies/transfer_study.yml --quick -f logs    # smoke test
 #   python -m sb3_marl_gnn.zoo study zoo_configs/studies/transfer_study.yml --setups 'mappo_*' -f logs
+#   python -m sb3_marl_gnn.zoo study zoo_configs/studies/transfer_study.yml --setups 'maddpg_reg_*' -f logs
 #
 # Cost. MAPPO (estimated from the first 150-300 games' training CPU, 2026-12-23, times 3 for the longer games of
 # a blue that has learnt): 0.010 s a game with the graph critic and 0.006 s with the MLP critic at 3v3,
@@ -20,8 +21,9 @@
 # docs/data/transfer/maddpg_3v3_2000_games/). Hence 10,000 games, where zoo_configs/maddpg_3v3_blue.yml
 # passes 0.65. Measured at 10,000 games (2026-12-24, MLP critic): training CPU s per run 135-307 at 1v1,
 # 329-622 at 2v2, 508-809 at 3v3, 631-1,222 at 4v4, 1,126-2,305 at 5v5, ~5.5 CPU-hours for the MLP critic's
-# 25 runs; with the graph critic 604-667 at 1v1, 1,132-1,480 at 2v2, 1,404-1,630 at 3v3 (2.4-3.2x), ~21
-# CPU-hours for MADDPG's 50 runs (4v4/5v5 graph-critic runs estimated at 3x). Run it a set-up at a time with --results (bundles survive the machine).
+# 25 runs; with the graph critic 604-667 at 1v1, 1,132-1,480 at 2v2, 1,404-1,630 at 3v3 (2.4-3.2x; 4.8
+# CPU-hours for its 15 runs), ~21 CPU-hours for each 50 MADDPG runs (4v4/5v5 graph-critic runs estimated at 3x).
+# Run it a set-up at a time with --results (bundles survive the machine).
 name: transfer_study
 description: entity actors trained at 1v1..5v5 (blue vs scripted red), evaluated at 1v1..5v5, 3v5 and 5v3
 seeds: 5
@@ -99,6 +101,15 @@ setups:
   maddpg_3v3: {<<: *maddpg, env: Defence-3v3-v0}
   maddpg_4v4: {<<: *maddpg, env: Defence-4v4-v0}
   maddpg_5v5: {<<: *maddpg, env: Defence-5v5-v0}
+  # MADDPG with Lowe et al.'s actor regulariser (actor_reg 1e-3 on mean(pre_tanh ** 2), zoo_configs/maddpg.yml's):
+  # without it 10 of 15 graph-critic and 5 of 25 MLP-critic runs above collapse onto the action bounds
+  # (docs/transfer.md, "Why MADDPG runs collapse"; zoo_configs/studies/actor_reg_1v1.yml). Run ids
+  # maddpg_reg_<size>/<critic>/actor_reg=0.001/seed_<s>; the report's group "maddpg, <critic>, actor_reg=0.001".
+  maddpg_reg_1v1: {<<: *maddpg, env: Defence-1v1-v0, factors: {actor_reg: [1.0e-3]}}
+  maddpg_reg_2v2: {<<: *maddpg, env: Defence-2v2-v0, factors: {actor_reg: [1.0e-3]}}
+  maddpg_reg_3v3: {<<: *maddpg, env: Defence-3v3-v0, factors: {actor_reg: [1.0e-3]}}
+  maddpg_reg_4v4: {<<: *maddpg, env: Defence-4v4-v0, factors: {actor_reg: [1.0e-3]}}
+  maddpg_reg_5v5: {<<: *maddpg, env: Defence-5v5-v0, factors: {actor_reg: [1.0e-3]}}
 
 # --quick: 40 games per run, 2 seeds, a tiny protocol (every size still evaluated): a smoke test of the
 # whole study, tens of minutes on 2 cores.
