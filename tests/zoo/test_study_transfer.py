@@ -128,6 +128,20 @@ def test_shipped_transfer_study_is_the_documented_design(tmp_path):
         assert all(r.params["learning_teams"] == ["blue"] for r in mine)
 
 
+
+def test_actor_reg_study_runs_the_transfer_studys_maddpg_recipe(tmp_path):
+    """zoo_configs/studies/actor_reg_1v1.yml stands for the transfer study's MADDPG runs (docs/transfer.md, "Why
+    MADDPG runs collapse"): its block must stay the transfer study's, with actor_reg the only thing crossed."""
+    studies = pathlib.Path(__file__).resolve().parents[2] / "zoo_configs" / "studies"
+    transfer, probe = load_study(studies / "transfer_study.yml"), load_study(studies / "actor_reg_1v1.yml")
+    assert probe.setups["maddpg_1v1"]["block"] == transfer.setups["maddpg_1v1"]["block"]
+    assert {k: v for k, v in probe.factors.items() if k != "critic"} == {"actor_reg": [0.0, 1e-3]}
+    runs = expand(probe, tmp_path)
+    assert {(r.critic, r.params["actor_reg"]) for r in runs} == {(c, a) for c in ("GnnCriticPolicy", "MlpCriticPolicy")
+                                                                  for a in (0.0, 1e-3)}
+    assert all(r.env_id == "Defence-1v1-v0" and r.params["learning_teams"] == ["blue"] for r in runs)
+
+
 # ------------------------------------------------------------------ the transfer file (fast)
 class _Spec:
     """The fields of a run that a transfer row reads."""

@@ -42,7 +42,6 @@ from sb3_marl_gnn.zoo.study.results import sort_rows
 METRICS = {"win_rate": "win_rate", "exit_rate": "exit_rate", "collisions_opponents": "collisions_opponents"}
 
 
-
 def eval_points(games: int, n_evaluations: int) -> list[int]:
     """Games after which the interim evaluations happen: ``ceil(k * games / K)`` for k = 1..K."""
     return [math.ceil(k * games / n_evaluations) for k in range(1, n_evaluations + 1)]
