@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import io
 import json
 import pathlib
 
@@ -50,7 +49,8 @@ def test_the_report_labels_scaled_set_ups_everywhere_it_names_them(tmp_path):
 
     runner.write_budgets(tmp_path, {"3v3_maddpgv2": {"games": 2500, "full_games": 10000},
                                     "9v9_not_run": {"games": 1, "full_games": 2}})  # a set-up without rows
-    runner._report(tmp_path, io.StringIO())
+    # write_report reads budgets.json itself; few resamples and no figures keep this a labels test (49 s -> ~1 s)
+    study_report.write_report(tmp_path, reps=50, seed=1, figures=False)
     text = (tmp_path / "report.md").read_text(encoding="utf-8")
     assert "**Scaled:** `3v3_maddpgv2` ran 2,500 of the study's 10,000 games per run" in text
     assert "9v9_not_run" not in text  # only the set-ups the report covers
@@ -62,7 +62,7 @@ def test_the_report_labels_scaled_set_ups_everywhere_it_names_them(tmp_path):
     assert summary["budgets"] == {"3v3_maddpgv2": {"games": 2500, "full_games": 10000}}
 
     runner.write_budgets(tmp_path, {})  # the study file dropped its scaled set-ups: so does the report
-    runner._report(tmp_path, io.StringIO())
+    study_report.write_report(tmp_path, reps=50, seed=1, figures=False)
     assert not (tmp_path / BUDGETS_FILE).exists()
     assert "scaled" not in (tmp_path / "report.md").read_text(encoding="utf-8")
 
