@@ -8,9 +8,13 @@ recomputed here from ``transfer.csv`` with rliable directly, not through the rep
 
 from __future__ import annotations
 
+import ast
 import csv
 import json
 import pathlib
+import re
+import runpy
+import textwrap
 from collections import defaultdict
 
 import numpy as np
@@ -127,6 +131,27 @@ def test_shipped_transfer_study_is_the_documented_design(tmp_path):
                    "entity" in json.dumps(study.setups[r.setup].get("block", {})) for r in mine)
         assert all(r.params["learning_teams"] == ["blue"] for r in mine)
 
+
+def test_transfer_md_critic_comparison_snippet_reproduces_the_report(tmp_path, monkeypatch, capsys):
+    """docs/transfer.md's pandas snippet (P(graph > MLP) per evaluation size, from the committed transfer.csv) runs as
+    shown, and at the training size it gives the report's own probability-of-improvement row."""
+    root = pathlib.Path(__file__).resolve().parents[2]
+    doc = (root / "docs" / "transfer.md").read_text(encoding="utf-8")
+    blocks = [b for b in doc.split("```python")[1:] if "probability_of_improvement(graph, mlp)" in b]
+    assert len(blocks) == 1, "docs/transfer.md should show the P(graph > MLP) snippet once"
+    code = textwrap.dedent(blocks[0].split("```")[0])
+    monkeypatch.chdir(root)
+    ast.parse(code)  # a syntax error names the doc, not runpy's temporary file
+    script = tmp_path / "snippet.py"  # its paths are relative to the repository root, the working folder here
+    script.write_text(code, encoding="utf-8")
+    runpy.run_path(str(script), run_name="__main__")
+    printed = dict(line.split(" ", 1) for line in capsys.readouterr().out.strip().splitlines())
+    assert set(printed) == {"1v1", "2v2", "3v3", "4v4", "5v5", "3v5", "5v3"}
+    report = (root / "docs" / "data" / "transfer_study_report" / "report.md").read_text(encoding="utf-8")
+    row = next(line for line in report.splitlines() if line.startswith("| maddpg_reg_3v3 (actor_reg=0.001) | final |"))
+    point, low, high = (float(x) for x in re.findall(r"[\d.]+", row.split("|")[5]))
+    shown = [float(x) for x in re.findall(r"=([\d.]+)", printed["3v3"])]
+    assert shown == pytest.approx([point, low, high], abs=5e-4), (printed["3v3"], row)
 
 
 def test_actor_reg_study_runs_the_transfer_studys_maddpg_recipe(tmp_path):

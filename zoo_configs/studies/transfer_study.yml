@@ -22,7 +22,7 @@
 # passes 0.65. Measured at 10,000 games (2026-12-24, MLP critic): training CPU s per run 135-307 at 1v1,
 # 329-622 at 2v2, 508-809 at 3v3, 631-1,222 at 4v4, 1,126-2,305 at 5v5, ~5.5 CPU-hours for the MLP critic's
 # 25 runs; with the graph critic 604-667 at 1v1, 1,132-1,480 at 2v2, 1,404-1,630 at 3v3 (2.4-3.2x; 4.8
-# CPU-hours for its 15 runs). maddpg_reg_* (2026-12-25, same VM) costs more, the games of a defending blue being
+# CPU-hours for its 15 runs). maddpg_reg_* (2026-12-25, two such VMs) costs more, the games of a defending blue being
 # longer: MLP critic 284-371 at 1v1, 633-748 at 2v2, 913-1,140 at 3v3, 1,896 at 4v4 (one run); graph critic 503-589
 # at 1v1, 2,029-2,644 at 3v3; ~35-40 CPU-hours for its 50 runs (the rest estimated from these).
 # Run it a set-up at a time with --results (bundles survive the machine).
