@@ -223,7 +223,8 @@ def build_mappo(policy: str, n: int, quick: bool, device: str = "cpu") -> MAPPO:
     env = make_defence_vec_env(n_envs=8, n_blue=n, n_red=n, seed=0)
     kwargs: dict[str, Any] = {"n_steps": 128}
     if quick:
-        kwargs = {"n_steps": 16, "policy_kwargs": {"net_arch": [16], "critic_kwargs": {
+        # One epoch: the profiler's parse of a whole update's events was most of the smoke run (~70 s).
+        kwargs = {"n_steps": 16, "n_epochs": 1, "policy_kwargs": {"net_arch": [16], "critic_kwargs": {
             "gnn_hidden": 8, "pool_hidden": 8, "head_hidden": 8} if policy == "GnnCriticPolicy" else {
             "hidden": 8, "head_hidden": 8}}}
     model = MAPPO(policy, env, learning_teams=["blue", "red"], seed=0, n_threads=1, device=device, **kwargs)
@@ -303,7 +304,7 @@ def main(argv: list[str] | None = None) -> None:
             model = build(policy, n, args.batch_size, args.quick, args.device)
             check_equal(model, 2, "reference")
             # Looser in float32: the graph critic's training turns summation-order noise into ~1e-5 within a
-            # few steps (tests/maddpg/test_team_step.py holds the batched step to 1e-5 over 100 steps in float64).
+            # few steps (tests/maddpg/test_team_step.py holds the batched step to 1e-5 over 30 steps in float64).
             check_equal(model, 2, "batched", tol=1e-4)
             times: dict[str, list[float]] = {v: [] for v in VARIANTS}
             for _ in range(args.repeats):

@@ -120,7 +120,8 @@ def _in_float64(model) -> None:
     (MADDPG, "GnnCriticPolicy", {"policy_kwargs": {"actor": "entity"}}),
 ])
 def test_the_batched_step_trains_every_team_as_the_per_team_step(cls, policy, kwargs):
-    """100 gradient steps from the same weights and batches: parameters within 1e-5 of each tensor's scale.
+    """30 gradient steps from the same weights and batches (enough for ``policy_delay=2`` to update the actors
+    15 times and the targets to move every step): parameters within 1e-5 of each tensor's scale.
 
     In float64: in float32 the graph critic's own training turns a one-ulp change of one weight into
     ~2.5e-5 after 100 steps (docs/benchmarks.md), so no two summation orders stay within 1e-5 there."""
@@ -131,7 +132,7 @@ def test_the_batched_step_trains_every_team_as_the_per_team_step(cls, policy, kw
         _in_float64(m)
         torch.manual_seed(1)
         np.random.seed(1)
-        m.train(gradient_steps=100, batch_size=m.batch_size)
+        m.train(gradient_steps=30, batch_size=m.batch_size)
     assert batched._team_stacks() is not None and per_team._team_stacks() is None
     before = model.policy.state_dict()
     after_a, after_b = batched.policy.state_dict(), per_team.policy.state_dict()

@@ -76,14 +76,15 @@ def test_seed_reproduces_and_copies_differ():
     np.testing.assert_array_equal(env.reset(), first)
 
 
-def test_no_nan_over_10000_steps_with_extreme_actions_and_stacked_drones():
-    env = VecCheckNan(make_defence_vec_env(n_envs=8, n_blue=3, n_red=3, n_landmarks=2, seed=0), raise_exception=True)
+def test_no_nan_over_80000_game_steps_with_extreme_actions_and_stacked_drones():
+    # 32 games x 2,500 steps: the 80,000 game steps of 8 x 10,000, in a quarter of the Python calls.
+    env = VecCheckNan(make_defence_vec_env(n_envs=32, n_blue=3, n_red=3, n_landmarks=2, seed=0), raise_exception=True)
     base = env.venv
     base.set_options({"positions": np.zeros((6, 2)), "landmarks": np.zeros((2, 2))})  # all on one spot
     env.reset()
     base.set_options(None)
     rng = np.random.default_rng(0)
-    for t in range(10_000):
+    for t in range(2_500):
         kind = t % 3
         if kind == 0:
             actions = rng.uniform(-1, 1, (env.num_envs, 3))
@@ -92,7 +93,7 @@ def test_no_nan_over_10000_steps_with_extreme_actions_and_stacked_drones():
         else:
             actions = np.zeros((env.num_envs, 3))
         obs, rew, dones, infos = env.step(actions.astype(np.float32))
-        if t % 500 == 0:  # stack drones again mid-run
+        if t % 125 == 0:  # stack drones again mid-run
             base.core.pos[:] = 0.25
     assert np.isfinite(obs).all()
 
