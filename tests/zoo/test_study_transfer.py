@@ -154,6 +154,34 @@ def test_transfer_md_critic_comparison_snippet_reproduces_the_report(tmp_path, m
     assert shown == pytest.approx([point, low, high], abs=5e-4), (printed["3v3"], row)
 
 
+def test_transfer_md_stand_in_score_snippet_reproduces_the_reports_mlp_cells(tmp_path, monkeypatch, capsys):
+    """docs/transfer.md's snippet that scores the graph critic's 3v3 blue against the MLP critic's from-scratch runs
+    runs as shown, and its MLP-critic lines are the report's own normalised transfer scores (its check)."""
+    root = pathlib.Path(__file__).resolve().parents[2]
+    doc = (root / "docs" / "transfer.md").read_text(encoding="utf-8")
+    blocks = [b for b in doc.split("```python")[1:] if "transfer_score(values(" in b]
+    assert len(blocks) == 1, "docs/transfer.md should show the stand-in score snippet once"
+    code = textwrap.dedent(blocks[0].split("```")[0])
+    monkeypatch.chdir(root)
+    ast.parse(code)
+    script = tmp_path / "snippet.py"
+    script.write_text(code, encoding="utf-8")
+    runpy.run_path(str(script), run_name="__main__")
+    printed = {tuple(line.split()[:2]): line.split()[2:] for line in capsys.readouterr().out.strip().splitlines()}
+    assert set(printed) == {(size, critic) for size in ("4v4", "5v5") for critic in ("GnnCriticPolicy",
+                                                                                      "MlpCriticPolicy")}
+    report = (root / "docs" / "data" / "transfer_study_report" / "report.md").read_text(encoding="utf-8")
+    section = report.split("### maddpg, MLP critic, actor_reg=0.001\n", 1)[1].split("\n### ", 1)[0]
+    table = section.split("Normalised transfer score, final policy", 1)[1]
+    row = next(line for line in table.splitlines() if line.startswith("| 3v3 | maddpg_reg_3v3 |"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    for size, cell in zip(("4v4", "5v5"), cells[5:7]):
+        shown = [float(x) for x in re.findall(r"-?[\d.]+", cell)]
+        point, low, high = printed[(size, "MlpCriticPolicy")]
+        expected = [float(point)] + ([float(low), float(high)] if low != "None" else [])
+        assert shown == pytest.approx(expected, abs=5e-3), (size, cell, printed[(size, "MlpCriticPolicy")])
+
+
 def test_actor_reg_study_runs_the_transfer_studys_maddpg_recipe(tmp_path):
     """zoo_configs/studies/actor_reg_1v1.yml stands for the transfer study's MADDPG runs (docs/transfer.md, "Why
     MADDPG runs collapse"): its block must stay the transfer study's, with actor_reg the only thing crossed."""
