@@ -132,20 +132,28 @@ def test_shipped_transfer_study_is_the_documented_design(tmp_path):
         assert all(r.params["learning_teams"] == ["blue"] for r in mine)
 
 
+def _run_doc_snippet(marker: str, tmp_path, monkeypatch, capsys) -> str:
+    """Run the one ```python block of docs/transfer.md that contains ``marker`` (from the repository root, as its
+    paths are relative to it) and return what it printed."""
+    root = pathlib.Path(__file__).resolve().parents[2]
+    doc = (root / "docs" / "transfer.md").read_text(encoding="utf-8")
+    blocks = [b for b in doc.split("```python")[1:] if marker in b]
+    assert len(blocks) == 1, f"docs/transfer.md should show the snippet with {marker!r} once"
+    code = textwrap.dedent(blocks[0].split("```")[0])
+    monkeypatch.chdir(root)
+    ast.parse(code)  # a syntax error names the doc, not runpy's temporary file
+    script = tmp_path / "snippet.py"
+    script.write_text(code, encoding="utf-8")
+    runpy.run_path(str(script), run_name="__main__")
+    return capsys.readouterr().out
+
+
 def test_transfer_md_critic_comparison_snippet_reproduces_the_report(tmp_path, monkeypatch, capsys):
     """docs/transfer.md's pandas snippet (P(graph > MLP) per evaluation size, from the committed transfer.csv) runs as
     shown, and at the training size it gives the report's own probability-of-improvement row."""
     root = pathlib.Path(__file__).resolve().parents[2]
-    doc = (root / "docs" / "transfer.md").read_text(encoding="utf-8")
-    blocks = [b for b in doc.split("```python")[1:] if "probability_of_improvement(graph, mlp)" in b]
-    assert len(blocks) == 1, "docs/transfer.md should show the P(graph > MLP) snippet once"
-    code = textwrap.dedent(blocks[0].split("```")[0])
-    monkeypatch.chdir(root)
-    ast.parse(code)  # a syntax error names the doc, not runpy's temporary file
-    script = tmp_path / "snippet.py"  # its paths are relative to the repository root, the working folder here
-    script.write_text(code, encoding="utf-8")
-    runpy.run_path(str(script), run_name="__main__")
-    printed = dict(line.split(" ", 1) for line in capsys.readouterr().out.strip().splitlines())
+    out = _run_doc_snippet("probability_of_improvement(graph, mlp)", tmp_path, monkeypatch, capsys)
+    printed = dict(line.split(" ", 1) for line in out.strip().splitlines())
     assert set(printed) == {"1v1", "2v2", "3v3", "4v4", "5v5", "3v5", "5v3"}
     report = (root / "docs" / "data" / "transfer_study_report" / "report.md").read_text(encoding="utf-8")
     row = next(line for line in report.splitlines() if line.startswith("| maddpg_reg_3v3 (actor_reg=0.001) | final |"))
@@ -158,16 +166,8 @@ def test_transfer_md_stand_in_score_snippet_reproduces_the_reports_mlp_cells(tmp
     """docs/transfer.md's snippet that scores the graph critic's 3v3 blue against the MLP critic's from-scratch runs
     runs as shown, and its MLP-critic lines are the report's own normalised transfer scores (its check)."""
     root = pathlib.Path(__file__).resolve().parents[2]
-    doc = (root / "docs" / "transfer.md").read_text(encoding="utf-8")
-    blocks = [b for b in doc.split("```python")[1:] if "transfer_score(values(" in b]
-    assert len(blocks) == 1, "docs/transfer.md should show the stand-in score snippet once"
-    code = textwrap.dedent(blocks[0].split("```")[0])
-    monkeypatch.chdir(root)
-    ast.parse(code)
-    script = tmp_path / "snippet.py"
-    script.write_text(code, encoding="utf-8")
-    runpy.run_path(str(script), run_name="__main__")
-    printed = {tuple(line.split()[:2]): line.split()[2:] for line in capsys.readouterr().out.strip().splitlines()}
+    out = _run_doc_snippet("transfer_score(values(", tmp_path, monkeypatch, capsys)
+    printed = {tuple(line.split()[:2]): line.split()[2:] for line in out.strip().splitlines()}
     assert set(printed) == {(size, critic) for size in ("4v4", "5v5") for critic in ("GnnCriticPolicy",
                                                                                       "MlpCriticPolicy")}
     report = (root / "docs" / "data" / "transfer_study_report" / "report.md").read_text(encoding="utf-8")
