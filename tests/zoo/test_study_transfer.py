@@ -182,6 +182,40 @@ def test_transfer_md_stand_in_score_snippet_reproduces_the_reports_mlp_cells(tmp
         assert shown == pytest.approx(expected, abs=5e-3), (size, cell, printed[(size, "MlpCriticPolicy")])
 
 
+def test_transfer_md_actor_reg_tables_are_the_reports():
+    """docs/transfer.md's `actor_reg=1e-3` section copies its tables from the committed report: every matrix or
+    score row there is a row of report.md, and every per-seed cell is transfer.csv's final blue win rate, so a
+    rebuilt report that the docs did not follow fails here."""
+    root = pathlib.Path(__file__).resolve().parents[2]
+    doc = (root / "docs" / "transfer.md").read_text(encoding="utf-8")
+    section = doc.split("**`actor_reg=1e-3` over 10,000 games, both critics**", 1)[1].split("**Still to run**", 1)[0]
+    data = root / "docs" / "data" / "transfer_study_report"
+    report_rows = set((data / "report.md").read_text(encoding="utf-8").splitlines())
+    copied = [ln for ln in section.splitlines() if re.match(r"\| \d+v\d+ \| maddpg_reg_\d+v\d+ \|", ln)]
+    assert len(copied) >= 10, "the section should show the report's matrices and score table"
+    for line in copied:
+        assert line in report_rows, f"docs/transfer.md row not in report.md (rebuild the docs' tables): {line}"
+    final = {}
+    with open(data / "transfer.csv", newline="", encoding="utf-8") as f:
+        for r in csv.DictReader(f):
+            if (r["kind"], r["metric"], r["team"], r["variant"]) == ("final", "win_rate", "blue", "actor_reg=0.001"):
+                final[(r["critic"], r["train_size"], int(r["seed"]), r["eval_size"])] = float(r["value"])
+    sizes = ["1v1", "2v2", "3v3", "4v4", "5v5", "3v5", "5v3"]
+    checked = 0
+    captions = {"GnnCriticPolicy": "Per seed, the graph critic", "MlpCriticPolicy": "Per seed, the MLP critic"}
+    for critic, caption in captions.items():
+        lines = section.split(caption, 1)[1].split("\n\n", 2)[1].splitlines()
+        for line in lines:
+            cells = [c.strip().strip("*") for c in line.strip("|").split("|")]
+            if not re.fullmatch(r"\d+v\d+", cells[0]) or not cells[1].isdigit():
+                continue
+            for size, shown in zip(sizes, cells[2:]):
+                value = final[(critic, cells[0], int(cells[1]), size)]
+                assert float(shown) == pytest.approx(value, abs=0.005 + 1e-9), (critic, line, size, value)
+                checked += 1
+    assert checked >= 7 * 30, checked
+
+
 def test_actor_reg_study_runs_the_transfer_studys_maddpg_recipe(tmp_path):
     """zoo_configs/studies/actor_reg_1v1.yml stands for the transfer study's MADDPG runs (docs/transfer.md, "Why
     MADDPG runs collapse"): its block must stay the transfer study's, with actor_reg the only thing crossed."""
