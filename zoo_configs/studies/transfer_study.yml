@@ -24,7 +24,7 @@
 # 25 runs; with the graph critic 604-667 at 1v1, 1,132-1,480 at 2v2, 1,404-1,630 at 3v3 (2.4-3.2x; 4.8
 # CPU-hours for its 15 runs). maddpg_reg_* (2026-12-25, two such VMs) costs more, the games of a defending blue being
 # longer: MLP critic 284-371 at 1v1, 633-748 at 2v2, 913-1,140 at 3v3, 1,212-1,896 at 4v4, 2,319-2,814 at 5v5;
-# graph critic 503-589 at 1v1, 1,669-1,746 (two runs) at 2v2, 2,029-2,644 at 3v3, 3,886 at 4v4 (one run); ~30 CPU-hours for its 50 runs
+# graph critic 503-589 at 1v1, 1,669-1,746 (two runs) at 2v2, 2,029-2,644 at 3v3, 3,291-4,124 at 4v4; ~30 CPU-hours for its 50 runs
 # (the graph critic's 5v5 runs estimated at ~6,500 s each).
 # Run it a set-up at a time with --results (bundles survive the machine).
 name: transfer_study
